@@ -1,0 +1,44 @@
+find_package(Catch2 2 REQUIRED)
+include(Catch)
+
+# One Catch2 main, compiled once (the CATCH_CONFIG_MAIN unit alone costs ~20 s).
+add_library(failbank_catch_main STATIC main.cpp)
+target_link_libraries(failbank_catch_main PUBLIC Catch2::Catch2)
+target_compile_features(failbank_catch_main PUBLIC cxx_std_20)
+
+# failbank_add_test(<name> SOURCES a.test.cpp ... [LIBS lib ...] [PROPERTIES ...])
+# One executable per area; every TEST_CASE becomes a ctest entry via catch_discover_tests.
+function(failbank_add_test name)
+  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE failbank::failbank failbank_catch_main ${ARG_LIBS})
+  target_compile_definitions(${name} PRIVATE
+    FAILBANK_TEST_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    FAILBANK_PYTHON="/usr/bin/python3")
+  failbank_target_warnings(${name})
+  catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST
+    PROPERTIES ENVIRONMENT "FAILBANK_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+endfunction()
+
+# Areas mirror include/failbank/: each keeps its own CMakeLists.txt.
+file(GLOB _areas LIST_DIRECTORIES true RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/*")
+list(SORT _areas)
+foreach(_area IN LISTS _areas)
+  if(NOT _area STREQUAL "cmake_import" AND EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/${_area}/CMakeLists.txt")
+    add_subdirectory(${_area})
+  endif()
+endforeach()
+
+# A consumer project that does find_package(failbank CONFIG REQUIRED) against this build tree
+# (nlohmann/json tests/cmake_import style).
+add_test(NAME cmake_import.configure
+  COMMAND ${CMAKE_COMMAND} -S "${CMAKE_CURRENT_SOURCE_DIR}/cmake_import"
+          -B "${CMAKE_CURRENT_BINARY_DIR}/cmake_import"
+          -G "${CMAKE_GENERATOR}" -DCMAKE_BUILD_TYPE=Release
+          -Dfailbank_DIR=${PROJECT_BINARY_DIR})
+add_test(NAME cmake_import.build
+  COMMAND ${CMAKE_COMMAND} --build "${CMAKE_CURRENT_BINARY_DIR}/cmake_import")
+add_test(NAME cmake_import.run COMMAND "${CMAKE_CURRENT_BINARY_DIR}/cmake_import/consumer")
+set_tests_properties(cmake_import.configure PROPERTIES FIXTURES_SETUP cmake_import_cfg)
+set_tests_properties(cmake_import.build PROPERTIES FIXTURES_REQUIRED cmake_import_cfg FIXTURES_SETUP cmake_import_bld)
+set_tests_properties(cmake_import.run PROPERTIES FIXTURES_REQUIRED cmake_import_bld)
