@@ -1,0 +1,5 @@
+file(GLOB _shield_benches CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.bench.cpp")
+if(_shield_benches)
+  failbank_add_benchmark(bench_shield SOURCES ${_shield_benches})
+  target_link_libraries(bench_shield PRIVATE benchmark::benchmark_main)
+endif()

@@ -1,0 +1,38 @@
+#pragma once
+// The common currency of Stage 1: a barrier's value h(x) and gradient ∇h(x) at the end-effector
+// position x (metres), and the ellipsoid shape every barrier here is built from. Any barrier
+// (sphere distance-form, ellipsoid quadratic, FCL shape, AEGIS) reports BarrierValue; the
+// projections turn each into the CBF half-space ∇hᵀv ≥ −α·h on the translation command v.
+#include <cmath>
+#include <concepts>
+
+#include "failbank/core/error.hpp"
+#include "failbank/core/types.hpp"
+
+namespace failbank::shield {
+
+/// h(x) and ∇_x h(x). h > 0 is safe, h = 0 on the boundary.
+struct BarrierValue {
+  double h = 0.0;
+  Vec3 grad = Vec3::Zero();
+};
+
+/// An obstacle ellipsoid: centre (m), semi-axis radii (m, > 0), rotation (body -> world).
+struct Ellipsoid {
+  Vec3 center = Vec3::Zero();
+  Vec3 radii = Vec3::Constant(0.04);
+  Mat3 rotation = Mat3::Identity();
+
+  static Ellipsoid sphere(const Vec3& c, double r) { return {c, Vec3::Constant(r), Mat3::Identity()}; }
+
+  /// Support radius along the unit direction n: ρ(n) = ‖radii ⊙ (Rᵀ n)‖ (reference-implementation.md §2.2).
+  double support_radius(const Vec3& n) const { return radii.cwiseProduct(rotation.transpose() * n).norm(); }
+};
+
+/// A barrier: evaluate(x) -> BarrierValue at end-effector position x.
+template <class B>
+concept Barrier = requires(const B& b, const Vec3& x) {
+  { b.evaluate(x) } -> std::convertible_to<BarrierValue>;
+};
+
+}  // namespace failbank::shield

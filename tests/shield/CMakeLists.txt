@@ -1,0 +1,3 @@
+# Every tests/shield/*.test.cpp joins one executable (files may be added without editing this).
+file(GLOB _shield_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.test.cpp")
+failbank_add_test(test_shield SOURCES ${_shield_tests})
