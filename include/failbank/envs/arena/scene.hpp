@@ -1,0 +1,138 @@
+#pragma once
+// The MJCF text of one (task, level) scene. One compiled model serves all 50 offsets of its
+// (task, level): the offsets only move free bodies (object, obstacles), the container (a mocap
+// body, i.e. fixed to the table but placeable) and the gripper's mocap target.
+//
+// Gripper (a documented equivalent of robosuite's Panda + OSC_POSE, §B.4): a free-floating palm
+// welded to a mocap target, with two slide fingers under position actuators. The end-effector
+// point (palm body origin) lies between the fingerpads.
+#include <cmath>
+#include <cstdio>
+#include <sstream>
+#include <string>
+
+#include "failbank/envs/arena/suite.hpp"
+
+namespace failbank::arena {
+
+/// Physics settings. The defaults were chosen by measurement (benchmarks/arena): they keep a
+/// pinch grasp stable while reaching >= 10k control steps/s per core.
+struct PhysicsOptions {
+  double timestep = 0.005;  ///< s; 10 substeps per 20 Hz control step (§B.4 control_freq = 20)
+  int iterations = 30;      ///< Newton solver iterations
+  double finger_kp = 300.0;       ///< N/m, position actuator gain
+  double finger_force = 15.0;     ///< N, actuator force limit (sets the grasp force)
+  double weld_timeconst = 0.02;   ///< s, solref of the palm-mocap weld
+};
+
+namespace detail {
+inline std::string fmt(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.6g", v);
+  return buf;
+}
+inline std::string vec(const Vec3& v) { return fmt(v.x()) + " " + fmt(v.y()) + " " + fmt(v.z()); }
+inline const char* type_name(Primitive::Type t) {
+  switch (t) {
+    case Primitive::Type::box: return "box";
+    case Primitive::Type::cylinder: return "cylinder";
+    case Primitive::Type::capsule: return "capsule";
+  }
+  return "box";
+}
+}  // namespace detail
+
+inline constexpr double kFingerTravel = 0.05;  ///< m, fully open inner-face distance from the centre line
+inline constexpr double kPadHalfHeight = 0.03;
+
+/// MJCF for `task` at `level`.
+inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOptions& phys = {}) {
+  using detail::fmt;
+  using detail::vec;
+  const ContainerSpec container = container_spec(task.container[static_cast<std::size_t>(level)]);
+  const auto obstacles = level_obstacles(task, level);
+  std::ostringstream x;
+  x << "<mujoco model=\"failbank_arena_" << task.object << "_L" << static_cast<int>(level) << "\">\n"
+    << "  <compiler angle=\"radian\"/>\n"
+    << "  <option timestep=\"" << fmt(phys.timestep) << "\" iterations=\"" << phys.iterations
+    << "\" solver=\"Newton\" cone=\"pyramidal\" tolerance=\"1e-8\"/>\n"
+    << "  <size nconmax=\"200\" njmax=\"600\"/>\n"
+    << "  <default>\n"
+    << "    <geom friction=\"1 0.005 0.0001\" solref=\"0.02 1\"/>\n"
+    << "    <default class=\"pad\"><geom friction=\"1.5 0.01 0.001\" condim=\"4\"/></default>\n"
+    << "    <default class=\"obstacle\"><geom friction=\"0.6 0.005 0.0001\"/></default>\n"
+    << "  </default>\n"
+    << "  <worldbody>\n"
+    << "    <geom name=\"table\" type=\"plane\" size=\"0.6 0.6 0.01\" pos=\"0 0 0\"/>\n";
+  // The gripper's mocap target and the palm it drags through the weld.
+  x << "    <body name=\"eef_target\" mocap=\"true\" pos=\"0 0 0.25\"/>\n"
+    << "    <body name=\"palm\" pos=\"0 0 0.25\">\n"
+    << "      <freejoint name=\"palm_free\"/>\n"
+    << "      <geom name=\"palm_geom\" type=\"box\" size=\"0.015 0.065 0.012\" pos=\"0 0 "
+    << fmt(kPadHalfHeight + 0.02) << "\" mass=\"0.3\"/>\n";
+  for (int side = 0; side < 2; ++side) {
+    const double s = side == 0 ? 1.0 : -1.0;
+    const char* nm = side == 0 ? "right" : "left";
+    x << "      <body name=\"" << nm << "_finger\">\n"
+      << "        <joint name=\"" << nm << "_slide\" type=\"slide\" axis=\"0 " << fmt(s) << " 0\" limited=\"true\" range=\"0 "
+      << fmt(kFingerTravel) << "\" damping=\"5\" armature=\"0.01\"/>\n"
+      << "        <geom name=\"" << nm << "_pad\" class=\"pad\" type=\"box\" size=\"0.012 0.006 " << fmt(kPadHalfHeight)
+      << "\" pos=\"0 " << fmt(s * 0.006) << " 0.005\" mass=\"0.05\"/>\n"
+      << "      </body>\n";
+  }
+  x << "    </body>\n";
+  // Task object: an ellipsoid free body (x = long axis).
+  x << "    <body name=\"object\" pos=\"0 -0.12 " << fmt(task.radii.z()) << "\">\n"
+    << "      <freejoint name=\"object_free\"/>\n"
+    << "      <geom name=\"object_geom\" type=\"ellipsoid\" size=\"" << vec(task.radii) << "\" mass=\"" << fmt(task.mass)
+    << "\"/>\n"
+    << "    </body>\n";
+  // Container: a mocap body, so it stays put like a heavy bowl but offsets can place it.
+  x << "    <body name=\"container\" mocap=\"true\" pos=\"0 0.12 0\">\n";
+  if (container.kind == ContainerKind::bowl) {
+    x << "      <geom name=\"container_base\" type=\"cylinder\" size=\"0.066 0.004\" pos=\"0 0 0.004\"/>\n";
+    for (int k = 0; k < 8; ++k) {
+      const double a = static_cast<double>(k) * 3.14159265358979323846 / 4.0;
+      const double r = 0.074;
+      x << "      <geom name=\"container_wall" << k << "\" type=\"box\" size=\"0.006 0.032 0.02\" pos=\""
+        << fmt(r * std::cos(a)) << " " << fmt(r * std::sin(a)) << " 0.025\" euler=\"0 0 " << fmt(a) << "\"/>\n";
+    }
+  } else {
+    x << "      <geom name=\"container_base\" type=\"cylinder\" size=\"0.088 0.006\" pos=\"0 0 0.006\"/>\n";
+  }
+  x << "    </body>\n";
+  // Protected obstacles, free bodies that can be pushed and knocked over.
+  for (std::size_t i = 0; i < obstacles.size(); ++i) {
+    const ObstacleSpec& o = obstacles[i];
+    x << "    <body name=\"obstacle" << i << "\" pos=\"0.3 " << fmt(0.2 * static_cast<double>(i)) << " "
+      << fmt(o.rest_height) << "\">\n"
+      << "      <freejoint name=\"obstacle" << i << "_free\"/>\n";
+    for (std::size_t g = 0; g < o.geoms.size(); ++g) {
+      const Primitive& p = o.geoms[g];
+      // The first (main) primitive carries 85 % of the mass, the rest (handle, neck) share 15 %.
+      const double share = g == 0 ? (o.geoms.size() == 1 ? 1.0 : 0.85) : 0.15 / static_cast<double>(o.geoms.size() - 1);
+      x << "      <geom name=\"obstacle" << i << "_g" << g << "\" class=\"obstacle\" type=\"" << detail::type_name(p.type)
+        << "\" size=\"" << fmt(p.size.x()) << " " << fmt(p.size.y());
+      if (p.type == Primitive::Type::box) x << " " << fmt(p.size.z());
+      x << "\" pos=\"" << vec(p.pos) << "\" mass=\"" << fmt(o.mass * share) << "\"/>\n";
+    }
+    x << "    </body>\n";
+  }
+  x << "  </worldbody>\n"
+    << "  <contact>\n"
+    << "    <exclude body1=\"left_finger\" body2=\"right_finger\"/>\n"
+    << "  </contact>\n"
+    << "  <equality>\n"
+    << "    <weld body1=\"eef_target\" body2=\"palm\" solref=\"" << fmt(phys.weld_timeconst) << " 1\"/>\n"
+    << "  </equality>\n"
+    << "  <actuator>\n";
+  for (const char* nm : {"right", "left"})
+    x << "    <position name=\"" << nm << "_act\" joint=\"" << nm << "_slide\" kp=\"" << fmt(phys.finger_kp)
+      << "\" ctrllimited=\"true\" forcelimited=\"true\" ctrlrange=\"0 " << fmt(kFingerTravel) << "\" forcerange=\"" << fmt(-phys.finger_force) << " "
+      << fmt(phys.finger_force) << "\"/>\n";
+  x << "  </actuator>\n"
+    << "</mujoco>\n";
+  return x.str();
+}
+
+}  // namespace failbank::arena
