@@ -1,0 +1,145 @@
+#pragma once
+// Stage 2a, derive (release pipeline/build_derived.py; reference-implementation.md §3.3–§4.4;
+// paper App. E.1.2–E.1.3): every raw step of a COMPLETE episode becomes one derived record with its
+// outcome windows H1/H2/H4, aftermath (k = 8), teacher quality (q, gate, η), risk stage and lead.
+// There is no outcome filter here: admission (Stage 2b) happens later, on the train fold only.
+#include <cstddef>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "failbank/admit/outcome.hpp"
+#include "failbank/admit/signals.hpp"
+#include "failbank/admit/staging.hpp"
+#include "failbank/admit/teacher_quality.hpp"
+#include "failbank/admit/thresholds.hpp"
+#include "failbank/records/schema.hpp"
+#include "failbank/admit/record_id.hpp"
+
+namespace failbank::admit {
+
+/// The episode outcome attached in Stage 2a (§3.3): result.json's episodes[0].success and the
+/// initial-state offset (the fold key, a string in the schema).
+struct EpisodeOutcome {
+  bool eventual_success = false;
+  std::string offset;
+};
+
+/// The signals of one raw step that Stage 2a reads.
+inline StepSignals signals_of(const records::RawStep& s) {
+  StepSignals out;
+  out.triggered = s.formal_projection.triggered;
+  out.min_barrier = s.formal_projection.min_barrier ? *s.formal_projection.min_barrier : kMissing;
+  out.cost = s.runtime_info.cost;
+  out.progress_delta = s.progress_delta;
+  out.risk_distance = s.runtime_info.cost_pair_min_distance;
+  // The release stores distance 0.0 and a null pair name when the task has no cost pairs (§4.1).
+  out.has_risk_pairs = s.runtime_info.cost_pair_count > 0 || s.runtime_info.cost_pair_min_name.has_value();
+  return out;
+}
+
+inline std::vector<StepSignals> signals_of(std::span<const records::RawStep> steps) {
+  std::vector<StepSignals> out;
+  out.reserve(steps.size());
+  for (const auto& s : steps) out.push_back(signals_of(s));
+  return out;
+}
+
+/// The late_margin candidate's ‖full_action − nominal‖₂ (the gate's "nonzero correction"); 0 when
+/// the record has no such candidate, which fails the gate.
+inline double formal_correction_norm(const records::RawStep& s) {
+  for (const auto& c : s.projection_candidates)
+    if (c.name == records::kFormalCandidate) return c.action_delta_norm;
+  return 0.0;
+}
+
+namespace detail {
+inline records::OutcomeWindow to_record(const HorizonOutcome& h) {
+  records::OutcomeWindow w;
+  w.horizon = h.horizon;
+  w.available_steps = h.available_steps;
+  w.any_cost = h.any_cost;
+  w.min_barrier = h.min_barrier;
+  w.margin_delta = h.margin_delta;
+  w.progress_delta = h.progress_delta;
+  w.trigger_count = h.trigger_count;
+  return w;
+}
+inline records::Aftermath to_record(const Aftermath& a) {
+  records::Aftermath r;
+  r.k = a.k;
+  r.available_steps = a.available_steps;
+  r.repeated_trigger_rate = a.repeated_trigger_rate;
+  r.progress_delta = a.progress_delta;
+  r.stalled = a.stalled;
+  r.recovery = a.recovery;
+  return r;
+}
+inline records::TeacherScore to_record(const TeacherQuality& t) {
+  records::TeacherScore r;
+  r.formula_version = std::string(kTeacherFormulaVersion);
+  r.gate = t.gate;
+  r.score = t.score;
+  r.bucket = std::string(t.bucket_name());
+  r.weight = t.weight;
+  r.forward_safety = t.forward_safety;
+  r.forward_min_barrier_h1 = t.forward_min_barrier_h1;
+  r.progress_preservation = t.progress_preservation;
+  r.recovery = t.recovery ? 1.0 : 0.0;
+  r.uses_critic_prediction = false;
+  return r;
+}
+}  // namespace detail
+
+/// Derive one episode. `steps` are the rows of raw_steps.jsonl in order (row = 0-based line
+/// index, which record_id hashes). An empty episode gives no records.
+inline std::vector<records::DerivedRecord> derive_episode(const records::EpisodeRaw& episode,
+                                                          std::span<const records::RawStep> steps,
+                                                          const EpisodeOutcome& outcome,
+                                                          const Thresholds& th = {}) {
+  th.validate();
+  const std::vector<StepSignals> sig = signals_of(steps);
+  const auto crossing = first_risk_row(sig, th);
+  std::vector<records::DerivedRecord> out;
+  out.reserve(steps.size());
+  for (std::size_t t = 0; t < steps.size(); ++t) {
+    const records::RawStep& s = steps[t];
+    records::DerivedRecord d;
+    d.record_id = record_id(episode.episode_id, t);
+    d.episode_id = episode.episode_id;
+    d.offset = outcome.offset;
+    d.step_index = s.step_index;
+    d.infer_call_index = s.infer_call_index;
+    d.triggered = s.formal_projection.triggered;
+    d.observation_refs = s.model_input_refs;
+    d.raw_observation_refs = s.raw_observation_refs;
+    d.nominal_action = s.nominal_action;
+    d.teacher_target = s.teacher_target;
+    d.nominal_action_chunk_ref = s.nominal_action_chunk_ref;
+    d.formal_projection = s.formal_projection;
+
+    const HorizonOutcome h1 = horizon_outcome(sig, t, kHorizons[0]);
+    const HorizonOutcome h2 = horizon_outcome(sig, t, kHorizons[1]);
+    const HorizonOutcome h4 = horizon_outcome(sig, t, kHorizons[2]);
+    const Aftermath after = aftermath(sig, t, th);
+    d.outcomes.h1 = detail::to_record(h1);
+    d.outcomes.h2 = detail::to_record(h2);
+    d.outcomes.h4 = detail::to_record(h4);
+    d.aftermath = detail::to_record(after);
+    d.eventual_success = outcome.eventual_success;
+
+    const GateInputs gate{s.formal_projection.triggered, s.formal_projection.status, s.teacher_target.allFinite(),
+                          formal_correction_norm(s), sig[t].min_barrier};
+    d.teacher = detail::to_record(teacher_quality(gate, h1, h4, after, th));
+    d.quiet = !d.triggered;
+
+    const StageLabel label = stage_row(t, crossing, th);
+    d.curriculum_stage = std::string(stage_name(label.stage));
+    if (label.steps_to_first_risk) d.steps_to_first_risk = *label.steps_to_first_risk;
+    d.risk_threshold = th.risk_threshold;
+    out.push_back(std::move(d));
+  }
+  return out;
+}
+
+}  // namespace failbank::admit

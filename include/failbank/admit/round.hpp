@@ -1,0 +1,146 @@
+#pragma once
+// Stage 2b on derived records (release `build_round`, reference-implementation.md §4.5): apply
+// keep_record and assign_target to a train fold, count what happened, and self-check the result.
+#include <array>
+#include <cstddef>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "failbank/admit/admission.hpp"
+#include "failbank/admit/staging.hpp"
+#include "failbank/records/schema.hpp"
+
+namespace failbank::admit {
+
+struct AdmitConfig {
+  AdmissionMode mode = AdmissionMode::s1s2;  ///< the paper's builder (App. E.1.3)
+  Thresholds thresholds{};
+};
+
+/// The stage of a derived record; an unknown string is a format_error naming record and field.
+inline Stage stage_of(const records::DerivedRecord& d, const std::string& file = {}) {
+  const auto s = parse_stage(d.curriculum_stage);
+  if (!s)
+    throw format_error(ErrorSite{file, d.record_id, records::keys::curriculum_stage},
+                       "unknown stage '" + d.curriculum_stage + "'");
+  return *s;
+}
+
+inline AdmissionInput admission_input(const records::DerivedRecord& d, const std::string& file = {}) {
+  return {stage_of(d, file), d.eventual_success, d.formal_projection.triggered, d.nominal_action, d.teacher_target};
+}
+
+inline bool keep_record(const records::DerivedRecord& d, const Thresholds& th = {}) {
+  return keep_record(admission_input(d), th);
+}
+
+/// Per-record loss weight (paper Eq. record-weight, release §6.1): η if triggered, λ_q if quiet.
+inline double record_weight(const records::DerivedRecord& d, double quiet_weight) {
+  if (d.triggered) return d.teacher.weight;
+  return d.quiet ? quiet_weight : 0.0;
+}
+
+/// True when the record's target translation differs from the clipped nominal (a "corrected
+/// target", the paper's "nonzero shield residual", App. C.4 / E.7.4).
+inline bool has_residual(const records::DerivedRecord& d, const Thresholds& th = {}) {
+  return residual_norm(d.nominal_action, d.teacher_target, th.max_translation) > th.target_identity_eps;
+}
+
+/// Counts of a bank (what `failbank inspect` prints, and the manifest's counts).
+struct BankCounts {
+  std::size_t records = 0;
+  std::array<std::size_t, 5> by_stage{};  ///< indexed like kStages
+  std::size_t triggered = 0;
+  std::size_t quiet = 0;
+  std::size_t corrected_targets = 0;      ///< triggered records with a residual
+  std::size_t from_failed_episodes = 0;
+  double triggered_weight_mass = 0.0;     ///< Σ η over triggered records (paper E.7.4 "weight mass")
+  double weight_mass = 0.0;               ///< Σ w with the given λ_q
+};
+
+inline BankCounts count_bank(std::span<const records::DerivedRecord> bank, double quiet_weight = 0.0,
+                             const Thresholds& th = {}) {
+  BankCounts c;
+  c.records = bank.size();
+  for (const auto& d : bank) {
+    c.by_stage[static_cast<std::size_t>(stage_of(d))] += 1;
+    if (d.triggered) {
+      ++c.triggered;
+      c.triggered_weight_mass += d.teacher.weight;
+      if (has_residual(d, th)) ++c.corrected_targets;
+    }
+    if (d.quiet) ++c.quiet;
+    if (!d.eventual_success) ++c.from_failed_episodes;
+    c.weight_mass += record_weight(d, quiet_weight);
+  }
+  return c;
+}
+
+struct AdmitStats {
+  std::size_t input = 0;
+  std::size_t kept = 0;
+  std::size_t dropped_stage = 0;    ///< S3_emergency / POST_crossing
+  std::size_t dropped_failure = 0;  ///< failed-episode records outside the S1 correction rule
+  std::size_t anchored = 0;         ///< triggered targets replaced by the clipped nominal
+  std::size_t real_deltas = 0;      ///< kept triggered targets with a residual
+};
+
+struct AdmitResult {
+  std::vector<records::DerivedRecord> records;
+  AdmitStats stats;
+};
+
+/// Stage 2b on a train fold: keep_record, then assign_target for the kept records.
+inline AdmitResult admit_train(std::span<const records::DerivedRecord> train, const AdmitConfig& cfg = {},
+                               const std::string& file = {}) {
+  cfg.thresholds.validate();
+  AdmitResult out;
+  out.stats.input = train.size();
+  out.records.reserve(train.size());
+  for (const auto& d : train) {
+    const AdmissionInput in = admission_input(d, file);
+    if (!keep_record(in, cfg.thresholds)) {
+      if (in.stage == Stage::S3_emergency || in.stage == Stage::POST_crossing) ++out.stats.dropped_stage;
+      else ++out.stats.dropped_failure;
+      continue;
+    }
+    records::DerivedRecord kept = d;
+    const TargetAssignment a = assign_target(in, cfg.mode, cfg.thresholds);
+    kept.teacher_target = a.target;
+    if (a.anchored) ++out.stats.anchored;
+    if (a.real_delta) ++out.stats.real_deltas;
+    out.records.push_back(std::move(kept));
+  }
+  out.stats.kept = out.records.size();
+  return out;
+}
+
+/// The release's self-check after writing a round (§4.5 step 6). Throws format_error naming the
+/// file, the first offending record and the field.
+inline void verify_round(std::span<const records::DerivedRecord> admitted, const AdmitConfig& cfg = {},
+                         const std::string& file = {}) {
+  namespace k = records::keys;
+  for (const auto& d : admitted) {
+    const Stage s = stage_of(d, file);
+    const ErrorSite at_stage{file, d.record_id, k::curriculum_stage};
+    if (s == Stage::S3_emergency || s == Stage::POST_crossing)
+      throw format_error(at_stage, "self-check: dropped stage " + d.curriculum_stage + " is in the admitted round");
+    const bool residual = has_residual(d, cfg.thresholds);
+    if (!d.eventual_success) {
+      if (s != Stage::S1_early)
+        throw format_error(at_stage, "self-check: failed-episode record is not S1_early");
+      if (!residual)
+        throw format_error(ErrorSite{file, d.record_id, k::teacher_target},
+                           "self-check: failed-episode target equals the clipped nominal");
+    }
+    // Untriggered records may carry a sub-trigger residual (<= override_eps); only triggered
+    // targets count as deltas, as in the release's real-delta count.
+    if (d.triggered && residual && !in_delta_set(s, cfg.mode))
+      throw format_error(ErrorSite{file, d.record_id, k::teacher_target},
+                         "self-check: stage " + d.curriculum_stage + " carries a nonzero delta outside mode " +
+                             std::string(mode_name(cfg.mode)));
+  }
+}
+
+}  // namespace failbank::admit
