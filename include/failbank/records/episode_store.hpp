@@ -1,0 +1,452 @@
+#pragma once
+// The Stage-1 episode store, schema v1 layout (reference-implementation.md §3.1):
+//
+//   <root>/.partial/<shard>/<episode_id>/   in progress; renamed away when complete
+//   <root>/episodes/<shard>/<episode_id>/{episode.json, raw_steps.jsonl, COMPLETE[, result.json]}
+//   <root>/blobs/<sha[:2]>/<sha256>.npy
+//
+// shard = the first 2 hex characters of episode_id. The writer appends canonical-JSON RawStep
+// lines under .partial/, then writes episode.json, then COMPLETE (sha256 and size of every other
+// file), fsyncs, and renames the directory into episodes/. A process killed at any point leaves
+// either nothing under episodes/ or a complete episode.
+//
+// The reader is fail-closed: an episode without COMPLETE, with a listed file missing, a size or
+// checksum mismatch, an unlisted file, a line count different from step_count, or a line that does
+// not parse, is refused with a message naming its path and the reason; the rest of the store still
+// loads. The reader opens files read-only and never modifies the store.
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <filesystem>
+#include <functional>
+#include <optional>
+#include <set>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+#include "failbank/core/error.hpp"
+#include "failbank/records/blob_store.hpp"
+#include "failbank/records/canonical_json.hpp"
+#include "failbank/records/file_io.hpp"
+#include "failbank/records/schema.hpp"
+#include "failbank/records/sha256.hpp"
+
+namespace failbank::records {
+
+inline constexpr const char* kEpisodeManifestFile = "episode.json";
+inline constexpr const char* kCompleteFile = "COMPLETE";
+inline constexpr const char* kInlineResultFile = "result.json";
+inline constexpr const char* kChecksumsKey = "checksums";
+inline constexpr const char* kSizeBytesKey = "size_bytes";
+inline constexpr const char* kCompletedAtKey = "completed_at_utc";
+
+/// The directory names of a store.
+struct StoreLayout {
+  std::filesystem::path root;
+  std::filesystem::path episodes() const { return root / "episodes"; }
+  std::filesystem::path partial() const { return root / ".partial"; }
+  std::filesystem::path blobs() const { return root / "blobs"; }
+  static std::string shard_of(std::string_view episode_id) { return std::string(episode_id.substr(0, 2)); }
+  std::filesystem::path episode_dir(std::string_view episode_id) const {
+    return episodes() / shard_of(episode_id) / std::string(episode_id);
+  }
+  std::filesystem::path partial_dir(std::string_view episode_id) const {
+    return partial() / shard_of(episode_id) / std::string(episode_id);
+  }
+};
+
+struct EpisodeWriterOptions {
+  /// fsync files and directories before the rename that publishes the episode.
+  bool durable = true;
+};
+
+/// Writes one episode atomically. Not copyable; one writer per episode id.
+class EpisodeWriter {
+ public:
+  /// `header.episode_id` must be 24 lowercase hex characters (it names the shard and directory).
+  EpisodeWriter(std::filesystem::path root, EpisodeRaw header, EpisodeWriterOptions options = {})
+      : layout_{std::move(root)}, header_(std::move(header)), options_(options) {
+    if (!is_lower_hex(header_.episode_id, 24))
+      throw invalid_argument(ErrorSite{"", header_.episode_id, keys::episode_id}, "episode_id must be 24 lowercase hex characters");
+    dir_ = layout_.partial_dir(header_.episode_id);
+    if (std::filesystem::exists(layout_.episode_dir(header_.episode_id)))
+      throw invalid_argument(ErrorSite{layout_.episode_dir(header_.episode_id).string(), header_.episode_id, ""},
+                             "an episode with this id is already committed");
+    std::error_code ec;
+    std::filesystem::remove_all(dir_, ec);  // a stale partial of a crashed writer with this id
+    detail::make_dirs(dir_);
+    const std::filesystem::path steps = dir_ / header_.steps_file;
+    fd_ = ::open(steps.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+    if (fd_ < 0) detail::throw_io(steps, "cannot create", errno);
+  }
+
+  EpisodeWriter(const EpisodeWriter&) = delete;
+  EpisodeWriter& operator=(const EpisodeWriter&) = delete;
+
+  /// An uncommitted writer removes its partial directory (an exception unwound the episode).
+  ~EpisodeWriter() {
+    if (fd_ >= 0) ::close(fd_);
+    if (!committed_) {
+      std::error_code ec;
+      std::filesystem::remove_all(dir_, ec);
+    }
+  }
+
+  const std::string& episode_id() const noexcept { return header_.episode_id; }
+  std::size_t step_count() const noexcept { return steps_; }
+
+  /// Append one step (serialised canonically, one line). Throws invalid_argument on NaN/Inf or a
+  /// step of another episode; io_error if the disk refuses.
+  void append(const RawStep& step) {
+    if (committed_) throw invalid_argument("EpisodeWriter::append after commit");
+    if (step.episode_id != header_.episode_id)
+      throw invalid_argument(ErrorSite{"", "row " + std::to_string(steps_), keys::episode_id},
+                             "step belongs to episode '" + step.episode_id + "', writer is for '" + header_.episode_id + "'");
+    line_.clear();
+    append_canonical_json(line_, to_json_value(step));
+    line_ += '\n';
+    buffer_ += line_;
+    ++steps_;
+    if (buffer_.size() >= (1u << 20)) flush();
+  }
+
+  /// Append an already-serialised canonical line (without '\n'); for tools that copy stores.
+  void append_line(std::string_view canonical_line) {
+    buffer_.append(canonical_line);
+    buffer_ += '\n';
+    ++steps_;
+    if (buffer_.size() >= (1u << 20)) flush();
+  }
+
+  /// Publish the episode: episode.json (with step_count and finalized_at_utc), an optional inline
+  /// result.json, COMPLETE with the checksums, then the rename into episodes/. Returns the final
+  /// directory.
+  std::filesystem::path commit(std::optional<Json> inline_result = std::nullopt) {
+    if (committed_) throw invalid_argument("EpisodeWriter::commit called twice");
+    flush();
+    if (options_.durable) detail::fsync_fd(fd_, dir_ / header_.steps_file);
+    ::close(fd_);
+    fd_ = -1;
+
+    header_.step_count = static_cast<std::int64_t>(steps_);
+    if (header_.finalized_at_utc.empty()) header_.finalized_at_utc = detail::utc_now_iso();
+    const std::string manifest = canonical_json(to_json_value(header_));
+    detail::write_new_file(dir_ / kEpisodeManifestFile, manifest, options_.durable);
+
+    Json checksums = Json::object();
+    checksums[kEpisodeManifestFile] = Json{{keys::sha256, sha256_hex(manifest)}, {kSizeBytesKey, manifest.size()}};
+    checksums[header_.steps_file] = Json{{keys::sha256, steps_hash_.hex_digest()}, {kSizeBytesKey, steps_bytes_}};
+    if (inline_result) {
+      const std::string r = canonical_json(*inline_result);
+      detail::write_new_file(dir_ / kInlineResultFile, r, options_.durable);
+      checksums[kInlineResultFile] = Json{{keys::sha256, sha256_hex(r)}, {kSizeBytesKey, r.size()}};
+    }
+    const Json complete{{keys::schema_version, std::string(kRawSchemaVersion)},
+                        {keys::episode_id, header_.episode_id},
+                        {keys::step_count, header_.step_count},
+                        {kChecksumsKey, std::move(checksums)},
+                        {kCompletedAtKey, detail::utc_now_iso()}};
+    detail::write_new_file(dir_ / kCompleteFile, canonical_json(complete), options_.durable);
+    if (options_.durable) detail::fsync_dir(dir_);
+
+    const std::filesystem::path final_dir = layout_.episode_dir(header_.episode_id);
+    detail::make_dirs(final_dir.parent_path());
+    if (::rename(dir_.c_str(), final_dir.c_str()) != 0) detail::throw_io(final_dir, "cannot publish episode (rename)", errno);
+    if (options_.durable) {
+      detail::fsync_dir(final_dir.parent_path());
+      detail::fsync_dir(dir_.parent_path());
+    }
+    committed_ = true;
+    return final_dir;
+  }
+
+ private:
+  void flush() {
+    if (buffer_.empty()) return;
+    detail::write_all(fd_, buffer_, dir_ / header_.steps_file);
+    steps_hash_.update(buffer_);
+    steps_bytes_ += buffer_.size();
+    buffer_.clear();
+  }
+
+  StoreLayout layout_;
+  EpisodeRaw header_;
+  EpisodeWriterOptions options_;
+  std::filesystem::path dir_;
+  int fd_ = -1;
+  std::string buffer_;
+  std::string line_;
+  Sha256 steps_hash_;
+  std::size_t steps_bytes_ = 0;
+  std::size_t steps_ = 0;
+  bool committed_ = false;
+};
+
+// ---- reading -------------------------------------------------------------------------------------
+
+/// Why an episode was refused. `message()` = "<path>: <reason>".
+struct Refusal {
+  std::filesystem::path path;
+  std::string reason;
+  std::string message() const { return path.string() + ": " + reason; }
+};
+
+struct LoadedEpisode {
+  std::filesystem::path dir;
+  EpisodeRaw manifest;
+  std::vector<RawStep> steps;
+  Json complete;                       ///< the COMPLETE marker (checksums of every file)
+  std::vector<std::string> step_lines; ///< the raw lines, if ReaderOptions::keep_lines
+};
+
+struct ReaderOptions {
+  /// Parse raw_steps.jsonl into RawStep values (off: only checksums and the line count).
+  bool parse_steps = true;
+  /// Also check every blob a step references (size and sha256), once per distinct blob.
+  bool verify_blobs = false;
+  /// Keep the verified raw lines (for tools that copy or re-hash).
+  bool keep_lines = false;
+};
+
+/// The outcome of loading one episode directory: exactly one of the two is set.
+struct EpisodeLoad {
+  std::optional<LoadedEpisode> episode;
+  std::optional<Refusal> refusal;
+};
+
+/// Summary of a scan over the whole store.
+struct StoreScan {
+  std::size_t episodes_loaded = 0;
+  std::size_t steps_loaded = 0;
+  std::vector<Refusal> refusals;
+};
+
+class StoreReader {
+ public:
+  explicit StoreReader(std::filesystem::path root, ReaderOptions options = {})
+      : layout_{std::move(root)}, options_(options), blobs_(layout_.blobs(), BlobStoreOptions{false}) {}
+
+  const StoreLayout& layout() const noexcept { return layout_; }
+
+  /// Every episodes/<shard>/<id> directory, sorted (deterministic order). .partial/ is ignored.
+  std::vector<std::filesystem::path> episode_dirs() const {
+    std::vector<std::filesystem::path> out;
+    std::error_code ec;
+    if (!std::filesystem::is_directory(layout_.episodes(), ec)) return out;
+    for (const auto& shard : std::filesystem::directory_iterator(layout_.episodes(), ec)) {
+      if (!shard.is_directory(ec)) continue;
+      for (const auto& ep : std::filesystem::directory_iterator(shard.path(), ec)) out.push_back(ep.path());
+    }
+    std::sort(out.begin(), out.end());
+    return out;
+  }
+
+  /// Load and verify one episode directory. Bad data never throws: it is a Refusal.
+  EpisodeLoad load(const std::filesystem::path& dir) {
+    EpisodeLoad out;
+    try {
+      std::string reason;
+      LoadedEpisode ep = load_checked(dir, reason);
+      if (!reason.empty()) out.refusal = Refusal{dir, reason};
+      else out.episode = std::move(ep);
+    } catch (const std::exception& e) {
+      out.refusal = Refusal{dir, e.what()};
+    }
+    return out;
+  }
+
+  /// Visit every good episode in order; refused ones are collected in the returned scan.
+  StoreScan for_each(const std::function<void(LoadedEpisode&&)>& visit) {
+    StoreScan scan;
+    for (const auto& dir : episode_dirs()) {
+      EpisodeLoad l = load(dir);
+      if (l.refusal) {
+        scan.refusals.push_back(std::move(*l.refusal));
+        continue;
+      }
+      ++scan.episodes_loaded;
+      scan.steps_loaded += l.episode->steps.size();
+      if (!options_.parse_steps) scan.steps_loaded += static_cast<std::size_t>(l.episode->manifest.step_count);
+      visit(std::move(*l.episode));
+    }
+    return scan;
+  }
+
+  /// Load every good episode into memory.
+  std::pair<std::vector<LoadedEpisode>, StoreScan> load_all() {
+    std::vector<LoadedEpisode> eps;
+    StoreScan scan = for_each([&](LoadedEpisode&& e) { eps.push_back(std::move(e)); });
+    return {std::move(eps), std::move(scan)};
+  }
+
+ private:
+  LoadedEpisode load_checked(const std::filesystem::path& dir, std::string& reason) {
+    LoadedEpisode ep;
+    ep.dir = dir;
+    const std::string dir_id = dir.filename().string();
+    const std::filesystem::path complete_path = dir / kCompleteFile;
+    std::error_code ec;
+    if (!std::filesystem::is_regular_file(complete_path, ec)) {
+      reason = "missing COMPLETE marker (episode never finished writing)";
+      return ep;
+    }
+    const std::string complete_text = detail::read_file(complete_path);
+    Json complete = Json::parse(complete_text, nullptr, /*allow_exceptions=*/false);
+    if (complete.is_discarded() || !complete.is_object()) {
+      reason = "COMPLETE is not a JSON object";
+      return ep;
+    }
+    auto str_at = [&](const char* k) -> std::optional<std::string> {
+      auto it = complete.find(k);
+      if (it == complete.end() || !it->is_string()) return std::nullopt;
+      return it->get<std::string>();
+    };
+    if (str_at(keys::schema_version) != std::string(kRawSchemaVersion)) {
+      reason = "COMPLETE: missing or unknown schema_version";
+      return ep;
+    }
+    if (str_at(keys::episode_id) != dir_id) {
+      reason = "COMPLETE: episode_id does not match the directory name '" + dir_id + "'";
+      return ep;
+    }
+    auto sc = complete.find(keys::step_count);
+    if (sc == complete.end() || !sc->is_number_integer() || sc->get<std::int64_t>() < 0) {
+      reason = "COMPLETE: missing or invalid step_count";
+      return ep;
+    }
+    const auto step_count = sc->get<std::int64_t>();
+    auto cs = complete.find(kChecksumsKey);
+    if (cs == complete.end() || !cs->is_object()) {
+      reason = "COMPLETE: missing checksums";
+      return ep;
+    }
+
+    // Every file in the directory must be listed (or be COMPLETE itself): an unlisted file means
+    // something wrote into a published episode.
+    std::set<std::string> present;
+    for (const auto& f : std::filesystem::directory_iterator(dir, ec)) present.insert(f.path().filename().string());
+    for (const auto& name : present) {
+      if (name != kCompleteFile && !cs->contains(name)) {
+        reason = "file '" + name + "' is not listed in COMPLETE";
+        return ep;
+      }
+    }
+    std::string manifest_text, steps_text;
+    for (auto it = cs->begin(); it != cs->end(); ++it) {
+      const std::string& name = it.key();
+      if (name.empty() || name.find('/') != std::string::npos || name == "." || name == ".." || name == kCompleteFile) {
+        reason = "COMPLETE lists an invalid file name '" + name + "'";
+        return ep;
+      }
+      const Json& entry = it.value();
+      if (!entry.is_object() || !entry.contains(keys::sha256) || !entry[keys::sha256].is_string() ||
+          !entry.contains(kSizeBytesKey) || !entry[kSizeBytesKey].is_number_integer()) {
+        reason = "COMPLETE: malformed checksum entry for '" + name + "'";
+        return ep;
+      }
+      if (!present.count(name)) {
+        reason = "listed file '" + name + "' is missing";
+        return ep;
+      }
+      std::string bytes = detail::read_file(dir / name);
+      if (static_cast<std::int64_t>(bytes.size()) != entry[kSizeBytesKey].get<std::int64_t>()) {
+        reason = "size mismatch for '" + name + "': " + std::to_string(bytes.size()) + " bytes on disk, COMPLETE says " +
+                 std::to_string(entry[kSizeBytesKey].get<std::int64_t>());
+        return ep;
+      }
+      if (sha256_hex(bytes) != entry[keys::sha256].get<std::string>()) {
+        reason = "sha256 mismatch for '" + name + "'";
+        return ep;
+      }
+      if (name == kEpisodeManifestFile) manifest_text = std::move(bytes);
+      else if (name != kInlineResultFile) steps_text = std::move(bytes);  // the steps file (name from episode.json)
+    }
+    if (!cs->contains(kEpisodeManifestFile)) {
+      reason = "COMPLETE does not list episode.json";
+      return ep;
+    }
+    const ErrorSite msite{(dir / kEpisodeManifestFile).string(), dir_id, ""};
+    ep.manifest = parse_episode_raw(Json::parse(manifest_text), msite);
+    if (ep.manifest.episode_id != dir_id) {
+      reason = "episode.json: episode_id does not match the directory name";
+      return ep;
+    }
+    if (!cs->contains(ep.manifest.steps_file) || cs->size() > 3 ||
+        (cs->size() == 3 && !cs->contains(kInlineResultFile))) {
+      reason = "COMPLETE must list exactly episode.json, " + ep.manifest.steps_file + " and optionally result.json";
+      return ep;
+    }
+    if (ep.manifest.step_count != step_count) {
+      reason = "step_count in episode.json (" + std::to_string(ep.manifest.step_count) + ") differs from COMPLETE (" +
+               std::to_string(step_count) + ")";
+      return ep;
+    }
+    // Line count: every line ends with '\n'.
+    std::size_t lines = 0;
+    for (char c : steps_text) lines += (c == '\n');
+    if (!steps_text.empty() && steps_text.back() != '\n') {
+      reason = "raw_steps.jsonl does not end with a newline (truncated?)";
+      return ep;
+    }
+    if (static_cast<std::int64_t>(lines) != step_count) {
+      reason = "raw_steps.jsonl has " + std::to_string(lines) + " lines, step_count is " + std::to_string(step_count);
+      return ep;
+    }
+    const std::filesystem::path steps_path = dir / ep.manifest.steps_file;
+    std::size_t start = 0;
+    for (std::size_t row = 0; row < lines; ++row) {
+      const std::size_t end = steps_text.find('\n', start);
+      const std::string_view line(steps_text.data() + start, end - start);
+      if (options_.parse_steps || options_.verify_blobs) {
+        Json j = Json::parse(line, nullptr, /*allow_exceptions=*/false);
+        if (j.is_discarded()) {
+          reason = steps_path.filename().string() + " row " + std::to_string(row) + ": not valid JSON";
+          return ep;
+        }
+        RawStep s = parse_raw_step(j, ErrorSite{steps_path.string(), "row " + std::to_string(row), ""});
+        if (s.episode_id != dir_id) {
+          reason = "row " + std::to_string(row) + ": episode_id '" + s.episode_id + "' of another episode";
+          return ep;
+        }
+        if (options_.verify_blobs) {
+          std::string why = verify_step_blobs(s);
+          if (!why.empty()) {
+            reason = "row " + std::to_string(row) + ": " + why;
+            return ep;
+          }
+        }
+        if (options_.parse_steps) ep.steps.push_back(std::move(s));
+      }
+      if (options_.keep_lines) ep.step_lines.emplace_back(line);
+      start = end + 1;
+    }
+    ep.complete = std::move(complete);
+    return ep;
+  }
+
+  std::string verify_step_blobs(const RawStep& s) {
+    auto check = [&](const BlobRef& r) -> std::string {
+      if (verified_.count(r.sha256)) return {};
+      std::string why = blobs_.check(r);
+      if (why.empty()) verified_.insert(r.sha256);
+      return why;
+    };
+    for (const auto& [k, r] : s.raw_observation_refs)
+      if (auto w = check(r); !w.empty()) return "raw_observation_refs." + k + ": " + w;
+    for (const auto& [k, r] : s.model_input_refs)
+      if (auto w = check(r); !w.empty()) return "model_input_refs." + k + ": " + w;
+    if (auto w = check(s.nominal_action_chunk_ref); !w.empty()) return "nominal_action_chunk_ref: " + w;
+    return {};
+  }
+
+  StoreLayout layout_;
+  ReaderOptions options_;
+  BlobStore blobs_;
+  std::set<std::string> verified_;
+};
+
+}  // namespace failbank::records

@@ -1,0 +1,139 @@
+#pragma once
+// POSIX file helpers the store is built on: whole-file reads, durable writes (fsync of the file
+// and of its directory, so a rename or link survives a power cut), atomic replace (temp + rename)
+// and names for temp files that never collide across threads or processes.
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cerrno>
+#include <cstdint>
+#include <cstring>
+#include <ctime>
+#include <filesystem>
+#include <functional>
+#include <string>
+#include <string_view>
+#include <thread>
+
+#include "failbank/core/error.hpp"
+
+namespace failbank::records::detail {
+
+namespace fs = std::filesystem;
+
+inline std::string errno_text(int e) { return std::strerror(e); }
+
+[[noreturn]] inline void throw_io(const fs::path& p, std::string_view what, int e) {
+  throw io_error(ErrorSite{p.string(), "", ""}, std::string(what) + ": " + errno_text(e));
+}
+
+/// Read a whole file. Throws io_error naming the path.
+inline std::string read_file(const fs::path& p) {
+  const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw_io(p, "cannot open for reading", errno);
+  std::string out;
+  struct stat st {};
+  if (::fstat(fd, &st) == 0 && st.st_size > 0) out.reserve(static_cast<std::size_t>(st.st_size));
+  char buf[1 << 16];
+  for (;;) {
+    const ssize_t n = ::read(fd, buf, sizeof(buf));
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      const int e = errno;
+      ::close(fd);
+      throw_io(p, "read failed", e);
+    }
+    if (n == 0) break;
+    out.append(buf, static_cast<std::size_t>(n));
+  }
+  ::close(fd);
+  return out;
+}
+
+inline void write_all(int fd, std::string_view bytes, const fs::path& p) {
+  const char* d = bytes.data();
+  std::size_t left = bytes.size();
+  while (left > 0) {
+    const ssize_t n = ::write(fd, d, left);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      throw_io(p, "write failed", errno);
+    }
+    d += n;
+    left -= static_cast<std::size_t>(n);
+  }
+}
+
+inline void fsync_fd(int fd, const fs::path& p) {
+  if (::fsync(fd) != 0) throw_io(p, "fsync failed", errno);
+}
+
+/// fsync a directory so that entries created/renamed in it are durable.
+inline void fsync_dir(const fs::path& dir) {
+  const int fd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (fd < 0) throw_io(dir, "cannot open directory for fsync", errno);
+  const int rc = ::fsync(fd);
+  const int e = errno;
+  ::close(fd);
+  if (rc != 0) throw_io(dir, "directory fsync failed", e);
+}
+
+/// A name suffix unique across processes and threads: pid, a hash of the thread id, a process-wide
+/// counter and the clock.
+inline std::string unique_suffix() {
+  static std::atomic<std::uint64_t> counter{0};
+  const auto tid = std::hash<std::thread::id>{}(std::this_thread::get_id());
+  timespec ts{};
+  ::clock_gettime(CLOCK_REALTIME, &ts);
+  return std::to_string(::getpid()) + "-" + std::to_string(tid % 1000000007ULL) + "-" +
+         std::to_string(counter.fetch_add(1)) + "-" + std::to_string(ts.tv_nsec);
+}
+
+/// Create `p` exclusively and write `bytes` (fsync'd if `durable`). Fails if `p` exists.
+inline void write_new_file(const fs::path& p, std::string_view bytes, bool durable) {
+  const int fd = ::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  if (fd < 0) throw_io(p, "cannot create", errno);
+  try {
+    write_all(fd, bytes, p);
+    if (durable) fsync_fd(fd, p);
+  } catch (...) {
+    ::close(fd);
+    throw;
+  }
+  if (::close(fd) != 0) throw_io(p, "close failed", errno);
+}
+
+/// Atomically replace `p` with `bytes`: write a temp file beside it, fsync, rename, fsync the dir.
+inline void atomic_write_file(const fs::path& p, std::string_view bytes, bool durable = true) {
+  const fs::path tmp = p.parent_path() / ("." + p.filename().string() + ".tmp-" + unique_suffix());
+  write_new_file(tmp, bytes, durable);
+  if (::rename(tmp.c_str(), p.c_str()) != 0) {
+    const int e = errno;
+    ::unlink(tmp.c_str());
+    throw_io(p, "rename failed", e);
+  }
+  if (durable) fsync_dir(p.parent_path().empty() ? fs::path(".") : p.parent_path());
+}
+
+inline void make_dirs(const fs::path& p) {
+  std::error_code ec;
+  fs::create_directories(p, ec);
+  if (ec) throw io_error(ErrorSite{p.string(), "", ""}, "cannot create directory: " + ec.message());
+}
+
+/// ISO-8601 UTC time with microseconds, as Python's datetime.now(timezone.utc).isoformat().
+inline std::string utc_now_iso() {
+  timespec ts{};
+  ::clock_gettime(CLOCK_REALTIME, &ts);
+  std::tm tm{};
+  ::gmtime_r(&ts.tv_sec, &tm);
+  char buf[64];
+  std::strftime(buf, sizeof(buf), "%Y-%m-%dT%H:%M:%S", &tm);
+  char us[16];
+  std::snprintf(us, sizeof(us), ".%06ld+00:00", static_cast<long>(ts.tv_nsec / 1000));
+  return std::string(buf) + us;
+}
+
+}  // namespace failbank::records::detail
