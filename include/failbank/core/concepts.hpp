@@ -5,8 +5,13 @@
 //
 // Ownership: each section below belongs to the area that implements its default (shield/,
 // policy/, envs/arena/); they refine it as the implementation lands.
+#include <Eigen/Core>
+
 #include <concepts>
+#include <cstddef>
 #include <cstdint>
+#include <filesystem>
+#include <span>
 #include <string>
 #include <string_view>
 
@@ -17,26 +22,36 @@
 namespace failbank {
 
 // ---- QpSolver (shield/) ---------------------------------------------------------------------
-/// A small dense QP solver: min ½‖v − u‖²_W  s.t.  G v ≥ b  and  lo ≤ v ≤ hi.
-/// - `S::Problem` / `S::Solution`: the solver's problem and result types.
+/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T ≤ v ≤ T (shield's CBF QP).
+/// - `S::Problem` / `S::Solution`: the solver's problem and result types. The shield's exact
+///   projection uses shield::CbfQpProblem<N> / shield::CbfQpSolution<N> (see
+///   shield/exact_projection.hpp, concept shield::CbfQpSolver); an OSQP/proxsuite adapter reads the
+///   former and fills the latter (v, multipliers, violation, active_count).
 /// - `solve(problem, solution)` fills the solution and returns a status; it never throws and never
-///   returns NaN (an infeasible problem yields the least-violation point with QpStatus::infeasible).
+///   writes NaN: an infeasible problem yields the least-violation point with QpStatus::infeasible,
+///   non-finite data QpStatus::invalid_input with v = 0.
+/// Defaults: shield::ActiveSetQp3 (exact, allocation-free), shield::BruteForceQp3 (the oracle).
 template <class S>
 concept QpSolver = requires(S& solver, const typename S::Problem& problem, typename S::Solution& out) {
   { solver.solve(problem, out) } -> std::same_as<QpStatus>;
 };
 
 // ---- Teacher (shield/) ----------------------------------------------------------------------
-/// The observe-only teacher of Stage 1.
+/// The observe-only teacher of Stage 1 (default: shield::CbfTeacher, context shield::TeacherContext).
+/// - `name()`: what the logs call it ("oracle_geometry" for the release's teacher).
 /// - `reset(ctx)`: a new episode starts (clears per-episode state).
-/// - `propose(ctx, nominal)`: the action the teacher would execute instead of `nominal` and
-///   whether that counts as a correction (z_t); it must not change the environment.
+/// - `propose(ctx, nominal)`: the action the teacher would execute instead of `nominal` (`.action`,
+///   full 7-D), whether that counts as a correction (`.triggered`, z_t) and ‖ã[:3] − u[:3]‖
+///   (`.norm`); it must not change the environment.
+/// Optional extras (detected, not required): `candidates(ctx, nominal, proposal)`, `audit()`.
 template <class T, class Context>
-concept Teacher = requires(T& teacher, const Context& ctx, const Action& nominal) {
+concept Teacher = requires(T& teacher, const T& cteacher, const Context& ctx, const Action& nominal) {
+  { cteacher.name() } -> std::convertible_to<std::string_view>;
   { teacher.reset(ctx) };
   { teacher.propose(ctx, nominal) };
   { teacher.propose(ctx, nominal).action } -> std::convertible_to<Action>;
   { teacher.propose(ctx, nominal).triggered } -> std::convertible_to<bool>;
+  { teacher.propose(ctx, nominal).norm } -> std::convertible_to<double>;
 };
 
 // ---- Env (envs/arena/) ------------------------------------------------------------------------
@@ -59,14 +74,36 @@ concept Env = requires(E& env, const E& cenv, int offset, const Action& action) 
 };
 
 // ---- Policy (policy/) -------------------------------------------------------------------------
-/// A chunking flow-matching policy.
+/// A chunking flow-matching policy (default: policy::MlpFlowPolicy). Chunks are H × D row-major
+/// PaddedChunk (D ≥ 7 padded model dims); a *batch* of chunks is a B × (H·D) PaddedChunk whose
+/// row b is chunk b flattened time-major (the layout of update::FlowMatrix).
 /// - `P::Observation`: what it conditions on.
-/// - `sample(obs, noise)`: the action chunk obtained by integrating the flow from the given
-///   noise (the caller owns all randomness, so the same noise gives the same chunk).
+/// - `horizon()`, `model_dim()`: H and D.
+/// - `sample(obs, noise)`: the chunk obtained by integrating the flow from the given H × D noise
+///   (the caller owns all randomness, so the same noise gives the same chunk).
+/// - `velocity(obs_batch, x, tau, v)`: the velocity field v_θ(x_τ, τ, obs) for a batch (B
+///   observation pointers, x B × (H·D), τ B-vector), keeping what `backward` needs.
+/// - `backward(dv)`: add ∂L/∂θ for the trainable parameters to `gradient()`, given dv = ∂L/∂v
+///   for the last `velocity` call. The per-(b,h) flow losses and their weighting live in update/,
+///   so a policy only has to differentiate its own velocity field.
+/// - `parameters()`, `gradient()`: the trainable parameters and their gradient as flat spans of
+///   the same size (what the optimiser updates); `zero_gradient()` clears the gradient.
+/// - `save(path)` / `load(path)`: weights on disk (safetensors for the bundled policy).
 template <class P>
-concept Policy = requires(const P& policy, const typename P::Observation& obs, const PaddedChunk& noise) {
+concept Policy = requires(P& policy, const P& cpolicy, const typename P::Observation& obs, const PaddedChunk& noise,
+                          std::span<const typename P::Observation* const> batch, const PaddedChunk& x,
+                          const Eigen::VectorXd& tau, PaddedChunk& v, const std::filesystem::path& path) {
   typename P::Observation;
-  { policy.sample(obs, noise) } -> std::convertible_to<PaddedChunk>;
+  { cpolicy.horizon() } -> std::convertible_to<Eigen::Index>;
+  { cpolicy.model_dim() } -> std::convertible_to<Eigen::Index>;
+  { cpolicy.sample(obs, noise) } -> std::convertible_to<PaddedChunk>;
+  { policy.velocity(batch, x, tau, v) };
+  { policy.backward(x) };
+  { policy.parameters().size() } -> std::convertible_to<std::size_t>;
+  { policy.gradient().size() } -> std::convertible_to<std::size_t>;
+  { policy.zero_gradient() };
+  { cpolicy.save(path) };
+  { policy.load(path) };
 };
 
 }  // namespace failbank

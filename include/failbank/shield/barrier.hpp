@@ -35,4 +35,23 @@ concept Barrier = requires(const B& b, const Vec3& x) {
   { b.evaluate(x) } -> std::convertible_to<BarrierValue>;
 };
 
+/// True when every entry of the vector is finite (no NaN/Inf).
+inline bool all_finite(const Vec3& v) { return std::isfinite(v.x()) && std::isfinite(v.y()) && std::isfinite(v.z()); }
+
+/// Refuses an unusable obstacle: non-finite centre/rotation, a radius that is not finite and > 0,
+/// or a rotation that is not orthonormal to 1e-6. `where` names the obstacle in the message.
+inline void validate(const Ellipsoid& e, const ErrorSite& where = {}) {
+  auto fail = [&](const char* field, const char* what) {
+    ErrorSite site = where;
+    site.field = site.field.empty() ? field : site.field + "." + field;
+    detail::throw_invalid(site, what);
+  };
+  if (!all_finite(e.center)) fail("center", "must be finite");
+  if (!all_finite(e.radii)) fail("radii", "must be finite");
+  if (!(e.radii.minCoeff() > 0.0)) fail("radii", "must be > 0");
+  if (!e.rotation.allFinite()) fail("rotation", "must be finite");
+  if (!(e.rotation.transpose() * e.rotation - Mat3::Identity()).isZero(1e-6) || !(e.rotation.determinant() > 0.0))
+    fail("rotation", "must be a rotation (orthonormal, det +1)");
+}
+
 }  // namespace failbank::shield

@@ -1,0 +1,42 @@
+#pragma once
+// The CBF teacher's constants (reference-implementation.md §2.2–§2.5; paper App. E.1.1) and their
+// validation. Units: radii and margin in metres, max_translation and override_eps in normalised
+// action units (the release mixes the two in n·v ≥ −α·h, §2.3; we keep that contract).
+#include <cmath>
+#include <string>
+
+#include "failbank/core/error.hpp"
+
+namespace failbank::shield {
+
+struct CbfConfig {
+  double alpha = 3.0;             ///< class-K gain: ḣ + α·h ≥ 0 (paper App. E.1.1; release §2.3)
+  double max_translation = 1.0;   ///< box |v_i| ≤ max_translation on the translation (§2.3)
+  double eef_radius = 0.03;       ///< end-effector radius r_eef, m (§2.2; paper App. E.1.1)
+  double obstacle_radius = 0.04;  ///< "oracle_radius": the sphere each hazard becomes, m (§2.1)
+  double margin = 0.02;           ///< extra clearance m, m (§2.2; paper App. E.1.1)
+  double override_eps = 1e-6;     ///< trigger threshold on ‖ã[:3] − u[:3]‖ (§2.5)
+
+  /// The release's checks (§2.5): α > 0, max_translation > 0, obstacle_radius > 0,
+  /// eef_radius ≥ 0, margin ≥ 0, override_eps ≥ 0; we also refuse NaN/Inf.
+  void validate(const ErrorSite& where = {}) const {
+    auto fail = [&](const char* field, const char* what) {
+      ErrorSite site = where;
+      site.field = site.field.empty() ? field : site.field + "." + field;
+      detail::throw_invalid(site, what);
+    };
+    auto check = [&](double value, const char* field, bool strictly_positive) {
+      if (!std::isfinite(value)) fail(field, "must be finite");
+      if (strictly_positive ? !(value > 0.0) : !(value >= 0.0))
+        fail(field, strictly_positive ? "must be > 0" : "must be >= 0");
+    };
+    check(alpha, "alpha", true);
+    check(max_translation, "max_translation", true);
+    check(obstacle_radius, "obstacle_radius", true);
+    check(eef_radius, "eef_radius", false);
+    check(margin, "margin", false);
+    check(override_eps, "override_eps", false);
+  }
+};
+
+}  // namespace failbank::shield
