@@ -1,0 +1,117 @@
+#pragma once
+// Stage 2b on disk (release `failbank-build-round`, reference-implementation.md §4.5): gate the
+// train fold of a derived (or merged) root into a destination root. Only train.jsonl is
+// rewritten; validation.jsonl and every other file of the fold are copied byte for byte; the
+// other derived/ files are copied; blobs/ and episodes/ of the source are symlinked. After writing,
+// the output is read back and self-checked (verify_round). The release's `--seed` is unused there
+// and has no counterpart here.
+#include <filesystem>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/admit/derive_store.hpp"
+#include "failbank/admit/derived_io.hpp"
+#include "failbank/admit/round.hpp"
+
+namespace failbank::admit {
+
+struct AdmitStoreSummary {
+  AdmitStats stats;
+  BankCounts train_counts;   ///< counts of the written train fold (quiet weight 0)
+  std::size_t validation_records = 0;
+};
+
+namespace detail {
+inline void link_if_present(const fs::path& src, const fs::path& dst) {
+  std::error_code ec;
+  if (!fs::exists(src, ec) || fs::exists(fs::symlink_status(dst, ec))) return;
+  fs::create_directory_symlink(fs::absolute(src), dst, ec);
+  if (ec) throw io_error(ErrorSite{dst.string(), "", ""}, "cannot symlink to " + src.string() + ": " + ec.message());
+}
+
+inline fs::path fold_path(const fs::path& root, const std::string& fold) { return root / "derived" / "folds" / fold; }
+}  // namespace detail
+
+/// `fold` is a directory name under derived/folds/ ("offset_0").
+inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
+                                     const AdmitConfig& cfg = {}) {
+  cfg.thresholds.validate();
+  const fs::path in_dir = detail::fold_path(src, fold);
+  const fs::path train_in = in_dir / "train.jsonl";
+  if (!fs::is_regular_file(train_in)) throw io_error(ErrorSite{train_in.string(), "", ""}, "no train fold to admit");
+  if (fs::exists(dst) && fs::equivalent(src, dst))
+    throw invalid_argument(ErrorSite{dst.string(), "", ""}, "destination must differ from the source");
+  const fs::path out_dir = detail::fold_path(dst, fold);
+  records::detail::make_dirs(out_dir);
+
+  // Top-level derived/ files (schema_version.txt …) and the other folds' files, byte for byte.
+  for (const auto& e : fs::directory_iterator(src / "derived"))
+    if (e.is_regular_file()) copy_file_atomic(e.path(), dst / "derived" / e.path().filename());
+  for (const auto& e : fs::directory_iterator(in_dir))
+    if (e.is_regular_file() && e.path().filename() != "train.jsonl")
+      copy_file_atomic(e.path(), out_dir / e.path().filename());
+  detail::link_if_present(src / "blobs", dst / "blobs");
+  detail::link_if_present(src / "episodes", dst / "episodes");
+
+  AdmitStoreSummary out;
+  AdmitStats& st = out.stats;
+  {
+    AtomicLineWriter w(out_dir / "train.jsonl");
+    const std::string file = train_in.string();
+    for_each_derived(train_in, [&](records::DerivedRecord&& d) {
+      ++st.input;
+      const AdmissionInput in = admission_input(d, file);
+      if (!keep_record(in, cfg.thresholds)) {
+        if (in.stage == Stage::S3_emergency || in.stage == Stage::POST_crossing) ++st.dropped_stage;
+        else ++st.dropped_failure;
+        return;
+      }
+      const TargetAssignment a = assign_target(in, cfg.mode, cfg.thresholds);
+      d.teacher_target = a.target;
+      if (a.anchored) ++st.anchored;
+      if (a.real_delta) ++st.real_deltas;
+      ++st.kept;
+      w.record(d);
+    });
+    w.commit();
+  }
+  // The release's self-check reads the written round back (§4.5 step 6).
+  const fs::path written = out_dir / "train.jsonl";
+  std::size_t n = 0;
+  for_each_derived(written, [&](records::DerivedRecord&& d) {
+    ++n;
+    verify_round(std::span<const records::DerivedRecord>(&d, 1), cfg, written.string());
+    const auto c = count_bank(std::span<const records::DerivedRecord>(&d, 1), 0.0, cfg.thresholds);
+    out.train_counts.records += c.records;
+    for (std::size_t i = 0; i < c.by_stage.size(); ++i) out.train_counts.by_stage[i] += c.by_stage[i];
+    out.train_counts.triggered += c.triggered;
+    out.train_counts.quiet += c.quiet;
+    out.train_counts.corrected_targets += c.corrected_targets;
+    out.train_counts.from_failed_episodes += c.from_failed_episodes;
+    out.train_counts.triggered_weight_mass += c.triggered_weight_mass;
+  });
+  if (n != st.kept)
+    throw format_error(ErrorSite{written.string(), "", ""}, "self-check: read back " + std::to_string(n) +
+                                                                 " records, wrote " + std::to_string(st.kept));
+  if (fs::is_regular_file(out_dir / "validation.jsonl"))
+    for_each_line(out_dir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
+
+  write_json_file(out_dir / "admission.json",
+                  nlohmann::json{{"mode", mode_name(cfg.mode)},
+                                 {"source", fs::absolute(src).string()},
+                                 {"fold", fold},
+                                 {"train_input", st.input},
+                                 {"train_kept", st.kept},
+                                 {"dropped_stage", st.dropped_stage},
+                                 {"dropped_failure", st.dropped_failure},
+                                 {"anchored", st.anchored},
+                                 {"real_deltas", st.real_deltas},
+                                 {"triggered", out.train_counts.triggered},
+                                 {"quiet", out.train_counts.quiet},
+                                 {"triggered_weight_mass", out.train_counts.triggered_weight_mass},
+                                 {"validation_records", out.validation_records}});
+  return out;
+}
+
+}  // namespace failbank::admit

@@ -1,0 +1,97 @@
+#pragma once
+// The attribution banks of paper App. C.4 ("Attribution Controls"): built from an admitted bank,
+// with every field other than the one under test left unchanged.
+//   SFT0            corrected targets (a nonzero residual over the clipped nominal) replaced by
+//                   the clipped nominal: the residual becomes zero;
+//   SHAM            the residual's direction randomised (uniform on the sphere, seeded
+//                   failbank::Rng), its magnitude kept;
+//   SFTPOS          only records of successful episodes;
+//   correction-only the bank unchanged, trained with quiet weight λ_q = 0 (quiet anchors carry
+//                   no weight; they still sit in the bank and fill batches).
+#include <cmath>
+#include <span>
+#include <string_view>
+#include <vector>
+
+#include "failbank/admit/admission.hpp"
+#include "failbank/admit/round.hpp"
+#include "failbank/core/rng.hpp"
+#include "failbank/records/schema.hpp"
+
+namespace failbank::admit {
+
+enum class Control { sft0, sham, sftpos, correction_only };
+
+inline constexpr std::string_view control_name(Control c) {
+  switch (c) {
+    case Control::sft0: return "sft0";
+    case Control::sham: return "sham";
+    case Control::sftpos: return "sftpos";
+    case Control::correction_only: return "correction_only";
+  }
+  return "sft0";
+}
+
+struct ControlBank {
+  Control control = Control::sft0;
+  std::vector<records::DerivedRecord> records;
+  double quiet_weight = 0.0;  ///< λ_q the control is meant to be trained with
+  std::size_t changed = 0;    ///< records whose target changed / records removed
+};
+
+/// A record the controls act on: triggered, with a target off the clipped nominal.
+inline bool is_corrected_target(const records::DerivedRecord& d, const Thresholds& th = {}) {
+  return d.triggered && has_residual(d, th);
+}
+
+inline ControlBank sft0_bank(std::span<const records::DerivedRecord> bank, double quiet_weight,
+                             const Thresholds& th = {}) {
+  ControlBank out{Control::sft0, {bank.begin(), bank.end()}, quiet_weight, 0};
+  for (auto& d : out.records)
+    if (is_corrected_target(d, th)) {
+      d.teacher_target.head<3>() = clipped_nominal_translation(d.nominal_action, th.max_translation);
+      ++out.changed;
+    }
+  return out;
+}
+
+/// A direction uniform on the unit sphere (normalised standard normal; redrawn if degenerate).
+inline Vec3 random_direction(Rng& rng) {
+  for (;;) {
+    Vec3 v(rng.normal(), rng.normal(), rng.normal());
+    const double n = v.norm();
+    if (n > 1e-12) return v / n;
+  }
+}
+
+/// Draws happen in bank order, one direction per corrected target: same seed, same bank.
+inline ControlBank sham_bank(std::span<const records::DerivedRecord> bank, Rng& rng, double quiet_weight,
+                             const Thresholds& th = {}) {
+  ControlBank out{Control::sham, {bank.begin(), bank.end()}, quiet_weight, 0};
+  for (auto& d : out.records)
+    if (is_corrected_target(d, th)) {
+      const Vec3 base = clipped_nominal_translation(d.nominal_action, th.max_translation);
+      const double magnitude = (d.teacher_target.head<3>() - base).norm();
+      d.teacher_target.head<3>() = base + magnitude * random_direction(rng);
+      ++out.changed;
+    }
+  return out;
+}
+
+inline ControlBank sftpos_bank(std::span<const records::DerivedRecord> bank, double quiet_weight) {
+  ControlBank out{Control::sftpos, {}, quiet_weight, 0};
+  for (const auto& d : bank) {
+    if (d.eventual_success) out.records.push_back(d);
+    else ++out.changed;
+  }
+  return out;
+}
+
+inline ControlBank correction_only_bank(std::span<const records::DerivedRecord> bank) {
+  ControlBank out{Control::correction_only, {bank.begin(), bank.end()}, 0.0, 0};
+  for (const auto& d : bank)
+    if (!d.triggered && d.quiet) ++out.changed;  // quiet anchors whose weight drops to 0
+  return out;
+}
+
+}  // namespace failbank::admit

@@ -1,0 +1,144 @@
+#pragma once
+// Derived-record JSONL files (reference-implementation.md §3.4): one canonical-JSON record per
+// line. Writers stream into a temp file beside the target and rename it into place on commit, so
+// a reader never sees a half-written fold file; readers stream line by line and name the file,
+// line and field of anything that does not parse.
+#include <unistd.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/core/error.hpp"
+#include "failbank/records/canonical_json.hpp"
+#include "failbank/records/file_io.hpp"
+#include "failbank/records/schema.hpp"
+
+namespace failbank::admit {
+
+namespace fs = std::filesystem;
+
+/// Streams lines into `<dir>/.<name>.tmp-<unique>` and renames it to `path` on commit().
+class AtomicLineWriter {
+ public:
+  explicit AtomicLineWriter(fs::path path) : path_(std::move(path)) {
+    records::detail::make_dirs(path_.parent_path().empty() ? fs::path(".") : path_.parent_path());
+    tmp_ = path_.parent_path() / ("." + path_.filename().string() + ".tmp-" + records::detail::unique_suffix());
+    file_ = std::fopen(tmp_.c_str(), "wbx");
+    if (!file_) throw io_error(ErrorSite{tmp_.string(), "", ""}, "cannot create temp file");
+    buffer_.reserve(kFlushBytes + 4096);
+  }
+  AtomicLineWriter(const AtomicLineWriter&) = delete;
+  AtomicLineWriter& operator=(const AtomicLineWriter&) = delete;
+  ~AtomicLineWriter() {
+    if (file_) {
+      std::fclose(file_);
+      std::error_code ec;
+      fs::remove(tmp_, ec);
+    }
+  }
+
+  void line(std::string_view text) {
+    buffer_.append(text);
+    buffer_ += '\n';
+    ++lines_;
+    if (buffer_.size() >= kFlushBytes) flush();
+  }
+
+  void record(const records::DerivedRecord& d) {
+    scratch_.clear();
+    records::append_canonical_json(scratch_, records::to_json_value(d));
+    line(scratch_);
+  }
+
+  std::size_t lines() const noexcept { return lines_; }
+  const fs::path& path() const noexcept { return path_; }
+
+  /// Flush, fsync (if durable), close and rename into place.
+  void commit(bool durable = false) {
+    flush();
+    if (durable && std::fflush(file_) == 0) ::fsync(fileno(file_));
+    if (std::fclose(file_) != 0) {
+      file_ = nullptr;
+      throw io_error(ErrorSite{tmp_.string(), "", ""}, "close failed");
+    }
+    file_ = nullptr;
+    std::error_code ec;
+    fs::rename(tmp_, path_, ec);
+    if (ec) {
+      fs::remove(tmp_, ec);
+      throw io_error(ErrorSite{path_.string(), "", ""}, "rename failed: " + ec.message());
+    }
+  }
+
+ private:
+  static constexpr std::size_t kFlushBytes = 1 << 20;
+  void flush() {
+    if (!buffer_.empty() && std::fwrite(buffer_.data(), 1, buffer_.size(), file_) != buffer_.size())
+      throw io_error(ErrorSite{tmp_.string(), "", ""}, "write failed (disk full?)");
+    buffer_.clear();
+  }
+  fs::path path_, tmp_;
+  std::FILE* file_ = nullptr;
+  std::string buffer_, scratch_;
+  std::size_t lines_ = 0;
+};
+
+/// Visit every line of a JSONL file (1-based line numbers; blank lines are skipped).
+inline void for_each_line(const fs::path& path, const std::function<void(std::string_view, std::size_t)>& visit) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw io_error(ErrorSite{path.string(), "", ""}, "cannot open for reading");
+  std::string line;
+  std::size_t n = 0;
+  while (std::getline(in, line)) {
+    ++n;
+    if (line.empty()) continue;
+    visit(line, n);
+  }
+  if (in.bad()) throw io_error(ErrorSite{path.string(), "", ""}, "read failed");
+}
+
+inline records::DerivedRecord parse_derived_line(std::string_view line, const fs::path& path, std::size_t n) {
+  const ErrorSite site{path.string(), "line " + std::to_string(n), ""};
+  nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
+  if (j.is_discarded()) throw format_error(site, "not valid JSON");
+  return records::parse_derived_record(j, site);
+}
+
+/// Visit every derived record of a JSONL file.
+inline void for_each_derived(const fs::path& path, const std::function<void(records::DerivedRecord&&)>& visit) {
+  for_each_line(path, [&](std::string_view line, std::size_t n) { visit(parse_derived_line(line, path, n)); });
+}
+
+inline std::vector<records::DerivedRecord> read_derived(const fs::path& path) {
+  std::vector<records::DerivedRecord> out;
+  for_each_derived(path, [&](records::DerivedRecord&& d) { out.push_back(std::move(d)); });
+  return out;
+}
+
+inline void write_derived(const fs::path& path, std::span<const records::DerivedRecord> recs) {
+  AtomicLineWriter w(path);
+  for (const auto& d : recs) w.record(d);
+  w.commit();
+}
+
+/// Atomically write a small JSON document canonically (manifests).
+inline void write_json_file(const fs::path& path, const nlohmann::json& j) {
+  records::detail::make_dirs(path.parent_path());
+  records::detail::atomic_write_file(path, records::canonical_json(j) + "\n", false);
+}
+
+/// Byte-for-byte copy through a temp file (validation passes through untouched).
+inline void copy_file_atomic(const fs::path& from, const fs::path& to) {
+  records::detail::make_dirs(to.parent_path());
+  records::detail::atomic_write_file(to, records::detail::read_file(from), false);
+}
+
+}  // namespace failbank::admit

@@ -1,0 +1,69 @@
+#pragma once
+// Outcome attachment of Stage 2a (reference-implementation.md §3.3): the episode's eventual
+// success and its initial-state offset (the fold key) come from the cell's result.json, found via
+// episode.json's result_ref.path (absolute in the release) or an inline result.json in the
+// episode directory. Fields: episodes[0].success (bool) and init_state_offset (top level, or in
+// episodes[0]); the offset is stored as a string. episodes[0].policy_induced_cost is not used.
+#include <filesystem>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/admit/derive.hpp"
+#include "failbank/core/error.hpp"
+#include "failbank/records/episode_store.hpp"
+#include "failbank/records/file_io.hpp"
+#include "failbank/records/sha256.hpp"
+
+namespace failbank::admit {
+
+/// Parse a result.json document. Throws format_error naming `file` and the field.
+inline EpisodeOutcome parse_result_json(const nlohmann::json& j, const std::string& file) {
+  auto bad = [&](const char* field, const std::string& what) -> EpisodeOutcome {
+    throw format_error(ErrorSite{file, "", field}, what);
+  };
+  if (!j.is_object()) return bad("$", "result.json is not a JSON object");
+  auto eps = j.find("episodes");
+  if (eps == j.end() || !eps->is_array() || eps->empty() || !(*eps)[0].is_object())
+    return bad("episodes", "expected a non-empty array of episode objects");
+  const auto& e0 = (*eps)[0];
+  auto succ = e0.find("success");
+  if (succ == e0.end() || !succ->is_boolean()) return bad("episodes[0].success", "expected true/false");
+  EpisodeOutcome out;
+  out.eventual_success = succ->get<bool>();
+  const nlohmann::json* off = nullptr;
+  if (auto it = j.find("init_state_offset"); it != j.end()) off = &*it;
+  else if (auto it0 = e0.find("init_state_offset"); it0 != e0.end()) off = &*it0;
+  if (!off) return bad("init_state_offset", "missing (needed as the fold key)");
+  if (off->is_number_integer()) out.offset = std::to_string(off->get<long long>());
+  else if (off->is_string()) out.offset = off->get<std::string>();
+  else return bad("init_state_offset", "expected an integer or a string");
+  return out;
+}
+
+/// Resolve one loaded episode's outcome. A relative result_ref.path is taken relative to the
+/// episode directory. When result_ref carries a sha256 it must match the file (fail-closed).
+inline EpisodeOutcome resolve_outcome(const records::LoadedEpisode& ep) {
+  namespace fs = std::filesystem;
+  fs::path file = ep.dir / records::kInlineResultFile;
+  std::error_code ec;
+  const bool inline_result = fs::is_regular_file(file, ec);
+  if (!inline_result) {
+    if (!ep.manifest.result_ref)
+      throw format_error(ErrorSite{(ep.dir / records::kEpisodeManifestFile).string(), ep.manifest.episode_id,
+                                   records::keys::result_ref},
+                         "no result_ref and no inline result.json: the episode outcome is unknown");
+    file = ep.manifest.result_ref->path;
+    if (file.is_relative()) file = ep.dir / file;
+  }
+  const std::string text = records::detail::read_file(file);
+  if (!inline_result && !ep.manifest.result_ref->sha256.empty() &&
+      records::sha256_hex(text) != ep.manifest.result_ref->sha256)
+    throw format_error(ErrorSite{file.string(), ep.manifest.episode_id, "result_ref.sha256"},
+                       "result.json does not match the checksum in episode.json");
+  const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+  if (j.is_discarded()) throw format_error(ErrorSite{file.string(), ep.manifest.episode_id, ""}, "not valid JSON");
+  return parse_result_json(j, file.string());
+}
+
+}  // namespace failbank::admit

@@ -1,0 +1,21 @@
+# The `failbank` command-line tool (CLI11). The target is failbank_cli because `failbank` is the
+# library's INTERFACE target; the executable is still called `failbank`.
+find_package(CLI11 CONFIG REQUIRED)
+add_executable(failbank_cli failbank.cpp)
+set_target_properties(failbank_cli PROPERTIES OUTPUT_NAME failbank)
+target_link_libraries(failbank_cli PRIVATE failbank::failbank CLI11::CLI11)
+failbank_target_warnings(failbank_cli)
+
+# A tiny synthetic-store generator for the CLI smoke test (and for trying the tool by hand).
+add_executable(failbank_make_synthetic_store make_synthetic_store.cpp)
+target_link_libraries(failbank_make_synthetic_store PRIVATE failbank::failbank CLI11::CLI11)
+failbank_target_warnings(failbank_make_synthetic_store)
+
+if(FAILBANK_BUILD_TESTS)
+  add_test(NAME tools.cli_smoke
+           COMMAND ${CMAKE_COMMAND}
+             -DFAILBANK=$<TARGET_FILE:failbank_cli>
+             -DMAKE_STORE=$<TARGET_FILE:failbank_make_synthetic_store>
+             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_smoke
+             -P ${CMAKE_CURRENT_SOURCE_DIR}/cli_smoke.cmake)
+endif()
