@@ -50,7 +50,7 @@ struct ArenaOptions {
   bool fall_reference_pre_settle = true;
   /// Clamp the end-effector target to the table's workspace box.
   bool workspace_clamp = true;
-  Vec3 workspace_lo = Vec3(-0.42, -0.42, 0.012);
+  Vec3 workspace_lo = Vec3(-0.42, -0.42, 0.025);  ///< z: the pads' bottom (eef − 0.025) stays above the table
   Vec3 workspace_hi = Vec3(0.42, 0.42, 0.40);
 };
 

@@ -18,11 +18,12 @@ namespace failbank::arena {
 /// Physics settings. The defaults were chosen by measurement (benchmarks/arena): they keep a
 /// pinch grasp stable while reaching >= 10k control steps/s per core.
 struct PhysicsOptions {
-  double timestep = 0.005;  ///< s; 10 substeps per 20 Hz control step (§B.4 control_freq = 20)
-  int iterations = 30;      ///< Newton solver iterations
+  double timestep = 0.01;   ///< s; 5 substeps per 20 Hz control step (§B.4 control_freq = 20)
+  int iterations = 30;      ///< Newton solver iterations (it converges in 1-5)
   double finger_kp = 300.0;       ///< N/m, position actuator gain
   double finger_force = 15.0;     ///< N, actuator force limit (sets the grasp force)
   double weld_timeconst = 0.02;   ///< s, solref of the palm-mocap weld
+  bool elliptic_cone = true;      ///< elliptic friction cones (fewer constraint rows than pyramidal)
 };
 
 namespace detail {
@@ -55,20 +56,23 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
   x << "<mujoco model=\"failbank_arena_" << task.object << "_L" << static_cast<int>(level) << "\">\n"
     << "  <compiler angle=\"radian\"/>\n"
     << "  <option timestep=\"" << fmt(phys.timestep) << "\" iterations=\"" << phys.iterations
-    << "\" solver=\"Newton\" cone=\"pyramidal\" tolerance=\"1e-8\"/>\n"
+    << "\" solver=\"Newton\" cone=\"" << (phys.elliptic_cone ? "elliptic" : "pyramidal") << "\" tolerance=\"1e-8\"/>\n"
     << "  <size nconmax=\"200\" njmax=\"600\"/>\n"
     << "  <default>\n"
-    << "    <geom friction=\"1 0.005 0.0001\" solref=\"0.02 1\"/>\n"
-    << "    <default class=\"pad\"><geom friction=\"1.5 0.01 0.001\" condim=\"4\"/></default>\n"
+    // Collision bits: the table (2) meets only free objects (3); the gripper (1) never meets the
+    // table (the workspace clamp keeps the pads above it), which saves up to 8 contacts per step.
+    << "    <geom friction=\"1 0.005 0.0001\" solref=\"0.02 1\" contype=\"3\" conaffinity=\"3\"/>\n"
+    << "    <default class=\"gripper\"><geom contype=\"1\" conaffinity=\"1\"/></default>\n"
+    << "    <default class=\"pad\"><geom friction=\"1.5 0.01 0.001\" condim=\"4\" contype=\"1\" conaffinity=\"1\"/></default>\n"
     << "    <default class=\"obstacle\"><geom friction=\"0.6 0.005 0.0001\"/></default>\n"
     << "  </default>\n"
     << "  <worldbody>\n"
-    << "    <geom name=\"table\" type=\"plane\" size=\"0.6 0.6 0.01\" pos=\"0 0 0\"/>\n";
+    << "    <geom name=\"table\" type=\"plane\" size=\"0.6 0.6 0.01\" pos=\"0 0 0\" contype=\"2\" conaffinity=\"2\"/>\n";
   // The gripper's mocap target and the palm it drags through the weld.
   x << "    <body name=\"eef_target\" mocap=\"true\" pos=\"0 0 0.25\"/>\n"
     << "    <body name=\"palm\" pos=\"0 0 0.25\">\n"
     << "      <freejoint name=\"palm_free\"/>\n"
-    << "      <geom name=\"palm_geom\" type=\"box\" size=\"0.015 0.065 0.012\" pos=\"0 0 "
+    << "      <geom name=\"palm_geom\" class=\"gripper\" type=\"box\" size=\"0.015 0.065 0.012\" pos=\"0 0 "
     << fmt(kPadHalfHeight + 0.02) << "\" mass=\"0.3\"/>\n";
   for (int side = 0; side < 2; ++side) {
     const double s = side == 0 ? 1.0 : -1.0;
@@ -85,10 +89,11 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
   x << "    <body name=\"object\" pos=\"0 -0.12 " << fmt(task.radii.z()) << "\">\n"
     << "      <freejoint name=\"object_free\"/>\n"
     << "      <geom name=\"object_geom\" type=\"ellipsoid\" size=\"" << vec(task.radii) << "\" mass=\"" << fmt(task.mass)
-    << "\"/>\n"
+    // condim 6 adds rolling friction: a released fruit settles instead of rolling off a plate.
+    << "\" condim=\"6\" friction=\"1 0.01 0.003\"/>\n"
     << "    </body>\n";
   // Container: a mocap body, so it stays put like a heavy bowl but offsets can place it.
-  x << "    <body name=\"container\" mocap=\"true\" pos=\"0 0.12 0\">\n";
+  x << "    <body name=\"container\" mocap=\"true\" pos=\"0 0.12 0\" childclass=\"gripper\">\n";
   if (container.kind == ContainerKind::bowl) {
     x << "      <geom name=\"container_base\" type=\"cylinder\" size=\"0.066 0.004\" pos=\"0 0 0.004\"/>\n";
     for (int k = 0; k < 8; ++k) {
