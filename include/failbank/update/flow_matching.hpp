@@ -20,7 +20,7 @@
 namespace failbank::update {
 
 /// B × (H·D) row-major: one flattened chunk per row.
-using FlowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using FlowMatrix = PaddedChunk;
 
 /// Which action dims enter the per-(b,h) mean. openpi counts all D padded dims (their target is
 /// u = ε since the data there is zero; §C.1); `mask` averages over the first 7 only.
