@@ -1,0 +1,5 @@
+file(GLOB _eval_benches CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.bench.cpp")
+if(_eval_benches)
+  failbank_add_benchmark(bench_eval SOURCES ${_eval_benches})
+  target_link_libraries(bench_eval PRIVATE benchmark::benchmark_main)
+endif()
