@@ -131,7 +131,7 @@ inline std::string utc_now_iso() {
   ::gmtime_r(&ts.tv_sec, &tm);
   char buf[64];
   std::strftime(buf, sizeof(buf), "%Y-%m-%dT%H:%M:%S", &tm);
-  char us[16];
+  char us[32];
   std::snprintf(us, sizeof(us), ".%06ld+00:00", static_cast<long>(ts.tv_nsec / 1000));
   return std::string(buf) + us;
 }

@@ -145,7 +145,9 @@ namespace detail {
 inline void parse_npy_header(std::string_view h, NpyArray& a, const ErrorSite& site) {
   auto fail = [&](const std::string& what) -> void { throw format_error(site, "npy header: " + what); };
   auto find_value = [&](std::string_view key) -> std::size_t {
-    const std::string k1 = "'" + std::string(key) + "'";
+    std::string k1(1, '\'');  // built by appends: GCC 12 warns falsely (-Wrestrict) on "'" + std::string
+    k1.append(key);
+    k1 += '\'';
     std::size_t p = h.find(k1);
     if (p == std::string_view::npos) fail("missing key " + k1);
     p += k1.size();
