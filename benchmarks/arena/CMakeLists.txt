@@ -1,0 +1,3 @@
+if(TARGET failbank::arena)
+  failbank_add_benchmark(bench_arena SOURCES arena.bench.cpp LIBS failbank::arena benchmark::benchmark_main)
+endif()
