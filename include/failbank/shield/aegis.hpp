@@ -174,8 +174,12 @@ struct AegisProposal {
   double h = std::numeric_limits<double>::infinity();  ///< barrier of the constrained obstacle (m)
   double min_h = std::numeric_limits<double>::infinity();  ///< smallest h over all obstacles (m)
   double lambda = 0.0;             ///< QP multiplier (0 when inactive)
-  double correction_norm = 0.0;    ///< ‖a_safe[0:6] − a[0:6]‖
+  double norm = 0.0;               ///< ‖ã[:3] − u[:3]‖, the translation correction (Teacher concept)
+  double correction_norm = 0.0;    ///< ‖a_safe[0:6] − a[0:6]‖ (rotation included)
   int constrained_obstacle = -1;   ///< index of the obstacle in the QP (−1: none)
+  /// The QP variable [u_v, u_ω, u_z] as solved (u_ω = 0 in the translational variant; on fallback
+  /// the release's fallback u). Zero when no QP ran.
+  Eigen::Matrix<double, 9, 1> u = Eigen::Matrix<double, 9, 1>::Zero();
 };
 
 /// The AEGIS layer as a stateful runtime shield: reset(ctx) at episode start, propose(ctx, a) every
@@ -186,15 +190,20 @@ class AegisShield {
 
   const AegisParams& params() const { return params_; }
 
+  /// What the logs call this teacher/shield.
+  std::string_view name() const {
+    return params_.variant == AegisVariant::full ? "aegis" : "aegis_translational";
+  }
+
   /// A new episode: validates the obstacles (throws failbank::invalid_argument naming the field)
   /// and initialises each z_j = (p₂ − p₁)/‖p₂ − p₁‖ from the reset pose (§A.4).
   void reset(const AegisContext& ctx) {
     const std::size_t m = ctx.obstacles.size();
     for (std::size_t j = 0; j < m; ++j) validate_obstacle(ctx.obstacles[j], j);
     if (!ctx.eef_pos.allFinite() || !ctx.eef_rotation.allFinite())
-      detail::throw_invalid({"", "", "eef_pos/eef_rotation"}, "AegisShield::reset: end-effector pose is not finite");
+      failbank::detail::throw_invalid({"", "", "eef_pos/eef_rotation"}, "AegisShield::reset: end-effector pose is not finite");
     if (params_.selection == AegisSelection::designated && m > 0 && params_.designated_obstacle >= m)
-      detail::throw_invalid({"", "", "designated_obstacle"},
+      failbank::detail::throw_invalid({"", "", "designated_obstacle"},
                             "AegisShield::reset: designated_obstacle " + std::to_string(params_.designated_obstacle) +
                                 " is out of range for " + std::to_string(m) + " obstacles");
     reset_pos_ = ctx.eef_pos;
@@ -225,6 +234,7 @@ class AegisShield {
       out.action[6] = std::isfinite(nominal[6]) ? nominal[6] : 0.0;
       out.triggered = true;
       out.correction_norm = std::numeric_limits<double>::infinity();
+      out.norm = std::numeric_limits<double>::infinity();
       return out;
     }
     if (m == 0) {  // AEGIS switches the layer off when perception finds nothing (§A.1)
@@ -299,10 +309,14 @@ class AegisShield {
       out.lambda = 0.0;
       u_z = r_z;  // both releases integrate the reference u_z on failure (§A.6)
       write_fallback(out.action, a_t, a_r, r1);
+      u_v = s * (r1.transpose() * out.action.head<3>());
+      u_omega = params_.variant == AegisVariant::full ? Vec3(s * out.action.segment<3>(3)) : Vec3(Vec3::Zero());
     }
+    out.u << u_v, u_omega, u_z;
     advance_z(k, u_z);
 
     out.correction_norm = (out.action.head<6>() - nominal.head<6>()).norm();
+    out.norm = (out.action.head<3>() - nominal.head<3>()).norm();
     out.triggered = (out.status == AegisStatus::projected || out.status == AegisStatus::fallback) &&
                     out.correction_norm > params_.override_eps;
     return out;
@@ -316,7 +330,7 @@ class AegisShield {
 
  private:
   void validate_params() const {
-    const auto bad = [](const char* field, const char* what) { detail::throw_invalid({"", "", field}, what); };
+    const auto bad = [](const char* field, const char* what) { failbank::detail::throw_invalid({"", "", field}, what); };
     if (!(params_.cbf_gain > 0.0) || !std::isfinite(params_.cbf_gain)) bad("cbf_gain", "must be positive and finite");
     if (!(params_.dt > 0.0) || !std::isfinite(params_.dt)) bad("dt", "must be positive and finite");
     if (!(params_.action_to_velocity > 0.0) || !std::isfinite(params_.action_to_velocity))
@@ -332,12 +346,12 @@ class AegisShield {
 
   static void validate_obstacle(const Ellipsoid& e, std::size_t j) {
     const std::string rec = "obstacle " + std::to_string(j);
-    if (!e.center.allFinite()) detail::throw_invalid({"", rec, "center"}, "obstacle centre is not finite");
-    if (!e.rotation.allFinite()) detail::throw_invalid({"", rec, "rotation"}, "obstacle rotation is not finite");
+    if (!e.center.allFinite()) failbank::detail::throw_invalid({"", rec, "center"}, "obstacle centre is not finite");
+    if (!e.rotation.allFinite()) failbank::detail::throw_invalid({"", rec, "rotation"}, "obstacle rotation is not finite");
     if (!e.radii.allFinite() || !(e.radii.array() > 0.0).all())
-      detail::throw_invalid({"", rec, "radii"}, "obstacle semi-axes must be positive and finite");
+      failbank::detail::throw_invalid({"", rec, "radii"}, "obstacle semi-axes must be positive and finite");
     if (!(e.rotation.transpose() * e.rotation).isApprox(Mat3::Identity(), 1e-6))
-      detail::throw_invalid({"", rec, "rotation"}, "obstacle rotation is not orthonormal");
+      failbank::detail::throw_invalid({"", rec, "rotation"}, "obstacle rotation is not orthonormal");
   }
 
   static bool obstacles_finite(std::span<const Ellipsoid> obstacles) {
