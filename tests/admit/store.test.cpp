@@ -4,6 +4,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/controls.hpp"
@@ -132,7 +133,7 @@ TEST_CASE("admit_store gates train only and passes validation through byte for b
 
 TEST_CASE("Controls change only the field under test", "[admit][controls]") {
   const fs::path root = fresh("controls");
-  records::synthetic::write_store(root, spec());
+  records::synthetic::write_store(root, spec(30, 150));  // long enough for early (S1) triggers
   derive_store(root);
   const auto bank = admit_train(read_derived(root / "derived/folds/offset_0/train.jsonl")).records;
   const auto counts = count_bank(bank);
@@ -209,4 +210,45 @@ TEST_CASE("Threshold sensitivity table on a synthetic store", "[admit][sensitivi
   const std::string table = format_sensitivity_table(rows);
   REQUIRE_THAT(table, Catch::Contains("Risk cutoff x0.8") && Catch::Contains("Stage boundaries 36 / 18") &&
                           Catch::Contains("Affected share"));
+}
+
+TEST_CASE("Direct derived JSON writer matches the canonical tree", "[admit][store]") {
+  const fs::path root = fresh("json");
+  records::synthetic::write_store(root, spec(4, 40));
+  derive_store(root);
+  std::size_t n = 0;
+  for (const auto& d : read_derived(root / "derived/folds/offset_0/train.jsonl")) {
+    REQUIRE(derived_json(d) == records::canonical_json(records::to_json_value(d)));
+    ++n;
+  }
+  REQUIRE(n > 0);
+  // Nulls, −0.0, a bank_round tag, escaped strings and exponents.
+  records::DerivedRecord d;
+  d.record_id = "r\"1\u00e9";
+  d.bank_round = "round 1";
+  d.nominal_action << -0.0, 1e-7, 1e22, 0.1, -2.5, 3.0, 1.0 / 3.0;
+  d.teacher.forward_min_barrier_h1 = -0.0;
+  d.steps_to_first_risk = -12;
+  d.observation_refs["observation/image"] = records::BlobRef{"npy", "ab", "ab/ab.npy", "|u1", {4, 4, 3}, 48};
+  REQUIRE(derived_json(d) == records::canonical_json(records::to_json_value(d)));
+  d.teacher.score = std::numeric_limits<double>::quiet_NaN();
+  REQUIRE_THROWS_WITH(derived_json(d), Catch::Contains("teacher.score"));
+}
+
+TEST_CASE("The fused read derive admit write pass equals derive then admit", "[admit][store]") {
+  const fs::path root = fresh("fused");
+  records::synthetic::write_store(root, spec(12, 120));
+  const fs::path round_fused = root.parent_path() / (root.filename().string() + "-fused");
+  const fs::path derived_only = root.parent_path() / (root.filename().string() + "-derived");
+  const fs::path round_two_step = root.parent_path() / (root.filename().string() + "-twostep");
+  FusedAdmission fused{{}, round_fused};
+  const auto p = run_pipeline(root, {}, derived_only, &fused);
+  REQUIRE(p.derive.episodes == 12);
+  REQUIRE(p.admit.size() == 1);
+  // derive_store with an out root, then admit_store on it.
+  const auto a = admit_store(derived_only, round_two_step, "offset_0");
+  REQUIRE(a.stats.kept == p.admit[0].kept);
+  REQUIRE(a.stats.real_deltas == p.admit[0].real_deltas);
+  for (const char* f : {"train.jsonl", "validation.jsonl", "manifest.json"})
+    REQUIRE(slurp(round_fused / "derived/folds/offset_0" / f) == slurp(round_two_step / "derived/folds/offset_0" / f));
 }

@@ -91,19 +91,21 @@ inline records::TeacherScore to_record(const TeacherQuality& t) {
 }
 }  // namespace detail
 
-/// Derive one episode. `steps` are the rows of raw_steps.jsonl in order (row = 0-based line
-/// index, which record_id hashes). An empty episode gives no records.
-inline std::vector<records::DerivedRecord> derive_episode(const records::EpisodeRaw& episode,
-                                                          std::span<const records::RawStep> steps,
-                                                          const EpisodeOutcome& outcome,
-                                                          const Thresholds& th = {}) {
+namespace detail {
+/// The per-row derivation; `Steps` is a const or mutable range, and with kMove the blob maps are
+/// moved out of the raw steps instead of copied (the store pipeline does not need them again).
+template <bool kMove, class Steps>
+std::vector<records::DerivedRecord> derive_rows(const records::EpisodeRaw& episode, Steps& steps,
+                                                const EpisodeOutcome& outcome, const Thresholds& th) {
   th.validate();
-  const std::vector<StepSignals> sig = signals_of(steps);
+  std::vector<StepSignals> sig;
+  sig.reserve(steps.size());
+  for (const auto& s : steps) sig.push_back(signals_of(s));
   const auto crossing = first_risk_row(sig, th);
   std::vector<records::DerivedRecord> out;
   out.reserve(steps.size());
   for (std::size_t t = 0; t < steps.size(); ++t) {
-    const records::RawStep& s = steps[t];
+    auto& s = steps[t];
     records::DerivedRecord d;
     d.record_id = record_id(episode.episode_id, t);
     d.episode_id = episode.episode_id;
@@ -111,26 +113,32 @@ inline std::vector<records::DerivedRecord> derive_episode(const records::Episode
     d.step_index = s.step_index;
     d.infer_call_index = s.infer_call_index;
     d.triggered = s.formal_projection.triggered;
-    d.observation_refs = s.model_input_refs;
-    d.raw_observation_refs = s.raw_observation_refs;
+    if constexpr (kMove) {
+      d.observation_refs = std::move(s.model_input_refs);
+      d.raw_observation_refs = std::move(s.raw_observation_refs);
+      d.nominal_action_chunk_ref = std::move(s.nominal_action_chunk_ref);
+    } else {
+      d.observation_refs = s.model_input_refs;
+      d.raw_observation_refs = s.raw_observation_refs;
+      d.nominal_action_chunk_ref = s.nominal_action_chunk_ref;
+    }
     d.nominal_action = s.nominal_action;
     d.teacher_target = s.teacher_target;
-    d.nominal_action_chunk_ref = s.nominal_action_chunk_ref;
     d.formal_projection = s.formal_projection;
 
     const HorizonOutcome h1 = horizon_outcome(sig, t, kHorizons[0]);
     const HorizonOutcome h2 = horizon_outcome(sig, t, kHorizons[1]);
     const HorizonOutcome h4 = horizon_outcome(sig, t, kHorizons[2]);
     const Aftermath after = aftermath(sig, t, th);
-    d.outcomes.h1 = detail::to_record(h1);
-    d.outcomes.h2 = detail::to_record(h2);
-    d.outcomes.h4 = detail::to_record(h4);
-    d.aftermath = detail::to_record(after);
+    d.outcomes.h1 = to_record(h1);
+    d.outcomes.h2 = to_record(h2);
+    d.outcomes.h4 = to_record(h4);
+    d.aftermath = to_record(after);
     d.eventual_success = outcome.eventual_success;
 
     const GateInputs gate{s.formal_projection.triggered, s.formal_projection.status, s.teacher_target.allFinite(),
                           formal_correction_norm(s), sig[t].min_barrier};
-    d.teacher = detail::to_record(teacher_quality(gate, h1, h4, after, th));
+    d.teacher = to_record(teacher_quality(gate, h1, h4, after, th));
     d.quiet = !d.triggered;
 
     const StageLabel label = stage_row(t, crossing, th);
@@ -140,6 +148,24 @@ inline std::vector<records::DerivedRecord> derive_episode(const records::Episode
     out.push_back(std::move(d));
   }
   return out;
+}
+}  // namespace detail
+
+/// Derive one episode. `steps` are the rows of raw_steps.jsonl in order (row = 0-based line
+/// index, which record_id hashes). An empty episode gives no records.
+inline std::vector<records::DerivedRecord> derive_episode(const records::EpisodeRaw& episode,
+                                                          std::span<const records::RawStep> steps,
+                                                          const EpisodeOutcome& outcome,
+                                                          const Thresholds& th = {}) {
+  return detail::derive_rows<false>(episode, steps, outcome, th);
+}
+
+/// The same, moving the observation references out of `steps` (left valid but emptied).
+inline std::vector<records::DerivedRecord> derive_episode_consuming(const records::EpisodeRaw& episode,
+                                                                    std::vector<records::RawStep>& steps,
+                                                                    const EpisodeOutcome& outcome,
+                                                                    const Thresholds& th = {}) {
+  return detail::derive_rows<true>(episode, steps, outcome, th);
 }
 
 }  // namespace failbank::admit

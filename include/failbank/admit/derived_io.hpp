@@ -16,6 +16,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/admit/derived_json.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
@@ -54,7 +55,7 @@ class AtomicLineWriter {
 
   void record(const records::DerivedRecord& d) {
     scratch_.clear();
-    records::append_canonical_json(scratch_, records::to_json_value(d));
+    append_derived_json(scratch_, d);
     line(scratch_);
   }
 
