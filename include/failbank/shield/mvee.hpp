@@ -5,9 +5,11 @@
 // Khachiyan solves the same problem without a conic solver; interior points do not change the
 // optimum, so no hull is needed).
 //
-// Khachiyan (1996) / Todd & Yıldırım: lift pᵢ to qᵢ = (pᵢ, 1), start from uniform weights u, and
-// repeatedly move weight towards the point with the largest Mahalanobis value
-// Mᵢ = qᵢᵀ (Σⱼ uⱼ qⱼqⱼᵀ)⁻¹ qᵢ. At the end c = Σ uᵢpᵢ and A = (1/d)(Σ uᵢ pᵢpᵢᵀ − ccᵀ)⁻¹ describe
+// Khachiyan (1996) with the away steps of Todd & Yıldırım (2007): lift pᵢ to qᵢ = (pᵢ, 1), start
+// from uniform weights u, and repeatedly move weight towards the point with the largest value
+// ωᵢ = qᵢᵀ (Σⱼ uⱼ qⱼqⱼᵀ)⁻¹ qᵢ, or away from the weighted point with the smallest (plain Khachiyan
+// converges sublinearly; the away steps make it linear). Optimality is max ωᵢ = d + 1 on the
+// support, so the stopping rule is max(ω₊/(d+1) − 1, 1 − ω₋/(d+1)) ≤ tolerance. At the end c = Σ uᵢpᵢ and A = (1/d)(Σ uᵢ pᵢpᵢᵀ − ccᵀ)⁻¹ describe
 // {x : (x − c)ᵀ A (x − c) ≤ 1}. Semi-axes are 1/√eig(A), sorted descending like the release's
 // `fit_ellipse`, with the matching eigenvectors as the rotation (made proper, det = +1).
 #include <Eigen/Dense>
@@ -16,6 +18,7 @@
 #include <array>
 #include <cmath>
 #include <cstddef>
+#include <limits>
 #include <span>
 #include <string>
 #include <vector>
@@ -27,7 +30,7 @@
 namespace failbank::shield {
 
 struct MveeOptions {
-  double tolerance = 1e-7;   ///< stop when the weight change ‖u⁺ − u‖ falls below this
+  double tolerance = 1e-7;   ///< relative optimality gap: max(ω₊/(d+1) − 1, 1 − ω₋/(d+1))
   int max_iterations = 20000;
   /// Khachiyan's ellipsoid is (1 + O(tolerance))-optimal but may leave points a hair outside.
   /// true scales it up by the largest residual so every point is inside (the release's constraint
@@ -52,13 +55,13 @@ inline MveeResult fit_mvee_report(std::span<const Vec3> points, const MveeOption
   const std::size_t n = points.size();
   constexpr int d = 3;
   if (n < 4)
-    detail::throw_invalid({"", "", "points"}, "fit_mvee: need at least 4 points for a 3-D ellipsoid, got " +
+    failbank::detail::throw_invalid({"", "", "points"}, "fit_mvee: need at least 4 points for a 3-D ellipsoid, got " +
                                                   std::to_string(n));
   for (std::size_t i = 0; i < n; ++i)
     if (!points[i].allFinite())
-      detail::throw_invalid({"", "point " + std::to_string(i), "points"}, "fit_mvee: point is not finite");
+      failbank::detail::throw_invalid({"", "point " + std::to_string(i), "points"}, "fit_mvee: point is not finite");
   if (!(options.tolerance > 0.0) || options.max_iterations < 1)
-    detail::throw_invalid({"", "", "options"}, "fit_mvee: tolerance must be positive and max_iterations >= 1");
+    failbank::detail::throw_invalid({"", "", "options"}, "fit_mvee: tolerance must be positive and max_iterations >= 1");
 
   // Degeneracy: the centred scatter must have full rank relative to its size. Work relative to the
   // centroid so the test does not depend on where the cloud sits.
@@ -70,7 +73,7 @@ inline MveeResult fit_mvee_report(std::span<const Vec3> points, const MveeOption
   const Eigen::SelfAdjointEigenSolver<Mat3> scatter_eig(scatter);
   const Vec3 spread = scatter_eig.eigenvalues().cwiseMax(0.0);
   if (!(spread.maxCoeff() > 0.0) || spread.minCoeff() <= options.degeneracy_tolerance * spread.maxCoeff())
-    detail::throw_invalid({"", "", "points"},
+    failbank::detail::throw_invalid({"", "", "points"},
                           "fit_mvee: the points are degenerate (coincident, collinear or coplanar); no ellipsoid of "
                           "positive volume encloses them");
 
@@ -79,34 +82,43 @@ inline MveeResult fit_mvee_report(std::span<const Vec3> points, const MveeOption
   for (std::size_t i = 0; i < n; ++i) q[i] << points[i] - mean, 1.0;
   std::vector<double> u(n, 1.0 / static_cast<double>(n));
   MveeResult out;
+  const double lifted = d + 1.0;
   for (int it = 0; it < options.max_iterations; ++it) {
     Eigen::Matrix4d x = Eigen::Matrix4d::Zero();
     for (std::size_t i = 0; i < n; ++i) x.noalias() += u[i] * q[i] * q[i].transpose();
     const Eigen::LDLT<Eigen::Matrix4d> x_inv(x);
-    std::size_t jmax = 0;
-    double mmax = -1.0;
+    std::size_t j_plus = 0, j_minus = 0;
+    double k_plus = -1.0, k_minus = std::numeric_limits<double>::infinity();
     for (std::size_t i = 0; i < n; ++i) {
-      const double mi = q[i].dot(x_inv.solve(q[i]));
-      if (mi > mmax) {
-        mmax = mi;
-        jmax = i;
+      const double wi = q[i].dot(x_inv.solve(q[i]));
+      if (wi > k_plus) {
+        k_plus = wi;
+        j_plus = i;
+      }
+      if (u[i] > 0.0 && wi < k_minus) {
+        k_minus = wi;
+        j_minus = i;
       }
     }
-    const double step = (mmax - d - 1.0) / ((d + 1.0) * (mmax - 1.0));
     out.iterations = it + 1;
-    // ‖u⁺ − u‖ = step · ‖e_j − u‖.
-    double dist2 = 0.0;
-    for (std::size_t i = 0; i < n; ++i) {
-      const double e = (i == jmax ? 1.0 : 0.0) - u[i];
-      dist2 += e * e;
-    }
-    const double change = std::abs(step) * std::sqrt(dist2);
-    for (std::size_t i = 0; i < n; ++i) u[i] *= (1.0 - step);
-    u[jmax] += step;
-    if (change < options.tolerance) {
+    const double eps_plus = k_plus / lifted - 1.0;   // how far the worst point is outside
+    const double eps_minus = 1.0 - k_minus / lifted; // how far a weighted point is inside
+    if (std::max(eps_plus, eps_minus) <= options.tolerance) {
       out.converged = true;
       break;
     }
+    double beta = 0.0;
+    std::size_t j = j_plus;
+    if (eps_plus > eps_minus) {  // Khachiyan's step towards the worst point
+      beta = (k_plus - lifted) / (lifted * (k_plus - 1.0));
+    } else {  // away step: take weight off an interior point, at most all of it
+      j = j_minus;
+      const double drop_all = -u[j] / (1.0 - u[j]);
+      beta = k_minus > 1.0 ? std::max((k_minus - lifted) / (lifted * (k_minus - 1.0)), drop_all) : drop_all;
+    }
+    for (std::size_t i = 0; i < n; ++i) u[i] *= (1.0 - beta);
+    u[j] += beta;
+    if (u[j] < 0.0) u[j] = 0.0;  // rounding of a full drop
   }
 
   Vec3 c = Vec3::Zero();
@@ -126,7 +138,7 @@ inline MveeResult fit_mvee_report(std::span<const Vec3> points, const MveeOption
 
   const Eigen::SelfAdjointEigenSolver<Mat3> eig(a);
   if (eig.info() != Eigen::Success || !(eig.eigenvalues().minCoeff() > 0.0))
-    detail::throw_invalid({"", "", "points"}, "fit_mvee: the fitted shape is not positive definite (degenerate points)");
+    failbank::detail::throw_invalid({"", "", "points"}, "fit_mvee: the fitted shape is not positive definite (degenerate points)");
   // Semi-axes 1/√λ, largest first (λ ascending → axes descending, as fit_ellipse sorts them).
   std::array<int, 3> order{0, 1, 2};
   const Vec3 axes = eig.eigenvalues().cwiseSqrt().cwiseInverse();
