@@ -19,6 +19,7 @@
 #include "failbank/admit/controls_store.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/sensitivity.hpp"
+#include "failbank/bank/merge.hpp"
 
 namespace fs = std::filesystem;
 using namespace failbank::admit;
@@ -101,7 +102,10 @@ int main(int argc, char** argv) {
   std::vector<std::string> merge_rounds;
   merge->add_option("--out", merge_out, "bank directory (replaced)")->required();
   merge->add_option("--round", merge_rounds, "TAG=ROOT, in round order (repeatable)")->required();
+  bool merge_per_split = false;
   merge->add_option("--fold", merge_fold, "fold directory name");
+  merge->add_flag("--per-split-dedup", merge_per_split,
+                  "one seen-set per split (default: the release's single set shared by train and validation)");
 
   // ---- admit ----
   auto* admit = app.add_subcommand("admit", "Stage 2b: gate the train fold (validation passes through)");
@@ -160,7 +164,22 @@ int main(int argc, char** argv) {
       if (s.episodes == 0) throw failbank::format_error("no episode could be derived");
     } else if (*merge) {
       command = "merge";
-      throw failbank::error("merge: bank/merge.hpp is not available yet");
+      std::vector<failbank::bank::RoundSource> rounds;
+      for (const auto& r : merge_rounds) {
+        const auto eq = r.find('=');
+        if (eq == std::string::npos || eq == 0 || eq + 1 == r.size())
+          throw failbank::invalid_argument(failbank::ErrorSite{"", "", "--round"}, "expected TAG=ROOT, got '" + r + "'");
+        rounds.push_back({r.substr(0, eq), r.substr(eq + 1)});
+      }
+      failbank::bank::MergeOptions mopt;
+      mopt.fold = merge_fold;
+      if (merge_per_split) mopt.dedup = failbank::bank::DedupScope::per_split;
+      const auto m = failbank::bank::merge_bank(rounds, merge_out, mopt);
+      for (const auto& r : m.rounds)
+        std::printf("  round %s: train +%zu (dup %zu), validation +%zu (dup %zu)\n", r.tag.c_str(), r.splits[0].added,
+                    r.splits[0].duplicates, r.splits[1].added, r.splits[1].duplicates);
+      std::printf("merged %zu rounds into %s: train %zu, validation %zu, blobs %zu\n", rounds.size(), merge_out.c_str(),
+                  m.splits[0].records, m.splits[1].records, m.blobs);
     } else if (*admit) {
       command = "admit";
       AdmitConfig cfg;
