@@ -107,7 +107,11 @@ inline void write_new_file(const fs::path& p, std::string_view bytes, bool durab
 
 /// Atomically replace `p` with `bytes`: write a temp file beside it, fsync, rename, fsync the dir.
 inline void atomic_write_file(const fs::path& p, std::string_view bytes, bool durable = true) {
-  const fs::path tmp = p.parent_path() / ("." + p.filename().string() + ".tmp-" + unique_suffix());
+  std::string name(1, '.');  // appends, not operator+: GCC 12 -Wrestrict false positive
+  name += p.filename().string();
+  name += ".tmp-";
+  name += unique_suffix();
+  const fs::path tmp = p.parent_path() / name;
   write_new_file(tmp, bytes, durable);
   if (::rename(tmp.c_str(), p.c_str()) != 0) {
     const int e = errno;

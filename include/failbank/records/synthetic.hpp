@@ -173,7 +173,9 @@ inline void write_episode(const std::filesystem::path& root, const StoreSpec& sp
   const double rate = rng.uniform(0.0, 0.004);
   double progress = rng.uniform(0.1, 0.3);
   for (std::size_t row = 0; row < spec.steps_per_episode; ++row) {
-    const bool trig = d < 0.16 && rng.uniform01() < 0.6;
+    // The teacher's trigger is independent of the risk line (§10): it fires near the hazard,
+    // often early enough to land in S1_early (≥ 30 steps before the crossing).
+    const bool trig = d < 0.26 && rng.uniform01() < 0.5;
     const double pre = progress;
     progress -= rng.uniform(-0.001, 0.004);
     const double cost = d < 0.06 ? 1.0 : 0.0;

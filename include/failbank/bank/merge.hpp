@@ -1,0 +1,388 @@
+#pragma once
+// Stage 3: accumulate rounds into one bank (release `failbank-merge-bank`,
+// reference-implementation.md §5 "Merge").
+//
+// For split ∈ (train.jsonl, validation.jsonl), then for each round in the given order: a record
+// whose record_id was already seen is skipped (first round wins), else it is tagged
+// `bank_round = <tag>` and appended. As in the release, ONE seen-set is shared by both splits, so
+// a record can never sit in the bank's train and validation at once; `DedupScope::per_split`
+// keeps one set per split instead. The output is the concatenation in round order.
+//
+// Also, as in the release: the blob stores are unioned (hard links, no clobber; content
+// addressing means equal names are equal bytes, which `verify_blobs` checks), `episodes/<tag>` is
+// a symlink to each round's episodes/ (provenance only), and derived/* top-level files are copied
+// from round 1. Asserts: every round has the fold's train.jsonl and contributed ≥ 1 train record,
+// and the merged train set has ≥ 1 triggered S1_early record.
+//
+// Added here: `bank_manifest.json`, the provenance of the merge (rounds in order with their
+// source paths and the sha256/size of every fold file read, records in/added/duplicate per
+// split, counts per stage and triggered/quiet per split and per round, blob counts). It has no
+// timestamps, so merging the same rounds twice gives the same bank byte for byte. The bank is
+// built in a sibling temp directory and renamed into place, so a crash never leaves half a bank.
+//
+// Lines are written canonically (sorted keys, compact); the release rewrites them with Python's
+// default json.dumps (insertion order, spaces). Both parse to the same records.
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdint>
+#include <filesystem>
+#include <map>
+#include <set>
+#include <string>
+#include <string_view>
+#include <unordered_set>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/admit/derived_io.hpp"
+#include "failbank/admit/derived_json.hpp"
+#include "failbank/core/error.hpp"
+#include "failbank/records/canonical_json.hpp"
+#include "failbank/records/file_io.hpp"
+#include "failbank/records/schema.hpp"
+#include "failbank/records/sha256.hpp"
+
+namespace failbank::bank {
+
+namespace fs = std::filesystem;
+
+inline constexpr const char* kBankManifestFile = "bank_manifest.json";
+inline constexpr std::string_view kBankManifestSchema = "failbank_bank_manifest/v1";
+inline constexpr std::array<const char*, 2> kSplits{"train.jsonl", "validation.jsonl"};
+
+/// One round to merge: its tag (e.g. "r1") and its root (holding derived/folds/<fold>/ and,
+/// usually, blobs/ and episodes/).
+struct RoundSource {
+  std::string tag;
+  fs::path root;
+};
+
+enum class DedupScope {
+  shared_across_splits,  ///< the release: one seen-set for train and validation (default)
+  per_split,             ///< one seen-set per split
+};
+
+struct MergeOptions {
+  std::string fold = "offset_0";
+  DedupScope dedup = DedupScope::shared_across_splits;
+  bool require_round_train = true;     ///< release assert: each round adds ≥ 1 train record
+  bool require_triggered_s1 = true;    ///< release assert: the bank has a triggered S1_early record
+  bool verify_blobs = true;            ///< hash every blob while unioning (refuse a misnamed one)
+  bool replace_existing = true;        ///< the release wipes the output directory
+  bool durable = false;                ///< fsync the written files before the final rename
+};
+
+/// Counts over one split of the bank (or one round's contribution to it).
+struct SplitCounts {
+  std::size_t records = 0;
+  std::size_t triggered = 0;
+  std::size_t quiet = 0;
+  std::map<std::string, std::size_t> stages;  ///< curriculum_stage -> count
+  void add(const records::DerivedRecord& d) {
+    ++records;
+    triggered += d.triggered;
+    quiet += d.quiet;
+    ++stages[d.curriculum_stage];
+  }
+};
+
+struct RoundReport {
+  std::string tag;
+  fs::path root;
+  struct Split {
+    std::size_t records_in = 0;
+    std::size_t added = 0;
+    std::size_t duplicates = 0;
+    std::string sha256;   ///< of the source file bytes
+    std::size_t size_bytes = 0;
+    SplitCounts added_counts;
+  };
+  std::array<Split, 2> splits;  ///< train, validation
+  std::size_t blobs_linked = 0;   ///< new in the bank
+  std::size_t blobs_present = 0;  ///< already there (same content from an earlier round)
+};
+
+struct MergeReport {
+  fs::path bank;
+  std::vector<RoundReport> rounds;
+  std::array<SplitCounts, 2> splits;  ///< train, validation
+  std::size_t blobs = 0;
+};
+
+namespace detail {
+
+/// Read a JSONL file in blocks, hashing every byte and visiting every line (1-based numbers;
+/// blank lines skipped). A final line without '\n' is still a line (the bytes are hashed as is).
+inline void for_each_line_hashed(const fs::path& p, records::Sha256& h, std::size_t& size,
+                                 const std::function<void(std::string_view, std::size_t)>& visit) {
+  const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) records::detail::throw_io(p, "cannot open for reading", errno);
+  std::string buf, carry;
+  buf.resize(1 << 20);
+  std::size_t line_no = 0;
+  size = 0;
+  for (;;) {
+    const ssize_t n = ::read(fd, buf.data(), buf.size());
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      const int e = errno;
+      ::close(fd);
+      records::detail::throw_io(p, "read failed", e);
+    }
+    if (n == 0) break;
+    const std::string_view chunk(buf.data(), static_cast<std::size_t>(n));
+    h.update(chunk);
+    size += chunk.size();
+    std::size_t start = 0;
+    for (;;) {
+      const std::size_t nl = chunk.find('\n', start);
+      if (nl == std::string_view::npos) {
+        carry.append(chunk.substr(start));
+        break;
+      }
+      ++line_no;
+      if (carry.empty()) {
+        if (nl > start) visit(chunk.substr(start, nl - start), line_no);
+      } else {
+        carry.append(chunk.substr(start, nl - start));
+        visit(carry, line_no);
+        carry.clear();
+      }
+      start = nl + 1;
+    }
+  }
+  ::close(fd);
+  if (!carry.empty()) visit(carry, ++line_no);
+}
+
+inline nlohmann::json counts_json(const SplitCounts& c) {
+  nlohmann::json stages = nlohmann::json::object();
+  for (const auto& [k, v] : c.stages) stages[k] = v;
+  return nlohmann::json{{"records", c.records}, {"triggered", c.triggered}, {"quiet", c.quiet}, {"stage_counts", stages}};
+}
+
+/// Hard-link (or copy) every blob of `src` into `dst` without overwriting.
+inline void union_blobs(const fs::path& src, const fs::path& dst, bool verify, RoundReport& rep) {
+  std::error_code ec;
+  if (!fs::is_directory(src, ec)) return;
+  std::vector<fs::path> files;
+  for (auto it = fs::recursive_directory_iterator(src, fs::directory_options::follow_directory_symlink, ec);
+       it != fs::recursive_directory_iterator(); it.increment(ec)) {
+    if (ec) break;
+    if (it->is_regular_file() && it->path().extension() == ".npy" && it->path().filename().string().rfind(".tmp-", 0) != 0)
+      files.push_back(it->path());
+  }
+  if (ec) throw io_error(ErrorSite{src.string(), "", ""}, "cannot list blobs: " + ec.message());
+  std::sort(files.begin(), files.end());
+  for (const auto& f : files) {
+    const std::string sha = f.stem().string();
+    if (!records::is_lower_hex(sha, 64) || f.parent_path().filename() != sha.substr(0, 2))
+      throw format_error(ErrorSite{f.string(), "", ""}, "not a content-addressed blob name (blobs/<sha[:2]>/<sha256>.npy)");
+    if (verify && records::sha256_hex(records::detail::read_file(f)) != sha)
+      throw format_error(ErrorSite{f.string(), "", ""}, "blob content does not match its sha256 name (corrupt round)");
+    const fs::path target = dst / sha.substr(0, 2) / (sha + ".npy");
+    if (fs::exists(target, ec)) {
+      ++rep.blobs_present;
+      continue;
+    }
+    records::detail::make_dirs(target.parent_path());
+    if (::link(f.c_str(), target.c_str()) != 0) {
+      const int e = errno;
+      if (e == EEXIST) {
+        ++rep.blobs_present;
+        continue;
+      }
+      // Another filesystem (EXDEV) or no hard links allowed: copy through a temp file + link.
+      const fs::path tmp = target.parent_path() / (".tmp-" + records::detail::unique_suffix());
+      records::detail::write_new_file(tmp, records::detail::read_file(f), false);
+      const int rc = ::link(tmp.c_str(), target.c_str());
+      const int e2 = errno;
+      ::unlink(tmp.c_str());
+      if (rc != 0 && e2 != EEXIST) records::detail::throw_io(target, "cannot place blob", e2);
+    }
+    ++rep.blobs_linked;
+  }
+}
+
+}  // namespace detail
+
+inline fs::path bank_fold_dir(const fs::path& bank, const std::string& fold) { return bank / "derived" / "folds" / fold; }
+
+/// Merge `rounds` (in round order) into the bank directory `out`. Throws invalid_argument on
+/// misuse (no rounds, duplicate tags, a release assert failing), format_error/io_error naming
+/// the file and line of bad input. On any error the existing `out` is left as it was.
+inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::path& out, const MergeOptions& opt = {}) {
+  if (rounds.empty()) throw invalid_argument(ErrorSite{out.string(), "", "rounds"}, "merge_bank: no rounds given");
+  {
+    std::set<std::string> tags;
+    for (const auto& r : rounds) {
+      if (r.tag.empty() || r.tag.find('/') != std::string::npos || r.tag == "." || r.tag == "..")
+        throw invalid_argument(ErrorSite{r.root.string(), "", "tag"}, "merge_bank: round tag '" + r.tag + "' is not a plain name");
+      if (!tags.insert(r.tag).second)
+        throw invalid_argument(ErrorSite{r.root.string(), "", "tag"}, "merge_bank: round tag '" + r.tag + "' given twice");
+      const fs::path train = bank_fold_dir(r.root, opt.fold) / kSplits[0];
+      if (!fs::is_regular_file(train))
+        throw io_error(ErrorSite{train.string(), "", ""}, "merge_bank: round '" + r.tag + "' has no " + opt.fold + "/train.jsonl");
+    }
+  }
+  for (const auto& r : rounds)
+    if (fs::exists(out) && fs::equivalent(r.root, out))
+      throw invalid_argument(ErrorSite{out.string(), "", ""}, "merge_bank: the bank cannot be one of its rounds");
+
+  const fs::path parent = out.parent_path().empty() ? fs::path(".") : out.parent_path();
+  records::detail::make_dirs(parent);
+  auto sibling = [&](const char* what) {  // appends, not operator+: GCC 12 -Wrestrict false positive
+    std::string name(1, '.');
+    name += out.filename().string();
+    name += what;
+    name += records::detail::unique_suffix();
+    return parent / name;
+  };
+  const fs::path work = sibling(".partial-");
+  struct Cleanup {
+    fs::path p;
+    bool armed = true;
+    ~Cleanup() {
+      if (armed) {
+        std::error_code ec;
+        fs::remove_all(p, ec);
+      }
+    }
+  } cleanup{work};
+  records::detail::make_dirs(work);
+
+  MergeReport rep;
+  rep.bank = out;
+  for (const auto& r : rounds) rep.rounds.push_back(RoundReport{r.tag, fs::absolute(r.root), {}, 0, 0});
+
+  // Blobs and provenance links.
+  const fs::path blobs = work / "blobs";
+  records::detail::make_dirs(blobs);
+  records::detail::make_dirs(work / "episodes");
+  for (std::size_t i = 0; i < rounds.size(); ++i) {
+    detail::union_blobs(rounds[i].root / "blobs", blobs, opt.verify_blobs, rep.rounds[i]);
+    std::error_code ec;
+    if (fs::exists(rounds[i].root / "episodes", ec)) {
+      fs::create_directory_symlink(fs::absolute(rounds[i].root / "episodes"), work / "episodes" / rounds[i].tag, ec);
+      if (ec) throw io_error(ErrorSite{(work / "episodes" / rounds[i].tag).string(), "", ""}, "cannot symlink: " + ec.message());
+    }
+  }
+  rep.blobs = 0;
+  for (const auto& rr : rep.rounds) rep.blobs += rr.blobs_linked;
+
+  // derived/* top-level files from round 1 (schema_version.txt …).
+  {
+    std::error_code ec;
+    const fs::path d1 = rounds.front().root / "derived";
+    if (fs::is_directory(d1, ec))
+      for (const auto& e : fs::directory_iterator(d1))
+        if (e.is_regular_file()) admit::copy_file_atomic(e.path(), work / "derived" / e.path().filename());
+  }
+
+  // Records.
+  const fs::path fold_out = bank_fold_dir(work, opt.fold);
+  records::detail::make_dirs(fold_out);
+  std::unordered_set<std::string> seen_shared;
+  std::array<std::unordered_set<std::string>, 2> seen_split;
+  for (std::size_t s = 0; s < kSplits.size(); ++s) {
+    admit::AtomicLineWriter w(fold_out / kSplits[s]);
+    std::string scratch;
+    auto& seen = opt.dedup == DedupScope::shared_across_splits ? seen_shared : seen_split[s];
+    for (std::size_t i = 0; i < rounds.size(); ++i) {
+      const fs::path src = bank_fold_dir(rounds[i].root, opt.fold) / kSplits[s];
+      auto& split = rep.rounds[i].splits[s];
+      if (!fs::is_regular_file(src)) continue;  // a round without validation contributes none
+      records::Sha256 h;
+      detail::for_each_line_hashed(src, h, split.size_bytes, [&](std::string_view line, std::size_t n) {
+        records::DerivedRecord d = admit::parse_derived_line(line, src, n);
+        ++split.records_in;
+        if (!seen.insert(d.record_id).second) {
+          ++split.duplicates;
+          return;
+        }
+        d.bank_round = rounds[i].tag;
+        split.added_counts.add(d);
+        rep.splits[s].add(d);
+        ++split.added;
+        scratch.clear();
+        admit::append_derived_json(scratch, d);
+        w.line(scratch);
+      });
+      split.sha256 = h.hex_digest();
+    }
+    w.commit(opt.durable);
+  }
+
+  // The release's asserts.
+  if (opt.require_round_train)
+    for (const auto& rr : rep.rounds)
+      if (rr.splits[0].added == 0)
+        throw invalid_argument(ErrorSite{(bank_fold_dir(rr.root, opt.fold) / kSplits[0]).string(), "", ""},
+                               "merge_bank: round '" + rr.tag + "' contributed no train record (" +
+                                   std::to_string(rr.splits[0].records_in) + " read, all duplicates or empty)");
+  if (opt.require_triggered_s1) {
+    // Counted directly: a triggered S1_early record in the merged train split.
+    bool found = false;
+    admit::for_each_derived(fold_out / kSplits[0], [&](records::DerivedRecord&& d) {
+      found = found || (d.triggered && d.curriculum_stage == "S1_early");
+    });
+    if (!found)
+      throw invalid_argument(ErrorSite{out.string(), "", "curriculum_stage"},
+                             "merge_bank: the merged train set has no triggered S1_early record");
+  }
+
+  // Provenance manifest.
+  nlohmann::json jr = nlohmann::json::array();
+  for (const auto& rr : rep.rounds) {
+    nlohmann::json splits = nlohmann::json::object();
+    for (std::size_t s = 0; s < kSplits.size(); ++s) {
+      const auto& sp = rr.splits[s];
+      splits[kSplits[s]] = nlohmann::json{{"records_in", sp.records_in},
+                                          {"added", sp.added},
+                                          {"duplicates", sp.duplicates},
+                                          {"source_sha256", sp.sha256},
+                                          {"source_size_bytes", sp.size_bytes},
+                                          {"added_counts", detail::counts_json(sp.added_counts)}};
+    }
+    jr.push_back(nlohmann::json{{"tag", rr.tag},
+                                {"root", rr.root.string()},
+                                {"splits", splits},
+                                {"blobs_linked", rr.blobs_linked},
+                                {"blobs_already_present", rr.blobs_present}});
+  }
+  const nlohmann::json manifest{
+      {"schema_version", std::string(kBankManifestSchema)},
+      {"record_schema_version", std::string(records::kDerivedSchemaVersion)},
+      {"fold", opt.fold},
+      {"dedup", opt.dedup == DedupScope::shared_across_splits ? "record_id, first round wins, shared across splits"
+                                                             : "record_id, first round wins, per split"},
+      {"rounds", jr},
+      {"train", detail::counts_json(rep.splits[0])},
+      {"validation", detail::counts_json(rep.splits[1])},
+      {"blobs", rep.blobs}};
+  records::detail::atomic_write_file(work / kBankManifestFile, records::canonical_json(manifest) + "\n", opt.durable);
+  if (opt.durable) records::detail::fsync_dir(work);
+
+  // Publish: move an existing bank aside, rename the new one into place, then drop the old one.
+  std::error_code ec;
+  fs::path old;
+  if (fs::exists(fs::symlink_status(out, ec))) {
+    if (!opt.replace_existing) throw invalid_argument(ErrorSite{out.string(), "", ""}, "merge_bank: the bank exists");
+    old = sibling(".old-");
+    if (::rename(out.c_str(), old.c_str()) != 0) records::detail::throw_io(out, "cannot move the old bank aside", errno);
+  }
+  if (::rename(work.c_str(), out.c_str()) != 0) {
+    const int e = errno;
+    if (!old.empty()) ::rename(old.c_str(), out.c_str());
+    records::detail::throw_io(out, "cannot publish the bank (rename)", e);
+  }
+  cleanup.armed = false;
+  if (opt.durable) records::detail::fsync_dir(parent);
+  if (!old.empty()) fs::remove_all(old, ec);
+  return rep;
+}
+
+}  // namespace failbank::bank
