@@ -1,0 +1,127 @@
+#include <catch2/catch.hpp>
+
+#include <cstdlib>
+#include <filesystem>
+#include <set>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "failbank/loop/store_stages.hpp"   // first: see the include-order note there
+#include "failbank/admit/derived_io.hpp"
+#include "failbank/eval/atomic_file.hpp"
+#include "failbank/loop/loop.hpp"
+#include "failbank/records/synthetic.hpp"
+
+using namespace failbank::loop;
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+namespace {
+fs::path test_dir(const std::string& name) {
+  const char* env = std::getenv("FAILBANK_TEST_TMP");
+  fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop" / name;
+  fs::remove_all(d);
+  return d;
+}
+
+const fs::path kTrain = fs::path("derived") / "folds" / "offset_0" / "train.jsonl";
+
+std::vector<std::string> record_ids(const fs::path& jsonl) {
+  std::vector<std::string> ids;
+  failbank::admit::for_each_derived(jsonl, [&](failbank::records::DerivedRecord&& d) { ids.push_back(d.record_id); });
+  return ids;
+}
+
+/// Real derive/admit between a synthetic collector and a record-id bank (bank/merge is not in yet).
+auto real_stages() {
+  auto collect = [](const StageContext& c) {
+    failbank::records::synthetic::StoreSpec spec;
+    spec.episodes = 6;
+    spec.steps_per_episode = 40;
+    spec.offsets = 3;
+    spec.seed = static_cast<std::uint64_t>(c.round);
+    spec.label = "loop-" + c.policy;   // what is collected depends on the collecting policy
+    failbank::records::synthetic::write_store(c.stage_dir, spec);
+    return json{{"episodes", spec.episodes}, {"policy", c.policy}};
+  };
+  auto accumulate = [](const StageContext& c) {
+    std::set<std::string> bank;
+    if (!c.previous_bank.empty()) {
+      const json prev = json::parse(failbank::eval::read_file(c.previous_bank / "bank.json"));
+      for (const auto& id : prev.at("ids")) bank.insert(id.get<std::string>());
+    }
+    const std::size_t before = bank.size();
+    for (const auto& id : record_ids(c.dir(Stage::admit) / kTrain)) bank.insert(id);   // first wins
+    failbank::eval::write_file_atomic(c.stage_dir / "bank.json", json{{"ids", bank}}.dump());
+    return BankCounts{bank.size(), bank.size() - before, 0, 0,
+                      c.result(Stage::admit).at("validation_records").get<std::uint64_t>(), json::object()};
+  };
+  auto update = [](const StageContext& c) {
+    return Candidate{"adapter@round_" + std::to_string(c.round), json{{"bank_records", c.result(Stage::accumulate).at("records")}}};
+  };
+  auto guard = [](const StageContext& c) {
+    return GuardDecision{c.round == 1, c.round == 1 ? "within limits" : "flow ratio above 1.10", json::object()};
+  };
+  return make_store_stages(collect, accumulate, update, guard);
+}
+}  // namespace
+
+TEST_CASE("store stages: the loop runs the real derive and admit stages on an episode store", "[loop][store]") {
+  const auto dir = test_dir("store_stages");
+  auto stages = real_stages();
+  static_assert(Stages<decltype(stages)>);
+  LoopConfig cfg{dir, 2, "base", json{{"test", "store"}}};
+  const LoopResult r = run_loop(stages, cfg);
+  REQUIRE(r.rounds.size() == 2);
+  const auto& d1 = r.rounds[0].derive;
+  REQUIRE(d1.at("episodes") == 6);
+  REQUIRE(d1.at("records") == 6 * 40);
+  REQUIRE(d1.at("refusals").empty());
+  // The admitted fold on disk is what admit reported; offset-0 episodes are held out.
+  const auto ids = record_ids(dir / "round_1" / "admit" / kTrain);
+  REQUIRE(ids.size() == r.rounds[0].admit.at("kept").get<std::size_t>());
+  REQUIRE(r.rounds[0].admit.at("kept").get<std::size_t>() <= d1.at("folds")[0].at("train_records").get<std::size_t>());
+  REQUIRE(r.rounds[0].admit.at("validation_records") == d1.at("folds")[0].at("validation_records"));
+  REQUIRE(r.rounds[0].bank.records == ids.size());
+  // Round 2 collected with π_1 (new episode ids), so the bank grew by its admitted records.
+  REQUIRE(r.rounds[1].collect.at("policy") == "adapter@round_1");
+  REQUIRE(r.rounds[1].bank.added == r.rounds[1].admit.at("kept").get<std::uint64_t>());
+  REQUIRE(r.rounds[1].bank.records == r.rounds[0].bank.records + r.rounds[1].bank.added);
+  REQUIRE(r.final_policy == "adapter@round_1");
+}
+
+TEST_CASE("store stages: an interrupted admit resumes to the same manifests", "[loop][store]") {
+  const auto ref_dir = test_dir("store_ref");
+  auto ref = real_stages();
+  const LoopResult want = run_loop(ref, LoopConfig{ref_dir, 2, "base", json::object()});
+
+  const auto dir = test_dir("store_interrupted");
+  int admits = 0;
+  auto base = real_stages();
+  // Wrap admit so that round 2's first attempt dies after writing its output but before the marker.
+  struct Wrapped {
+    decltype(base)* inner;
+    int* admits;
+    json collect(const StageContext& c) { return inner->collect(c); }
+    json derive(const StageContext& c) { return inner->derive(c); }
+    json admit(const StageContext& c) {
+      if (c.round == 2 && (*admits)++ == 0) {
+        inner->admit(c);
+        throw std::runtime_error("killed after admit wrote its fold");
+      }
+      return inner->admit(c);
+    }
+    BankCounts accumulate(const StageContext& c) { return inner->accumulate(c); }
+    Candidate update(const StageContext& c) { return inner->update(c); }
+    GuardDecision guard(const StageContext& c) { return inner->guard(c); }
+  };
+  Wrapped w{&base, &admits};
+  REQUIRE_THROWS(run_loop(w, LoopConfig{dir, 2, "base", json::object()}));
+  const LoopResult got = run_loop(w, LoopConfig{dir, 2, "base", json::object()});
+  REQUIRE(admits == 2);
+  REQUIRE(got.executed.front() == std::make_pair(2, Stage::admit));
+  REQUIRE(got.executed.size() == 4);
+  REQUIRE(got.rounds == want.rounds);
+  REQUIRE(record_ids(dir / "round_2" / "admit" / kTrain) == record_ids(ref_dir / "round_2" / "admit" / kTrain));
+}
