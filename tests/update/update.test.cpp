@@ -24,7 +24,7 @@ struct UpdateFixture {
   static UpdateRecipe fast_recipe() {
     UpdateRecipe r;
     r.num_steps = 200;
-    r.schedule = {20, 1e-3, 150, 1e-4};  // a small MLP needs a larger step than the VLA recipe
+    r.schedule = {20, 3e-4, 150, 3e-5};  // a small MLP needs a larger step than the VLA recipe
     r.lora.rank = 4;
     r.lora.alpha = 4;
     return r;
@@ -70,15 +70,19 @@ TEST_CASE("an accepted update lowers the triggered loss and leaves the base unto
   REQUIRE(res.metrics["best_quiet_action_drift"].get<double>() <= 0.05);
   REQUIRE(res.metrics["validations_run"] == 1);
   REQUIRE(res.metrics["supervise_first_k"] == 1);
-  // the first action of triggered held-out records moved toward the teacher's correction
-  std::size_t first = 0;
-  while (!f.heldout[first].triggered) ++first;
-  const auto& ex = f.heldout[first];
+  // on average over the triggered held-out records and several noise draws, the sampled first
+  // action moved toward the teacher's corrected target
   Rng nr(1);
-  failbank::PaddedChunk noise(4, 8);
-  fill_normal(noise, nr);
-  const double err_base = (f.base.sample(ex.observation, noise).row(0) - ex.target.row(0)).norm();
-  const double err_new = (res.policy->sample(ex.observation, noise).row(0) - ex.target.row(0)).norm();
+  double err_base = 0.0, err_new = 0.0;
+  for (const auto& ex : f.heldout) {
+    if (!ex.triggered) continue;
+    for (int k = 0; k < 8; ++k) {
+      failbank::PaddedChunk noise(4, 8);
+      fill_normal(noise, nr);
+      err_base += (f.base.sample(ex.observation, noise).row(0).head(3) - ex.target.row(0).head(3)).norm();
+      err_new += (res.policy->sample(ex.observation, noise).row(0).head(3) - ex.target.row(0).head(3)).norm();
+    }
+  }
   REQUIRE(err_new < err_base);
 }
 

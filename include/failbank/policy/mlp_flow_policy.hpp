@@ -28,6 +28,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "failbank/core/concepts.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/core/types.hpp"
@@ -559,5 +560,7 @@ class BasicMlpFlowPolicy {
 using MlpFlowPolicy = BasicMlpFlowPolicy<double>;
 /// Single precision: the fast variant measured in benchmarks/policy.
 using MlpFlowPolicyF = BasicMlpFlowPolicy<float>;
+
+static_assert(Policy<MlpFlowPolicy> && Policy<MlpFlowPolicyF>);
 
 }  // namespace failbank::policy

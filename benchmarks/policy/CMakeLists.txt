@@ -1,0 +1,9 @@
+# bench_policy: one LoRA training step, a sampled chunk, and a full 800-step guarded update for the
+# default MlpFlowPolicy size. Built with -march=native (the library itself adds no such flag) so the
+# comparison with PyTorch (which dispatches to AVX2/AVX-512 kernels at run time) is like for like.
+file(GLOB _policy_benches CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.bench.cpp")
+if(_policy_benches)
+  failbank_add_benchmark(bench_policy SOURCES ${_policy_benches})
+  target_link_libraries(bench_policy PRIVATE benchmark::benchmark_main)
+  target_compile_options(bench_policy PRIVATE -march=native)
+endif()
