@@ -29,7 +29,18 @@ class DerivedJsonWriter {
     out_ += k;  // schema keys are plain ASCII: no escaping needed
     out_ += "\":";
   }
-  void str(std::string_view s) { records::detail::append_python_string(out_, s); }
+  /// Python's ensure_ascii string literal. Ids, digests, paths and dtypes are plain printable
+  /// ASCII: append them in one go, and leave anything else to the full escaper.
+  void str(std::string_view s) {
+    for (const char c : s)
+      if (c < 0x20 || c > 0x7e || c == '"' || c == '\\') {
+        records::detail::append_python_string(out_, s);
+        return;
+      }
+    out_ += '"';
+    out_.append(s);
+    out_ += '"';
+  }
   void boolean(bool b) { out_ += b ? "true" : "false"; }
   void integer(std::int64_t v) { out_ += std::to_string(v); }
   void number(double v, std::string_view field) {
