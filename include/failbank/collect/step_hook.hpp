@@ -108,7 +108,7 @@ struct StepHookOptions {
 /// The step hook. `ContextFn(const E&, std::int64_t t, const std::string& label)` builds the
 /// teacher's pre-step context. The teacher must satisfy failbank::Teacher.
 template <class E, class T, class ContextFn>
-  requires Env<E> && Teacher<T, shield::TeacherContext> &&
+  requires FeatureEnv<E> && Teacher<T, shield::TeacherContext> &&
            std::convertible_to<std::invoke_result_t<ContextFn&, const E&, std::int64_t, const std::string&>, shield::TeacherContext>
 class StepHook {
  public:

@@ -61,6 +61,9 @@ concept Teacher = requires(T& teacher, const T& cteacher, const Context& ctx, co
 /// - `step(action)`: execute one normalised 7-D action; the result reports the step's cost,
 ///   whether the episode is done and whether it succeeded.
 /// - `observation()`: the current policy observation.
+/// Collection also needs a function from the env to the teacher's context (pre-step eef position,
+/// named hazards: privileged geometry); it is passed to collect::StepHook, not required here, so
+/// an env without privileged geometry can still be evaluated.
 template <class E>
 concept Env = requires(E& env, const E& cenv, int offset, const Action& action) {
   typename E::Observation;
@@ -71,6 +74,14 @@ concept Env = requires(E& env, const E& cenv, int offset, const Action& action) 
   { env.step(action).cost } -> std::convertible_to<double>;
   { env.step(action).done } -> std::convertible_to<bool>;
   { env.step(action).success } -> std::convertible_to<bool>;
+};
+
+/// An Env whose observation flattens into the policy's feature vector: what collect:: stores as
+/// the model input (`observation/state`) and what a low-dimensional flow policy conditions on.
+/// arena::Arena is one (arena::Observation::features(), 39 entries).
+template <class E>
+concept FeatureEnv = Env<E> && requires(const typename E::Observation& obs) {
+  { obs.features() } -> std::convertible_to<Eigen::VectorXd>;
 };
 
 // ---- Policy (policy/) -------------------------------------------------------------------------
