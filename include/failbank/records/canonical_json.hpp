@@ -140,9 +140,24 @@ inline void append_python_string(std::string& out, std::string_view s) {
 
 }  // namespace detail
 
-/// Append the canonical serialisation of `j` to `out`. Throws invalid_argument on NaN/Inf
-/// (allow_nan=False), naming the JSON path of the offending value.
-inline void append_canonical_json(std::string& out, const nlohmann::json& j, const std::string& path = "$") {
+namespace detail {
+/// The JSON path of the first non-finite float in `j` ("$.a[2].b"), or "" if there is none.
+/// Only computed on the error path, so the writer does not build path strings per node.
+inline std::string first_nonfinite_path(const nlohmann::json& j, const std::string& path = "$") {
+  if (j.is_number_float()) return std::isfinite(j.get<double>()) ? std::string() : path;
+  if (j.is_array()) {
+    for (std::size_t i = 0; i < j.size(); ++i)
+      if (auto p = first_nonfinite_path(j[i], path + "[" + std::to_string(i) + "]"); !p.empty()) return p;
+  } else if (j.is_object()) {
+    for (auto it = j.begin(); it != j.end(); ++it)
+      if (auto p = first_nonfinite_path(it.value(), path + "." + it.key()); !p.empty()) return p;
+  }
+  return {};
+}
+
+struct NonFinite {};
+
+inline void append_canonical_unchecked(std::string& out, const nlohmann::json& j) {
   using V = nlohmann::json::value_t;
   switch (j.type()) {
     case V::null: out += "null"; break;
@@ -151,19 +166,18 @@ inline void append_canonical_json(std::string& out, const nlohmann::json& j, con
     case V::number_unsigned: out += std::to_string(j.get<std::uint64_t>()); break;
     case V::number_float: {
       const double d = j.get<double>();
-      if (!std::isfinite(d))
-        throw invalid_argument(ErrorSite{"", "", path}, "canonical JSON: non-finite float (allow_nan=False)");
-      detail::append_python_float(out, d);
+      if (!std::isfinite(d)) throw NonFinite{};
+      append_python_float(out, d);
       break;
     }
-    case V::string: detail::append_python_string(out, j.get_ref<const std::string&>()); break;
+    case V::string: append_python_string(out, j.get_ref<const std::string&>()); break;
     case V::array: {
       out += '[';
-      std::size_t i = 0;
+      bool first = true;
       for (const auto& v : j) {
-        if (i) out += ',';
-        append_canonical_json(out, v, path + "[" + std::to_string(i) + "]");
-        ++i;
+        if (!first) out += ',';
+        first = false;
+        append_canonical_unchecked(out, v);
       }
       out += ']';
       break;
@@ -174,15 +188,26 @@ inline void append_canonical_json(std::string& out, const nlohmann::json& j, con
       for (auto it = j.begin(); it != j.end(); ++it) {  // std::map: already in sorted key order
         if (!first) out += ',';
         first = false;
-        detail::append_python_string(out, it.key());
+        append_python_string(out, it.key());
         out += ':';
-        append_canonical_json(out, it.value(), path + "." + it.key());
+        append_canonical_unchecked(out, it.value());
       }
       out += '}';
       break;
     }
-    case V::binary: throw invalid_argument(ErrorSite{"", "", path}, "canonical JSON: binary values have no JSON form");
-    case V::discarded: throw invalid_argument(ErrorSite{"", "", path}, "canonical JSON: discarded value");
+    case V::binary: throw invalid_argument("canonical JSON: binary values have no JSON form");
+    case V::discarded: throw invalid_argument("canonical JSON: discarded value");
+  }
+}
+}  // namespace detail
+
+/// Append the canonical serialisation of `j` to `out`. Throws invalid_argument on NaN/Inf
+/// (allow_nan=False), naming the JSON path of the offending value; `out` is then unspecified.
+inline void append_canonical_json(std::string& out, const nlohmann::json& j) {
+  try {
+    detail::append_canonical_unchecked(out, j);
+  } catch (const detail::NonFinite&) {
+    throw invalid_argument(ErrorSite{"", "", detail::first_nonfinite_path(j)}, "canonical JSON: non-finite float (allow_nan=False)");
   }
 }
 

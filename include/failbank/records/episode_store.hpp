@@ -32,6 +32,7 @@
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
+#include "failbank/records/raw_step_json.hpp"
 #include "failbank/records/schema.hpp"
 #include "failbank/records/sha256.hpp"
 
@@ -106,10 +107,11 @@ class EpisodeWriter {
     if (step.episode_id != header_.episode_id)
       throw invalid_argument(ErrorSite{"", "row " + std::to_string(steps_), keys::episode_id},
                              "step belongs to episode '" + step.episode_id + "', writer is for '" + header_.episode_id + "'");
+    // Into a scratch line first: a NaN throws midway and must not leave half a line behind.
     line_.clear();
-    append_canonical_json(line_, to_json_value(step));
-    line_ += '\n';
+    append_raw_step_json(line_, step);  // = canonical_json(to_json_value(step)), without the tree
     buffer_ += line_;
+    buffer_ += '\n';
     ++steps_;
     if (buffer_.size() >= (1u << 20)) flush();
   }
@@ -402,12 +404,7 @@ class StoreReader {
       const std::size_t end = steps_text.find('\n', start);
       const std::string_view line(steps_text.data() + start, end - start);
       if (options_.parse_steps || options_.verify_blobs) {
-        Json j = Json::parse(line, nullptr, /*allow_exceptions=*/false);
-        if (j.is_discarded()) {
-          reason = steps_path.filename().string() + " row " + std::to_string(row) + ": not valid JSON";
-          return ep;
-        }
-        RawStep s = parse_raw_step(j, ErrorSite{steps_path.string(), "row " + std::to_string(row), ""});
+        RawStep s = parse_raw_step_line(line, ErrorSite{steps_path.string(), "row " + std::to_string(row), ""});
         if (s.episode_id != dir_id) {
           reason = "row " + std::to_string(row) + ": episode_id '" + s.episode_id + "' of another episode";
           return ep;
