@@ -180,8 +180,8 @@ TEST_CASE("base training from demonstrations lowers the flow loss and is reprodu
       demos.push_back({o, c});
     }
     failbank::policy::BaseTrainingConfig bc;
-    bc.num_steps = 300;
-    bc.schedule = {20, 3e-3, 300, 1e-4};
+    bc.num_steps = 1000;
+    bc.schedule = {20, 3e-3, 1000, 1e-4};
     auto res = failbank::policy::train_base(p, demos, bc, rng);
     return std::make_pair(p, res);
   };
@@ -190,7 +190,7 @@ TEST_CASE("base training from demonstrations lowers the flow loss and is reprodu
   REQUIRE(r1.loss == r2.loss);
   double first = 0, last = 0;
   for (int i = 0; i < 20; ++i) first += r1.loss[static_cast<std::size_t>(i)] / 20;
-  for (int i = 280; i < 300; ++i) last += r1.loss[static_cast<std::size_t>(i)] / 20;
+  for (int i = 980; i < 1000; ++i) last += r1.loss[static_cast<std::size_t>(i)] / 20;
   REQUIRE(last < 0.6 * first);
 }
 

@@ -242,7 +242,7 @@ class BasicMlpFlowPolicy {
       }
       if (l == 0) break;
       Matrix& dz = ws_.dp[idx(l - 1)];  // ∂L/∂z_l, turned into ∂L/∂p_{l-1} below
-      dz.noalias() = dp * weight(l).transpose();
+      product_panels(dz, dp, weight(l).transpose(), false);
       if (has_adapter_) dz.noalias() += ws_.dza * lora_a(l).transpose();
       // silu'(p) = σ(p)·(1 + p·(1 − σ(p)))
       const Matrix& p = ws_.p[idx(l - 1)];
@@ -426,6 +426,22 @@ class BasicMlpFlowPolicy {
     }
   }
 
+  /// dst (=|+=) lhs·rhs in column panels narrow enough that Eigen's GEMM packs the right-hand
+  /// block on the stack (≤ 64 KiB, below EIGEN_STACK_ALLOCATION_LIMIT) instead of the heap, so a
+  /// step allocates nothing whatever the SIMD width (without this a 256×256 double product takes
+  /// a heap buffer on SSE2 builds).
+  template <class Dst, class L, class R>
+  static void product_panels(Dst& dst, const L& lhs, const R& rhs, bool accumulate) {
+    const Eigen::Index k = std::max<Eigen::Index>(1, rhs.rows());
+    const auto bytes = static_cast<Eigen::Index>(sizeof(Scalar));
+    const Eigen::Index panel = std::max<Eigen::Index>(8, (65536 / (bytes * k)) / 8 * 8);
+    for (Eigen::Index j = 0; j < rhs.cols(); j += panel) {
+      const Eigen::Index n = std::min(panel, rhs.cols() - j);
+      if (accumulate) dst.middleCols(j, n).noalias() += lhs * rhs.middleCols(j, n);
+      else dst.middleCols(j, n).noalias() = lhs * rhs.middleCols(j, n);
+    }
+  }
+
   template <class D>
   static void silu_inplace(Eigen::MatrixBase<D>& m) {
     m.derived().array() = m.derived().array() / (Scalar(1) + (-m.derived().array()).exp());
@@ -458,7 +474,7 @@ class BasicMlpFlowPolicy {
     for (int l = 0; l <= cfg_.depth; ++l) {
       const Matrix& z = ws_.z[idx(l)];
       Matrix& p = ws_.p[idx(l)];
-      p.noalias() = z * weight(l);
+      product_panels(p, z, weight(l), false);
       p.rowwise() += bias(l).transpose();
       if (has_adapter_) {
         ws_.za[idx(l)].noalias() = z * lora_a(l);
