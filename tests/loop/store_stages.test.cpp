@@ -33,29 +33,17 @@ std::vector<std::string> record_ids(const fs::path& jsonl) {
   return ids;
 }
 
-/// Real derive/admit between a synthetic collector and a record-id bank (bank/merge is not in yet).
+/// Real derive / admit / merge between a synthetic collector and scripted update / guard.
 auto real_stages() {
   auto collect = [](const StageContext& c) {
     failbank::records::synthetic::StoreSpec spec;
-    spec.episodes = 6;
-    spec.steps_per_episode = 40;
+    spec.episodes = 8;
+    spec.steps_per_episode = 120;
     spec.offsets = 3;
     spec.seed = static_cast<std::uint64_t>(c.round);
     spec.label = "loop-" + c.policy;   // what is collected depends on the collecting policy
     failbank::records::synthetic::write_store(c.stage_dir, spec);
     return json{{"episodes", spec.episodes}, {"policy", c.policy}};
-  };
-  auto accumulate = [](const StageContext& c) {
-    std::set<std::string> bank;
-    if (!c.previous_bank.empty()) {
-      const json prev = json::parse(failbank::eval::read_file(c.previous_bank / "bank.json"));
-      for (const auto& id : prev.at("ids")) bank.insert(id.get<std::string>());
-    }
-    const std::size_t before = bank.size();
-    for (const auto& id : record_ids(c.dir(Stage::admit) / kTrain)) bank.insert(id);   // first wins
-    failbank::eval::write_file_atomic(c.stage_dir / "bank.json", json{{"ids", bank}}.dump());
-    return BankCounts{bank.size(), bank.size() - before, 0, 0,
-                      c.result(Stage::admit).at("validation_records").get<std::uint64_t>(), json::object()};
   };
   auto update = [](const StageContext& c) {
     return Candidate{"adapter@round_" + std::to_string(c.round), json{{"bank_records", c.result(Stage::accumulate).at("records")}}};
@@ -63,11 +51,11 @@ auto real_stages() {
   auto guard = [](const StageContext& c) {
     return GuardDecision{c.round == 1, c.round == 1 ? "within limits" : "flow ratio above 1.10", json::object()};
   };
-  return make_store_stages(collect, accumulate, update, guard);
+  return make_store_stages(collect, update, guard);
 }
 }  // namespace
 
-TEST_CASE("store stages: the loop runs the real derive and admit stages on an episode store", "[loop][store]") {
+TEST_CASE("store stages: the loop runs the real derive admit and merge stages on episode stores", "[loop][store]") {
   const auto dir = test_dir("store_stages");
   auto stages = real_stages();
   static_assert(Stages<decltype(stages)>);
@@ -75,8 +63,8 @@ TEST_CASE("store stages: the loop runs the real derive and admit stages on an ep
   const LoopResult r = run_loop(stages, cfg);
   REQUIRE(r.rounds.size() == 2);
   const auto& d1 = r.rounds[0].derive;
-  REQUIRE(d1.at("episodes") == 6);
-  REQUIRE(d1.at("records") == 6 * 40);
+  REQUIRE(d1.at("episodes") == 8);
+  REQUIRE(d1.at("records") == 8 * 120);
   REQUIRE(d1.at("refusals").empty());
   // The admitted fold on disk is what admit reported; offset-0 episodes are held out.
   const auto ids = record_ids(dir / "round_1" / "admit" / kTrain);
@@ -84,6 +72,15 @@ TEST_CASE("store stages: the loop runs the real derive and admit stages on an ep
   REQUIRE(r.rounds[0].admit.at("kept").get<std::size_t>() <= d1.at("folds")[0].at("train_records").get<std::size_t>());
   REQUIRE(r.rounds[0].admit.at("validation_records") == d1.at("folds")[0].at("validation_records"));
   REQUIRE(r.rounds[0].bank.records == ids.size());
+  // The bank of round 2 is the merge of both rounds' admitted folds, read back from disk.
+  const auto bank_ids = record_ids(dir / "round_2" / "accumulate" / kTrain);
+  REQUIRE(bank_ids.size() == r.rounds[1].bank.records);
+  std::vector<std::string> both = ids;
+  const auto ids2 = record_ids(dir / "round_2" / "admit" / kTrain);
+  both.insert(both.end(), ids2.begin(), ids2.end());
+  REQUIRE(bank_ids == both);   // round order, no duplicates across rounds (new episode ids)
+  REQUIRE(r.rounds[1].bank.extra.at("rounds").size() == 2);
+  REQUIRE(fs::exists(dir / "round_2" / "accumulate" / "bank_manifest.json"));
   // Round 2 collected with π_1 (new episode ids), so the bank grew by its admitted records.
   REQUIRE(r.rounds[1].collect.at("policy") == "adapter@round_1");
   REQUIRE(r.rounds[1].bank.added == r.rounds[1].admit.at("kept").get<std::uint64_t>());

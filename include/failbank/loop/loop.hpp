@@ -105,7 +105,11 @@ struct LoopResult {
 };
 
 namespace detail {
-inline std::string round_dir_name(int k) { return "round_" + std::to_string(k); }
+inline std::string round_dir_name(int k) {
+  std::string s = "round_";   // appends, not "round_" + …: GCC 12 -Wrestrict false positive
+  s += std::to_string(k);
+  return s;
+}
 inline std::filesystem::path marker_path(const std::filesystem::path& round_dir, Stage s) {
   return round_dir / (std::string(stage_name(s)) + ".done.json");
 }
