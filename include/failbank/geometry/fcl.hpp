@@ -5,13 +5,18 @@
 // reference-implementation.md §2). Satisfies shield::Barrier.
 //
 // Sphere, box, capsule and cylinder use the closed forms of geometry/primitive_distance.hpp (exact,
-// tens of ns); everything else (convex meshes, ellipsoids, cones, ...) goes through
-// fcl::distance with signed distance and nearest points on GST_LIBCCD, the only solver whose
-// signed distance works on FCL 0.7 (debian-deps.md P7: GST_INDEP aborts the process or returns −1
-// when penetrating). FCL's failure modes near contact never escape: an exception, or the −1 that
-// libccd reports for exactly touching shapes (P7), becomes DistanceStatus::contact_unresolved /
-// fcl_error with a conservative value (touching: h = −margin). FCL allocates inside every query,
-// so the FCL path is exempt from the no-allocation rule; the closed-form path does not allocate.
+// tens of ns, no allocation); everything else (convex meshes, ellipsoids, cones, ...) goes through
+// one unsigned fcl::distance query of the sphere centre on GST_LIBCCD (debian-deps.md P7: GST_INDEP
+// aborts the process or returns −1 when penetrating) with nearest points; the end-effector
+// sphere's signed distance is then exact whenever its centre is outside the shape, overlapping or
+// not. FCL's signed-distance (EPA) path is deliberately not used: it costs 25–160 µs
+// (cpp-models.md §2.2) and, on FCL 0.7 here, took 0.7 s for a capsule and never returned for
+// concentric spheres. A centre inside a convex mesh gets its exact depth from the face planes;
+// inside any other FCL shape the status is deep_penetration with a bound. FCL exceptions never
+// escape (status fcl_error, value treated as touching). FCL allocates inside every query, so the
+// FCL path is exempt from the no-allocation rule.
+#include <Eigen/Dense>
+
 #include <fcl/geometry/shape/box.h>
 #include <fcl/geometry/shape/capsule.h>
 #include <fcl/geometry/shape/convex.h>
@@ -26,6 +31,8 @@
 #include <memory>
 #include <string>
 #include <string_view>
+#include <utility>
+#include <vector>
 
 #include "failbank/core/error.hpp"
 #include "failbank/core/types.hpp"
@@ -43,7 +50,9 @@ enum class DistanceMethod {
 enum class DistanceStatus {
   separated,           ///< the end-effector sphere is clear of the shape
   penetrating,         ///< it overlaps the shape (signed distance < 0)
-  contact_unresolved,  ///< FCL returned its −1 sentinel (touching, P7); value treated as touching
+  deep_penetration,    ///< the centre is inside a non-polytope FCL shape: depth unresolved, h is the
+                       ///< bound −(r_eef + margin) and grad points away from the shape's origin
+  contact_unresolved,  ///< FCL gave no usable answer (non-finite / degenerate nearest point); touching
   fcl_error,           ///< FCL threw; value treated as touching
   invalid_input,       ///< x not finite: h = −∞ (fail closed), grad = 0
 };
@@ -52,6 +61,7 @@ inline constexpr std::string_view to_string(DistanceStatus s) {
   switch (s) {
     case DistanceStatus::separated: return "separated";
     case DistanceStatus::penetrating: return "penetrating";
+    case DistanceStatus::deep_penetration: return "deep_penetration";
     case DistanceStatus::contact_unresolved: return "contact_unresolved";
     case DistanceStatus::fcl_error: return "fcl_error";
     case DistanceStatus::invalid_input: return "invalid_input";
@@ -78,7 +88,7 @@ class ShapeBarrier {
  public:
   ShapeBarrier(std::shared_ptr<const fcl::CollisionGeometryd> shape, const fcl::Transform3d& pose,
                ShapeBarrierParams params = {})
-      : shape_(std::move(shape)), pose_(pose), params_(params), eef_(params.r_eef > 0.0 ? params.r_eef : 1.0) {
+      : shape_(std::move(shape)), pose_(pose), params_(params) {
     validate();
     rotation_ = pose_.linear();
     translation_ = pose_.translation();
@@ -105,6 +115,10 @@ class ShapeBarrier {
 
  private:
   enum class Kind { sphere, box, capsule, cylinder, other };
+  /// The query point is a sphere this small (FCL has no point shape); it is added back.
+  static constexpr double kPointRadius = 1e-9;
+  /// libccd's GJK stopping tolerance (FCL's default is 1e-6 m).
+  static constexpr double kGjkTolerance = 1e-9;
 
   void validate() {
     const auto bad = [](const std::string& field, const std::string& what) {
@@ -163,11 +177,37 @@ class ShapeBarrier {
         for (const auto& v : c.getVertices())
           if (!v.allFinite()) bad("vertices", "ShapeBarrier: convex mesh vertex is not finite");
         kind_ = Kind::other;
+        build_face_planes(c);
         break;
       }
       default:
         kind_ = Kind::other;
         break;
+    }
+  }
+
+  /// Outward face planes of a convex mesh (faces encoded as FCL does: count, then indices).
+  void build_face_planes(const fcl::Convexd& c) {
+    const auto& verts = c.getVertices();
+    const auto& faces = c.getFaces();
+    Vec3 centroid = Vec3::Zero();
+    for (const auto& v : verts) centroid += v;
+    centroid /= static_cast<double>(verts.size());
+    std::size_t i = 0;
+    for (int f = 0; f < c.getFaceCount() && i < faces.size(); ++f) {
+      const std::size_t count = static_cast<std::size_t>(faces[i]);
+      if (count < 3 || i + count >= faces.size()) break;
+      const Vec3& a = verts[static_cast<std::size_t>(faces[i + 1])];
+      const Vec3& b = verts[static_cast<std::size_t>(faces[i + 2])];
+      const Vec3& d = verts[static_cast<std::size_t>(faces[i + 3])];
+      Vec3 n = (b - a).cross(d - a);
+      const double len = n.norm();
+      if (len > 0.0) {
+        n /= len;
+        if (n.dot(a - centroid) < 0.0) n = -n;  // outward
+        face_planes_.emplace_back(n, n.dot(a));
+      }
+      i += count + 1;
     }
   }
 
@@ -198,48 +238,74 @@ class ShapeBarrier {
   ShapeBarrierValue evaluate_fcl(const Vec3& x) const {
     ShapeBarrierValue out;
     out.closed_form = false;
-    fcl::Transform3d tf_eef = fcl::Transform3d::Identity();
-    tf_eef.translation() = x;
-    // Nearest points + signed distance on libccd (P7). distance_tolerance is FCL's default.
-    fcl::DistanceRequestd request(true, true, 0.0, 0.0, 1e-6, fcl::GST_LIBCCD);
+    fcl::Transform3d tf_point = fcl::Transform3d::Identity();
+    tf_point.translation() = x;
+    // One unsigned GJK query of the sphere centre (a point-sized sphere) on libccd. The signed
+    // EPA path is never used: it costs 25–160 µs (cpp-models.md §2.2), and on FCL 0.7 it took
+    // 0.7 s for a capsule and never returned for concentric spheres in our tests. A centre outside
+    // the shape gives the exact signed distance of the end-effector sphere, penetrating or not.
+    fcl::DistanceRequestd request(true, false, 0.0, 0.0, kGjkTolerance, fcl::GST_LIBCCD);
     fcl::DistanceResultd result;
-    double d = 0.0;
+    double d_point = 0.0;
     try {
-      d = fcl::distance(&eef_, tf_eef, shape_.get(), pose_, request, result);
+      d_point = fcl::distance(&point_, tf_point, shape_.get(), pose_, request, result);
     } catch (const std::exception&) {
       return touching(x, DistanceStatus::fcl_error);
     } catch (...) {
       return touching(x, DistanceStatus::fcl_error);
     }
-    // libccd reports exactly −1 for touching shapes (P7); a real penetration of exactly 1 m by a
-    // few-cm sphere is not a configuration this barrier serves.
-    if (d == -1.0 || !std::isfinite(d)) return touching(x, DistanceStatus::contact_unresolved);
-    const Vec3 on_shape = result.nearest_points[1];
-    if (!on_shape.allFinite()) return touching(x, DistanceStatus::contact_unresolved);
-    out.distance = d;
-    out.h = d - params_.margin;  // sphere-to-shape distance already subtracts r_eef
-    out.nearest = on_shape;
-    // The sphere centre lies inside the shape when d + r_eef < 0; the outward direction then points
-    // from the centre to the surface point.
-    const Vec3 diff = x - on_shape;
-    const double n = diff.norm();
-    if (n > 0.0) {
-      out.grad = (d + params_.r_eef < 0.0 ? -1.0 : 1.0) * diff / n;
-    } else {
-      out.grad = fallback_direction(x);
+    if (!std::isfinite(d_point)) return touching(x, DistanceStatus::contact_unresolved);
+    if (d_point > 0.0) {
+      const Vec3 on_shape = result.nearest_points[1];
+      const Vec3 diff = x - on_shape;
+      const double n = diff.norm();
+      if (!on_shape.allFinite() || !(n > 0.0)) return touching(x, DistanceStatus::contact_unresolved);
+      const double centre_distance = d_point + kPointRadius;
+      out.distance = centre_distance - params_.r_eef;
+      out.h = centre_distance - (params_.r_eef + params_.margin);
+      out.nearest = on_shape;
+      out.grad = diff / n;
+      out.status = out.distance < 0.0 ? DistanceStatus::penetrating : DistanceStatus::separated;
+      return out;
     }
-    out.status = d < 0.0 ? DistanceStatus::penetrating : DistanceStatus::separated;
+    // The centre is inside (libccd returns −1 for any overlap, P7). A convex polytope's interior
+    // distance is exact from its face planes; for other shapes the depth is unresolved.
+    if (!face_planes_.empty()) return inside_polytope(x);
+    return touching(x, DistanceStatus::deep_penetration);
+  }
+
+  /// Interior signed distance of a convex polytope: max over faces of nᵀx − o (≤ 0 inside).
+  ShapeBarrierValue inside_polytope(const Vec3& x) const {
+    const Vec3 local = rotation_.transpose() * (x - translation_);
+    double best = -std::numeric_limits<double>::infinity();
+    Vec3 normal = Vec3::UnitZ();
+    for (const auto& [n, o] : face_planes_) {
+      const double v = n.dot(local) - o;
+      if (v > best) {
+        best = v;
+        normal = n;
+      }
+    }
+    ShapeBarrierValue out;
+    out.closed_form = false;
+    out.distance = best - params_.r_eef;
+    out.h = best - (params_.r_eef + params_.margin);
+    out.grad = rotation_ * normal;
+    out.nearest = x - best * out.grad;
+    out.status = DistanceStatus::penetrating;
     return out;
   }
 
-  /// The conservative value when FCL cannot answer: the sphere is taken to touch the shape.
+  /// The value when FCL cannot resolve the geometry. An FCL failure is taken as touching
+  /// (distance 0, h = −margin); a centre inside a non-polytope shape has distance ≤ −r_eef, so it
+  /// reports that bound (h = −(r_eef + margin)), which overstates h: the status says so.
   ShapeBarrierValue touching(const Vec3& x, DistanceStatus status) const {
     ShapeBarrierValue out;
     out.status = status;
-    out.distance = 0.0;
-    out.h = -params_.margin;
+    out.distance = status == DistanceStatus::deep_penetration ? -params_.r_eef : 0.0;
+    out.h = out.distance - params_.margin;
     out.grad = fallback_direction(x);
-    out.nearest = x - params_.r_eef * out.grad;
+    out.nearest = x;
     return out;
   }
 
@@ -253,7 +319,8 @@ class ShapeBarrier {
   std::shared_ptr<const fcl::CollisionGeometryd> shape_;
   fcl::Transform3d pose_;
   ShapeBarrierParams params_;
-  fcl::Sphered eef_;
+  fcl::Sphered point_{kPointRadius};
+  std::vector<std::pair<Vec3, double>> face_planes_;  // convex meshes: outward unit normal, offset
   Mat3 rotation_ = Mat3::Identity();
   Vec3 translation_ = Vec3::Zero();
   Vec3 dims_ = Vec3::Zero();
