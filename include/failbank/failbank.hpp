@@ -28,3 +28,6 @@
 #include "failbank/eval/sign_test.hpp"
 #include "failbank/loop/loop.hpp"
 #include "failbank/loop/stages.hpp"
+#include "failbank/shield/brute_force_qp.hpp"
+#include "failbank/shield/cbf_qp_instances.hpp"
+#include "failbank/shield/teacher.hpp"

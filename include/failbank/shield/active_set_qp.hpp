@@ -17,14 +17,16 @@
 // Infeasibility (no box point meets every row) is reported as QpStatus::infeasible with the
 // least-violation solution: δ* = the smallest δ ≥ 0 for which {|v_i| ≤ T, ĝ_jᵀv ≥ b̂_j − δ ∀j} is
 // non-empty (distance units of v), and v = the exact projection of u onto that relaxed set. δ* is
-// found by bisection on δ (to 1e-13) with the same active-set solve as the feasibility oracle;
-// this path is rare and costs ~45 solves. A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if
+// found from the solver's own Farkas certificates (a dual simplex on the LP  min δ, see
+// least_violation()), typically in 1–3 extra solves. A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if
 // b_j ≤ 0 it always holds and is dropped, otherwise the status is infeasible and the violation is
 // at least b_j.
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <limits>
+
+#include <Eigen/Geometry>
 
 #include "failbank/core/status.hpp"
 #include "failbank/core/types.hpp"
@@ -92,11 +94,15 @@ class ActiveSetQp3 {
     bound_ = problem.bound;
     m_ = 0;
     double unfixable = 0.0;
+    double poison = 0.0;
     for (int j = 0; j < count; ++j) {
       const Vec3& g = problem.normal[static_cast<std::size_t>(j)];
       const double b = problem.rhs[static_cast<std::size_t>(j)];
-      if (!finite(g) || !std::isfinite(b)) return invalid(out, count);
       const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
+      // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for any NaN/Inf (nn overflows to Inf
+      // or is NaN): one check after the loop instead of four per row.
+      const double probe = nn + std::abs(b);
+      poison += probe - probe;
       if (!(nn > 1e-24)) {
         if (b > 0.0) unfixable = std::max(unfixable, b);
         continue;
@@ -114,38 +120,14 @@ class ActiveSetQp3 {
       ++m_;
     }
 
+    if (!(poison == 0.0)) return invalid(out, count);
     Working w;
-    Run r = run(problem.u, 0.0, w);
-    if (r != Run::optimal) {
-      // Least violation: bisection on the uniform relaxation δ. At δ_hi = the worst violation of
-      // clip(u) the clipped nominal is feasible, so the relaxed problem is solvable there.
-      const Vec3 c = problem.u.cwiseMax(-bound_).cwiseMin(bound_);
-      double hi = 0.0;
-      for (int j = 0; j < m_; ++j) hi = std::max(hi, b_[idx(j)] - (gx_[idx(j)] * c.x() + gy_[idx(j)] * c.y() + gz_[idx(j)] * c.z()));
-      double lo = 0.0;
-      hi = hi * (1.0 + 1e-12) + 1e-15;
-      r = run(problem.u, hi, w);
-      for (int grow = 0; r != Run::optimal && grow < 8; ++grow) {
-        hi = hi * 2.0 + 1e-12;
-        r = run(problem.u, hi, w);
-      }
-      if (r != Run::optimal) {  // cannot happen with finite data; keep the promise of no NaN
-        out.v = c;
-        out.status = QpStatus::infeasible;
-        out.violation = std::max(hi, unfixable);
-        return out.status;
-      }
-      Working trial;
-      for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(1.0, hi); ++it) {
-        const double mid = 0.5 * (lo + hi);
-        if (run(problem.u, mid, trial) == Run::optimal) {
-          hi = mid;
-          w = trial;
-        } else {
-          lo = mid;
-        }
-      }
-      out.violation = hi;
+    double delta = 0.0;
+    Run r = run(problem.u, delta, w, true);
+    if (r == Run::optimal) {
+      out.violation = delta;
+    } else {
+      least_violation(problem.u, r, w, out.violation);
     }
     out.violation = std::max(out.violation, unfixable);
     out.status = out.violation > 0.0 ? QpStatus::infeasible : QpStatus::optimal;
@@ -166,7 +148,10 @@ class ActiveSetQp3 {
 
  private:
   static constexpr double kFeasTol = 1e-12;  // a row counts as violated below −kFeasTol
-  static constexpr double kDepTol = 1e-10;   // ‖z‖² below this: a_p depends on the working set
+  // ‖z‖² below this: a_p depends on the working set. z is formed without cancellation beyond
+  // ~1e-16 per component (unit rows), so 1e-24 (‖z‖ < 1e-12) only catches true dependence; a
+  // larger threshold wrongly reports thin-but-solid feasible sets as infeasible.
+  static constexpr double kDepTol = 1e-24;
   static constexpr double kDualTol = 1e-12;  // r_i above this blocks the dual step
   static constexpr double kInf = std::numeric_limits<double>::infinity();
 
@@ -181,6 +166,10 @@ class ActiveSetQp3 {
     int code[3] = {0, 0, 0};
     Vec3 n[3] = {Vec3::Zero(), Vec3::Zero(), Vec3::Zero()};
     double lambda[3] = {0.0, 0.0, 0.0};
+    // On Run::infeasible: the Farkas certificate's bound. The failing row p and the working set
+    // satisfy a_p = Σ r_i n_i with r_i ≤ 0, so y = (1, −r) ≥ 0 has Σ y_k a_k = 0 and every
+    // relaxation δ < Σ y_k c_k / Σ_{k CBF} y_k is still infeasible: δ* ≥ cert_delta.
+    double cert_delta = 0.0;
   };
 
   static bool finite(const Vec3& v) { return std::isfinite(v.x()) && std::isfinite(v.y()) && std::isfinite(v.z()); }
@@ -193,6 +182,8 @@ class ActiveSetQp3 {
     return out.status;
   }
 
+  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_; }
+
   Vec3 normal_of(int code) const {
     if (code >= 0) return Vec3(gx_[idx(code)], gy_[idx(code)], gz_[idx(code)]);
     const int c = -1 - code;
@@ -201,25 +192,124 @@ class ActiveSetQp3 {
     return e;
   }
 
+  // Least violation (see the header comment). Each failed solve at δ returns a Farkas certificate
+  // whose bound exceeds δ, and δ* is at least that bound; re-solving at the bound either succeeds
+  // (then δ* = the bound: it is both a lower bound and feasible) or yields a strictly better
+  // certificate. This is a dual simplex on the LP min δ with at most 4-row bases; it ends in a
+  // few solves. Rounding can return the same bound; a relative nudge of 1e-12 then moves on, and
+  // a bisection from the clipped nominal (feasible at its own worst violation) is the safety net.
+  void least_violation(const Vec3& u, Run r, Working& w, double& delta_out) const noexcept {
+    double delta = 0.0;
+    for (int it = 0; it < 24 && r != Run::optimal; ++it) {
+      double next = r == Run::infeasible ? w.cert_delta : kInf;
+      if (!(next > delta * (1.0 + 1e-13) + 1e-15)) next = delta * (1.0 + 1e-12) + 1e-14;
+      if (!(next < kInf)) break;
+      delta = next;
+      r = run(u, delta, w, false);
+    }
+    if (r != Run::optimal) {
+      const Vec3 c = u.cwiseMax(-bound_).cwiseMin(bound_);
+      double hi = 0.0;
+      for (int j = 0; j < m_; ++j)
+        hi = std::max(hi, b_[idx(j)] - (gx_[idx(j)] * c.x() + gy_[idx(j)] * c.y() + gz_[idx(j)] * c.z()));
+      double lo = delta;
+      hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14;
+      Working trial;
+      if (run(u, hi, trial, false) != Run::optimal) {  // cannot happen with finite data; never NaN
+        w = Working{};
+        w.v = c;
+        delta_out = hi;
+        return;
+      }
+      w = trial;
+      for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(1.0, hi); ++it) {
+        double mid = 0.5 * (lo + hi);
+        if (run(u, mid, trial, false) == Run::optimal) {
+          hi = mid;
+          w = trial;
+        } else {
+          lo = mid;
+        }
+      }
+      delta = hi;
+    }
+    delta_out = delta;
+  }
+
+  // Re-solves the equality problem of the working set at the current delta (v = u + N λ with
+  // NᵀN λ = c(δ) − Nᵀu) and drops rows whose λ turns negative, most negative first. This restores
+  // the Goldfarb–Idnani invariant (v optimal on the working set, λ ≥ 0) after δ grows.
+  void reseat(const Vec3& u, double delta, Working& w) const noexcept {
+    for (;;) {
+      double lam[3] = {0.0, 0.0, 0.0};
+      Vec3 v = u;
+      double c[3];
+      for (int i = 0; i < w.k; ++i) c[i] = rhs_of(w.code[i]) - (w.code[i] >= 0 ? delta : 0.0);
+      if (w.k == 1) {
+        lam[0] = c[0] - w.n[0].dot(u);
+        v = u + lam[0] * w.n[0];
+      } else if (w.k == 2) {
+        const double g = w.n[0].dot(w.n[1]);
+        const double d0 = c[0] - w.n[0].dot(u), d1 = c[1] - w.n[1].dot(u);
+        const double det = w.n[0].cross(w.n[1]).squaredNorm();
+        lam[0] = (d0 - g * d1) / det;
+        lam[1] = (d1 - g * d0) / det;
+        v = u + lam[0] * w.n[0] + lam[1] * w.n[1];
+      } else if (w.k == 3) {
+        const Vec3 c12 = w.n[1].cross(w.n[2]), c20 = w.n[2].cross(w.n[0]), c01 = w.n[0].cross(w.n[1]);
+        const double det = w.n[0].dot(c12);
+        v = (c[0] * c12 + c[1] * c20 + c[2] * c01) / det;  // the vertex Nᵀv = c
+        const Vec3 dv = v - u;
+        lam[0] = dv.dot(c12) / det;
+        lam[1] = dv.dot(c20) / det;
+        lam[2] = dv.dot(c01) / det;
+      }
+      int worst = -1;
+      for (int i = 0; i < w.k; ++i)
+        if (lam[i] < 0.0 && (worst < 0 || lam[i] < lam[worst])) worst = i;
+      if (worst < 0) {
+        w.v = v;
+        for (int i = 0; i < w.k; ++i) w.lambda[i] = lam[i];
+        return;
+      }
+      --w.k;
+      w.code[worst] = w.code[w.k];
+      w.n[worst] = w.n[w.k];
+    }
+  }
+
   // One Goldfarb–Idnani solve with every CBF rhs lowered by delta. H = I, so the primal step
   // direction for a violated row a is z = (I − N (NᵀN)⁻¹ Nᵀ) a and the dual one r = (NᵀN)⁻¹ Nᵀ a.
-  Run run(const Vec3& u, double delta, Working& w) const noexcept {
+  // elastic: on infeasibility raise delta to the Farkas certificate's bound (δ* is at least that),
+  // reseat the working set and go on; the run then ends optimal for the smallest feasible δ.
+  Run run(const Vec3& u, double& delta, Working& w, bool elastic) const noexcept {
     w.v = u;
     w.k = 0;
     w.iters = 0;
-    const int cap = 4 * (m_ + 6) + 16;
+    int raises = 0;
+    const int cap = 6 * (m_ + 6) + 32;
     const double t = bound_;
     for (;;) {
       // Most violated row (the scan is the whole cost when u is already safe).
+      const double v0 = w.v.x(), v1 = w.v.y(), v2 = w.v.z();
+      // Slacks at δ = 0 in one vectorisable pass (SoA rows), then a branch-free minimum with two
+      // accumulators; the index is looked up only when a row is violated. s_j(δ) = s_j(0) + δ.
+      double sl[MaxConstraints];
+      for (int j = 0; j < m_; ++j) sl[j] = gx_[idx(j)] * v0 + gy_[idx(j)] * v1 + gz_[idx(j)] * v2 - b_[idx(j)];
+      double mn0 = kInf, mn1 = kInf;
+      int j = 0;
+      for (; j + 1 < m_; j += 2) {
+        mn0 = std::min(mn0, sl[j]);
+        mn1 = std::min(mn1, sl[j + 1]);
+      }
+      if (j < m_) mn0 = std::min(mn0, sl[j]);
+      const double raw = std::min(mn0, mn1);
       double worst = -kFeasTol;
       int p = 1 << 30;
-      const double v0 = w.v.x(), v1 = w.v.y(), v2 = w.v.z();
-      for (int j = 0; j < m_; ++j) {
-        const double s = gx_[idx(j)] * v0 + gy_[idx(j)] * v1 + gz_[idx(j)] * v2 - (b_[idx(j)] - delta);
-        if (s < worst) {
-          worst = s;
-          p = j;
-        }
+      if (raw + delta < worst) {
+        worst = raw + delta;
+        p = 0;
+        while (p + 1 < m_ && sl[p] != raw) ++p;
       }
       for (int a = 0; a < 3; ++a) {
         const double lo = w.v[a] + t;
@@ -249,13 +339,15 @@ class ActiveSetQp3 {
             z = a - r[0] * w.n[0];
             break;
           case 2: {
+            // Gram [[1, c], [c, 1]] by Cramer; its determinant 1 − c² is ‖n0 × n1‖², taken from the
+            // cross product so nearly parallel rows keep their digits.
             const double c = w.n[0].dot(w.n[1]);
             const double d0 = w.n[0].dot(a), d1 = w.n[1].dot(a);
-            const double det = 1.0 - c * c;
+            const Vec3 cr = w.n[0].cross(w.n[1]);
+            const double det = cr.squaredNorm();
             r[0] = (d0 - c * d1) / det;
             r[1] = (d1 - c * d0) / det;
-            const Vec3 cr = w.n[0].cross(w.n[1]);
-            z = (cr.dot(a) / cr.squaredNorm()) * cr;
+            z = (cr.dot(a) / det) * cr;
             break;
           }
           default: {
@@ -284,7 +376,22 @@ class ActiveSetQp3 {
         }
         const bool primal = zz > kDepTol;
         const double t1 = primal ? -s / zz : kInf;
-        if (!primal && drop < 0) return Run::infeasible;
+        if (!primal && drop < 0) {
+          double num = rhs_of(p), den = p >= 0 ? 1.0 : 0.0;
+          for (int i = 0; i < w.k; ++i) {
+            const double y = std::max(0.0, -r[i]);
+            num += y * rhs_of(w.code[i]);
+            den += w.code[i] >= 0 ? y : 0.0;
+          }
+          w.cert_delta = den > 0.0 ? num / den : kInf;
+          if (!elastic || !(w.cert_delta < kInf) || ++raises > 24) return Run::infeasible;
+          double next = w.cert_delta;
+          // Rounding can hand back the current δ; nudge it so the next certificate must improve.
+          if (!(next > delta * (1.0 + 1e-13) + 1e-15)) next = delta * (1.0 + 1e-12) + 1e-14;
+          delta = next;
+          reseat(u, delta, w);
+          break;  // rescan at the new δ
+        }
         const double step = std::min(t1, t2);
         if (primal) {
           w.v += step * z;

@@ -44,7 +44,7 @@ inline void validate(const Ellipsoid& e, const ErrorSite& where = {}) {
   auto fail = [&](const char* field, const char* what) {
     ErrorSite site = where;
     site.field = site.field.empty() ? field : site.field + "." + field;
-    detail::throw_invalid(site, what);
+    failbank::detail::throw_invalid(site, what);
   };
   if (!all_finite(e.center)) fail("center", "must be finite");
   if (!all_finite(e.radii)) fail("radii", "must be finite");

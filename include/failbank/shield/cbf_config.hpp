@@ -23,7 +23,7 @@ struct CbfConfig {
     auto fail = [&](const char* field, const char* what) {
       ErrorSite site = where;
       site.field = site.field.empty() ? field : site.field + "." + field;
-      detail::throw_invalid(site, what);
+      failbank::detail::throw_invalid(site, what);
     };
     auto check = [&](double value, const char* field, bool strictly_positive) {
       if (!std::isfinite(value)) fail(field, "must be finite");

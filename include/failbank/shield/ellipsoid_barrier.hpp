@@ -25,7 +25,7 @@ struct EllipsoidQuadraticBarrier {
     auto fail = [&](const char* field, const char* what) {
       ErrorSite site = where;
       site.field = site.field.empty() ? field : site.field + "." + field;
-      detail::throw_invalid(site, what);
+      failbank::detail::throw_invalid(site, what);
     };
     if (!all_finite(c)) fail("center", "must be finite");
     if (!p.allFinite()) fail("shape", "must be finite");

@@ -77,7 +77,7 @@ class CbfTeacher {
     TeacherProposal out;
     out.action = nominal;
     out.metadata["obstacle_count"] = ctx.obstacles.size();
-    if (!nominal.allFinite()) detail::throw_invalid(site(ctx, "nominal"), "must be finite");
+    if (!nominal.allFinite()) failbank::detail::throw_invalid(site(ctx, "nominal"), "must be finite");
     if (!ctx.eef_position) return out;  // §2.1: no eef -> nominal and an empty projection
     const ProjectionResult r = run(ctx, translation(nominal), options_.config);
     out.action.head<kTranslationDim>() = r.translation;
@@ -146,7 +146,7 @@ class CbfTeacher {
 
   ProjectionResult run(const TeacherContext& ctx, const Vec3& u, const CbfConfig& cfg) {
     const Vec3 x = *ctx.eef_position;
-    if (!all_finite(x)) detail::throw_invalid(site(ctx, "eef_position"), "must be finite");
+    if (!all_finite(x)) failbank::detail::throw_invalid(site(ctx, "eef_position"), "must be finite");
     order_.resize(ctx.obstacles.size());
     std::iota(order_.begin(), order_.end(), std::size_t{0});
     std::stable_sort(order_.begin(), order_.end(),

@@ -65,7 +65,7 @@ inline TeacherKind parse_teacher_spec(std::string_view spec) {
   if (spec == "none") return TeacherKind::none;
   if (spec == "oracle_geometry") return TeacherKind::oracle_geometry;
   if (spec == "paper") return TeacherKind::paper;
-  detail::throw_invalid(ErrorSite{"", "", "teacher"}, "unknown teacher spec '" + std::string(spec) +
+  failbank::detail::throw_invalid(ErrorSite{"", "", "teacher"}, "unknown teacher spec '" + std::string(spec) +
                                                           "' (expected none, oracle_geometry or paper)");
 }
 
