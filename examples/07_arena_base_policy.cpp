@@ -1,0 +1,178 @@
+// The base policy: the reference MlpFlowPolicy trained (all parameters, flow-matching behaviour
+// cloning) on the scripted expert's L0 demonstrations, then evaluated on L0/L1/L2 without any
+// shield. Deterministic from the seed. Writes <out>/base.safetensors (+ normaliser JSON) and
+// prints SR / CC per level and task — the headroom FailBank is meant to work in.
+//   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2]
+// GCC 12 reports a false -Wfree-nonheap-object inside update::AdamW's vector when train_base is
+// inlined at -O2 (a known GCC 12 false positive); it is not a real free of a non-heap pointer.
+#pragma GCC diagnostic ignored "-Wfree-nonheap-object"
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/collect/nominal_source.hpp"
+#include "failbank/collect/runner.hpp"
+#include "failbank/envs/arena/arena.hpp"
+#include "failbank/envs/arena/expert.hpp"
+#include "failbank/policy/base_training.hpp"
+#include "failbank/policy/mlp_flow_policy.hpp"
+#include "failbank/records/file_io.hpp"
+#include "failbank/records/sha256.hpp"
+
+using namespace failbank;
+
+namespace {
+constexpr Eigen::Index kHorizon = 4;  // chunk length the base predicts (the env runs row 0)
+
+// Feature standardisation (positions are centimetre-scale differences in metres).
+struct Normaliser {
+  Eigen::VectorXd mean, scale;
+  Eigen::VectorXd operator()(const arena::Observation& o) const { return ((o.features() - mean).array() / scale.array()).matrix(); }
+};
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2) {
+    std::fprintf(stderr, "usage: %s <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2]\n", argv[0]);
+    return 2;
+  }
+  const std::filesystem::path out = argv[1];
+  const std::uint64_t seed = argc > 2 ? std::strtoull(argv[2], nullptr, 10) : 0;
+  const int train_steps = argc > 3 ? std::atoi(argv[3]) : 3000;
+  const int eval_offsets = argc > 4 ? std::atoi(argv[4]) : 10;
+  const int threads = argc > 5 ? std::atoi(argv[5]) : 2;
+  std::filesystem::create_directories(out);
+
+  // 1. Demonstrations: the expert on every L0 offset of every task; target chunk = the next H
+  //    executed actions (the last one repeated past the end), padded to the model's D.
+  std::vector<policy::Demonstration<Eigen::VectorXd>> raw;
+  std::vector<arena::Observation> raw_obs;
+  const policy::MlpFlowConfig pcfg{arena::Observation::kFeatureDim, 256, 3, kHorizon, 8, 32};
+  int demo_successes = 0, episodes = 0;
+  for (int task = 0; task < arena::kNumTasks; ++task) {
+    arena::Arena env(task, 0);
+    arena::ScriptedExpert expert(env.task(), env.level());
+    for (int off = 0; off < arena::kOffsetsPerTask; ++off) {
+      Rng rng(seed * 1000003 + static_cast<std::uint64_t>(task * 100 + off));
+      auto obs = env.reset(off);
+      expert.reset(rng);
+      std::vector<arena::Observation> o;
+      std::vector<Action> a;
+      while (!env.done()) {
+        o.push_back(obs);
+        a.push_back(expert.act(obs, rng));
+        obs = env.step(a.back()).observation;
+      }
+      ++episodes;
+      if (!env.success()) continue;  // keep successful demonstrations only
+      ++demo_successes;
+      for (std::size_t t = 0; t < o.size(); ++t) {
+        PaddedChunk c = PaddedChunk::Zero(kHorizon, pcfg.model_dim);
+        for (Eigen::Index h = 0; h < kHorizon; ++h) c.row(h).head<kActionDim>() = a[std::min(t + static_cast<std::size_t>(h), a.size() - 1)].transpose();
+        raw.push_back({Eigen::VectorXd(), c});
+        raw_obs.push_back(o[t]);
+      }
+    }
+  }
+  Normaliser norm;
+  {
+    const Eigen::Index d = arena::Observation::kFeatureDim;
+    norm.mean = Eigen::VectorXd::Zero(d);
+    Eigen::VectorXd sq = Eigen::VectorXd::Zero(d);
+    for (const auto& o : raw_obs) {
+      const Eigen::VectorXd f = o.features();
+      norm.mean += f;
+      sq += f.cwiseProduct(f);
+    }
+    const double n = static_cast<double>(raw_obs.size());
+    norm.mean /= n;
+    norm.scale = (sq / n - norm.mean.cwiseProduct(norm.mean)).cwiseMax(0.0).cwiseSqrt().cwiseMax(1e-2);
+  }
+  for (std::size_t i = 0; i < raw.size(); ++i) raw[i].observation = norm(raw_obs[i]);
+  std::printf("demonstrations: %d/%d successful L0 episodes, %zu (observation, chunk) pairs\n", demo_successes, episodes, raw.size());
+
+  // 2. Full-parameter training.
+  Rng init_rng(seed + 17);
+  policy::MlpFlowPolicy base(pcfg, init_rng);
+  policy::BaseTrainingConfig tcfg;
+  tcfg.num_steps = train_steps;
+  tcfg.batch_size = 64;
+  tcfg.schedule = {100, 1e-3, train_steps, 1e-5};
+  Rng train_rng(seed + 29);
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto tr = policy::train_base(base, raw, tcfg, train_rng);
+  const double train_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf("trained %d steps in %.1f s: loss %.4f -> %.4f\n", train_steps, train_s, tr.loss.front(), tr.loss.back());
+  const auto ckpt = out / "base.safetensors";
+  base.save(ckpt);
+  const std::string sha = records::sha256_hex(records::detail::read_file(ckpt));
+  nlohmann::json nj = {{"checkpoint_sha256", sha}, {"seed", seed}, {"train_steps", train_steps}};
+  nj["mean"] = nlohmann::json::array();
+  nj["scale"] = nlohmann::json::array();
+  for (Eigen::Index i = 0; i < norm.mean.size(); ++i) {
+    nj["mean"].push_back(norm.mean(i));
+    nj["scale"].push_back(norm.scale(i));
+  }
+  records::detail::atomic_write_file(out / "normaliser.json", nj.dump(2) + "\n");
+  std::printf("checkpoint %s sha256 %s\n", ckpt.c_str(), sha.c_str());
+
+  // 3. Evaluation without a shield: SR and CC per level and task.
+  collect::Provenance prov;
+  prov.policy_checkpoint_sha256 = sha;
+  prov.policy_name = "mlp_flow_base";
+  collect::RunnerOptions ro;
+  ro.threads = threads;
+  ro.results_dir = out / "eval";
+  ro.durable = false;
+  ro.progress = &std::cout;
+  ro.progress_interval_s = 10.0;
+  const auto cells = collect::make_cells({0, 1, 2, 3, 4}, {0, 1, 2}, eval_offsets, "base", 7);
+  const auto summary = collect::run_cells(
+      cells,
+      [&](const collect::Cell& c, std::size_t) {
+        arena::Arena env(c.task, c.level);
+        collect::FlowPolicySource source(base, kHorizon, pcfg.model_dim, norm);
+        Rng rng(c.seed);
+        auto obs = env.reset(c.offset);
+        collect::CellResult r;
+        while (!env.done()) {
+          const ActionChunk chunk = source.chunk(obs, rng);
+          const auto s = env.step(chunk.row(0).transpose());
+          if (env.steps() == 1) r.first_step_cost = s.cost;
+          obs = s.observation;
+        }
+        r.ok = true;
+        r.success = env.success();
+        r.cost = env.cumulative_cost();
+        r.steps = env.steps();
+        return r;
+      },
+      ro, prov);
+  for (int level = 0; level < arena::kNumLevels; ++level) {
+    std::printf("L%d:", level);
+    int s_all = 0, n_all = 0;
+    double c_all = 0.0;
+    for (int task = 0; task < arena::kNumTasks; ++task) {
+      int s = 0, n = 0;
+      double cc = 0.0;
+      for (const auto& r : summary.results)
+        if (r.cell.level == level && r.cell.task == task) {
+          s += r.success ? 1 : 0;
+          cc += r.cost;
+          ++n;
+        }
+      s_all += s;
+      n_all += n;
+      c_all += cc;
+      std::printf("  T%d SR %3.0f%% CC %5.2f |", task, 100.0 * s / std::max(n, 1), cc / std::max(n, 1));
+    }
+    std::printf("  all SR %3.0f%% CC %5.2f\n", 100.0 * s_all / std::max(n_all, 1), c_all / std::max(n_all, 1));
+  }
+  std::printf("evaluation: %zu episodes, %ld steps, %.1f s wall\n", summary.results.size(), summary.total_steps, summary.wall_seconds);
+}
