@@ -243,6 +243,7 @@ class AegisShield {
     }
 
     const Ellipsoid eef{eef_center(eef_pos, r1), params_.eef_radii, r1};
+    const AegisEefFrame frame(eef);
     if (!z_initialised_) {  // fresh pose: start z from the current geometry, not the reset pose
       for (std::size_t j = 0; j < m; ++j) z_[j] = initial_direction(eef.center, ctx.obstacles[j].center);
       z_initialised_ = true;
@@ -252,7 +253,7 @@ class AegisShield {
     std::size_t k = params_.selection == AegisSelection::designated ? params_.designated_obstacle : 0;
     AegisCoefficients ck{};
     for (std::size_t j = 0; j < m; ++j) {
-      const AegisCoefficients c = aegis_coefficients(eef, ctx.obstacles[j], z_[j], params_.eps);
+      const AegisCoefficients c = aegis_coefficients(frame, ctx.obstacles[j], z_[j], params_.eps);
       out.min_h = std::min(out.min_h, c.h);
       mu_[j] = c.mu;
       const bool pick = params_.selection == AegisSelection::most_critical ? (j == 0 || c.h < ck.h) : j == k;

@@ -11,6 +11,8 @@
 // plane strictly separates the ellipsoids. The derivatives are the ones the release's
 // `compute_h_coeffs_3d` uses, re-derived here (see aegis_coefficients) and checked against finite
 // differences in tests/shield/aegis_barrier.test.cpp.
+#include <Eigen/Geometry>
+
 #include <cmath>
 
 #include "failbank/core/types.hpp"
@@ -32,16 +34,6 @@ inline Mat3 hat(const Vec3& v) {
   return m;
 }
 
-/// Q̄ = R diag(q) Rᵀ: maps the unit ball onto the ellipsoid (centred).
-inline Mat3 shape_matrix(const Ellipsoid& e) {
-  return e.rotation * e.radii.asDiagonal() * e.rotation.transpose();
-}
-
-/// Q̄⁻¹ = R diag(1/q) Rᵀ (exact for orthonormal R; the release inverts Q̄ numerically).
-inline Mat3 inverse_shape_matrix(const Ellipsoid& e) {
-  return e.rotation * e.radii.cwiseInverse().asDiagonal() * e.rotation.transpose();
-}
-
 inline bool finite(const Vec3& v) { return v.allFinite(); }
 inline bool finite(const Mat3& m) { return m.allFinite(); }
 
@@ -52,16 +44,40 @@ inline bool valid_ellipsoid(const Ellipsoid& e) {
 
 }  // namespace detail
 
+/// What every obstacle's coefficients share within one step: E₁'s centre, rotation, Q̄₁⁻¹ and Q̄₁⁻²
+/// (computed once per step, not once per obstacle).
+struct AegisEefFrame {
+  Vec3 center = Vec3::Zero();
+  Mat3 rotation = Mat3::Identity();
+  Mat3 q_inv = Mat3::Identity();   ///< Q̄₁⁻¹ = R₁ diag(1/q₁) R₁ᵀ (exact; the release inverts numerically)
+  Mat3 q_inv2 = Mat3::Identity();  ///< Q̄₁⁻² = R₁ diag(1/q₁²) R₁ᵀ
+
+  AegisEefFrame() = default;
+  explicit AegisEefFrame(const Ellipsoid& eef)
+      : center(eef.center),
+        rotation(eef.rotation),
+        q_inv(eef.rotation * eef.radii.cwiseInverse().asDiagonal() * eef.rotation.transpose()),
+        q_inv2(eef.rotation * eef.radii.cwiseAbs2().cwiseInverse().asDiagonal() * eef.rotation.transpose()) {}
+};
+
+namespace detail {
+/// Q̄ v = R (q ⊙ Rᵀv) and Q̄² v = R (q² ⊙ Rᵀv), without forming Q̄.
+inline Vec3 apply_shape(const Ellipsoid& e, const Vec3& v) {
+  return e.rotation * e.radii.cwiseProduct(e.rotation.transpose() * v);
+}
+inline Vec3 apply_shape_sq(const Ellipsoid& e, const Vec3& v) {
+  return e.rotation * e.radii.cwiseAbs2().cwiseProduct(e.rotation.transpose() * v);
+}
+inline double aegis_barrier(const AegisEefFrame& f, const Ellipsoid& obstacle, const Vec3& z) {
+  const Vec3 a = f.q_inv * (z / z.norm());
+  return (-apply_shape(obstacle, a).norm() + (obstacle.center - f.center).dot(a) - 1.0) / a.norm();
+}
+}  // namespace detail
+
 /// The barrier value alone (the release's `compute_h_ij`, no regularisers). `z` need not be unit;
 /// it is normalised first, as the release does.
 inline double aegis_barrier(const Ellipsoid& eef, const Ellipsoid& obstacle, const Vec3& z) {
-  const Mat3 q1_inv = detail::inverse_shape_matrix(eef);
-  const Mat3 q2 = detail::shape_matrix(obstacle);
-  const Vec3 zn = z / z.norm();
-  const Vec3 a = q1_inv * zn;
-  const double term1 = (q2 * a).norm();
-  const double term2 = (obstacle.center - eef.center).dot(a);
-  return (-term1 + term2 - 1.0) / a.norm();
+  return detail::aegis_barrier(AegisEefFrame(eef), obstacle, z);
 }
 
 /// Everything the AEGIS QP needs from one (end-effector, obstacle) pair. Row vectors of the
@@ -84,43 +100,43 @@ struct AegisCoefficients {
 ///    + (dᵀQ̄₁⁻¹ẑ + aᵀd̂)/‖a‖ with σ = t‖a‖                                     (ζ̃)
 /// Body-frame coefficients are the world ones times R₁. `eps` is the release's regulariser on every
 /// norm and denominator (pass 0 for the unregularised derivative).
-inline AegisCoefficients aegis_coefficients(const Ellipsoid& eef, const Ellipsoid& obstacle, const Vec3& z_in,
+inline AegisCoefficients aegis_coefficients(const AegisEefFrame& f, const Ellipsoid& obstacle, const Vec3& z_in,
                                             double eps = kAegisEps) {
-  const Mat3 q1_inv = detail::inverse_shape_matrix(eef);
-  const Mat3 q1_inv2 = q1_inv * q1_inv;
-  const Mat3 q2 = detail::shape_matrix(obstacle);
-  const Mat3 q2_sq = q2 * q2;
-  const Vec3 d = obstacle.center - eef.center;
-
+  const Vec3 d = obstacle.center - f.center;
   const Vec3 z = z_in / (z_in.norm() + eps);
-  const Vec3 a = q1_inv * z;
+  const Vec3 a = f.q_inv * z;
   const double denom = a.norm() + eps;
-  const double term1 = (q2 * a).norm() + eps;
+  const double term1 = detail::apply_shape(obstacle, a).norm() + eps;
   const double sigma = term1 * denom + eps;
   const double rho = 1.0 - d.dot(a) + term1;
   const double denom3 = denom * denom * denom + eps;
 
   AegisCoefficients c;
   c.grad_p = -a / denom;
-  // Row vectors written as column vectors: (zᵀM)ᵀ = Mᵀz = Mz for symmetric M.
-  const Vec3 left = q1_inv * (q2_sq * a);  // (zᵀQ̄₁⁻¹Q̄₂²Q̄₁⁻¹)ᵀ
-  c.mu = (rho / denom3) * (q1_inv2 * z) + (1.0 / denom) * (q1_inv * d) - (1.0 / sigma) * left;
+  // Row vectors xᵀM of the release are stored as Mᵀx; ẑᵀv = v × z.
+  const Vec3 q2sq_a = detail::apply_shape_sq(obstacle, a);  // (zᵀQ̄₁⁻¹Q̄₂²)ᵀ
+  const Vec3 left = f.q_inv * q2sq_a;                        // (zᵀQ̄₁⁻¹Q̄₂²Q̄₁⁻¹)ᵀ
+  const Vec3 q_inv2_z = f.q_inv2 * z;
+  const Vec3 q_inv_d = f.q_inv * d;
+  c.mu = (rho / denom3) * q_inv2_z + (1.0 / denom) * q_inv_d - (1.0 / sigma) * left;
 
-  const Mat3 z_hat = detail::hat(z);
-  // Each row vector xᵀM of the release is stored as Mᵀx.
-  const Vec3 tmp1 = z_hat.transpose() * (q1_inv2 * z);
-  const Vec3 left_vec = q2_sq * a;  // (zᵀQ̄₁⁻¹Q̄₂²)ᵀ
-  const Vec3 tmp2 = (detail::hat(a) - q1_inv * z_hat).transpose() * left_vec;
-  const Vec3 tmp3 = z_hat.transpose() * (q1_inv * d) + detail::hat(d).transpose() * a;
+  const Vec3 tmp1 = q_inv2_z.cross(z);                       // ẑᵀ Q̄₁⁻² z
+  const Vec3 tmp2 = q2sq_a.cross(a) - left.cross(z);         // (â − Q̄₁⁻¹ẑ)ᵀ Q̄₂² a
+  const Vec3 tmp3 = q_inv_d.cross(z) + a.cross(d);           // ẑᵀQ̄₁⁻¹d + d̂ᵀa
   const Vec3 zeta = (rho / denom3) * tmp1 + (1.0 / sigma) * tmp2 + (1.0 / denom) * tmp3;
 
-  c.a_v = eef.rotation.transpose() * c.grad_p;  // (η R₁)ᵀ
-  c.a_omega = eef.rotation.transpose() * zeta;  // (ζ̃ R₁)ᵀ
+  c.a_v = f.rotation.transpose() * c.grad_p;  // (η R₁)ᵀ
+  c.a_omega = f.rotation.transpose() * zeta;  // (ζ̃ R₁)ᵀ
   // The release re-normalises z inside project_matrix with its own 1e-12 guard.
   const Vec3 zp = z / (z.norm() + 1e-12);
   c.a_z = c.mu - zp * zp.dot(c.mu);
-  c.h = aegis_barrier(eef, obstacle, z_in);
+  c.h = detail::aegis_barrier(f, obstacle, z_in);
   return c;
+}
+
+inline AegisCoefficients aegis_coefficients(const Ellipsoid& eef, const Ellipsoid& obstacle, const Vec3& z,
+                                            double eps = kAegisEps) {
+  return aegis_coefficients(AegisEefFrame(eef), obstacle, z, eps);
 }
 
 /// The AEGIS barrier as a shield::Barrier of the end-effector ellipsoid centre p₁: the shape
@@ -132,10 +148,9 @@ struct AegisBarrier {
   Vec3 z = Vec3::UnitX();
 
   BarrierValue evaluate(const Vec3& p1) const {
-    const Ellipsoid eef{p1, eef_radii, eef_rotation};
-    const Mat3 q1_inv = detail::inverse_shape_matrix(eef);
-    const Vec3 a = q1_inv * (z / z.norm());
-    return {aegis_barrier(eef, obstacle, z), -a / a.norm()};
+    const AegisEefFrame f(Ellipsoid{p1, eef_radii, eef_rotation});
+    const Vec3 a = f.q_inv * (z / z.norm());
+    return {detail::aegis_barrier(f, obstacle, z), -a / a.norm()};
   }
 };
 static_assert(Barrier<AegisBarrier>);
