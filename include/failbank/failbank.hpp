@@ -31,3 +31,6 @@
 #include "failbank/shield/brute_force_qp.hpp"
 #include "failbank/shield/cbf_qp_instances.hpp"
 #include "failbank/shield/teacher.hpp"
+#include "failbank/shield/aegis.hpp"
+#include "failbank/shield/aegis_barrier.hpp"
+#include "failbank/shield/mvee.hpp"
