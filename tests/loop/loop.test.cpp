@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <map>
 #include <set>
+#include <sstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -286,4 +287,19 @@ TEST_CASE("loop: stages from plain lambdas", "[loop]") {
   REQUIRE(calls == 6);
   REQUIRE(r.final_policy == "lora@1");
   REQUIRE(r.rounds[0].bank.records == 3);
+}
+
+TEST_CASE("loop: progress lines name the round and stage", "[loop]") {
+  const auto dir = test_dir("progress");
+  Journal j;
+  FakeStages s{&j, {true}};
+  std::ostringstream out;
+  run_loop(s, config(dir, 1), progress_printer(out));
+  const std::string text = out.str();
+  REQUIRE(text.find("loop: round 1 | collect ...\n") != std::string::npos);
+  REQUIRE(text.find("loop: round 1 | guard done in ") != std::string::npos);
+  REQUIRE(text.find("loop: round 1 complete\n") != std::string::npos);
+  std::ostringstream again;
+  run_loop(s, config(dir, 1), progress_printer(again));
+  REQUIRE(again.str() == "loop: round 1 already complete\n");
 }

@@ -16,6 +16,8 @@
 // stage's work is redone or duplicated, and, for deterministic stages, the manifests equal those
 // of an uninterrupted run.
 #include <chrono>
+#include <cstdio>
+#include <ostream>
 #include <filesystem>
 #include <functional>
 #include <string>
@@ -97,6 +99,27 @@ struct LoopEvent {
   Stage stage = Stage::collect;
   double seconds = 0.0;            ///< for stage_finished
 };
+
+/// One progress line per event: "loop: round 2 | admit done in 1.23 s" (skips say "already done").
+inline std::string progress_line(const LoopEvent& e) {
+  char buf[160];
+  const char* st = stage_name(e.stage);
+  switch (e.kind) {
+    case LoopEvent::Kind::stage_skipped: std::snprintf(buf, sizeof buf, "loop: round %d | %s already done", e.round, st); break;
+    case LoopEvent::Kind::stage_started: std::snprintf(buf, sizeof buf, "loop: round %d | %s ...", e.round, st); break;
+    case LoopEvent::Kind::stage_finished:
+      std::snprintf(buf, sizeof buf, "loop: round %d | %s done in %.2f s", e.round, st, e.seconds);
+      break;
+    case LoopEvent::Kind::round_skipped: std::snprintf(buf, sizeof buf, "loop: round %d already complete", e.round); break;
+    case LoopEvent::Kind::round_finished: std::snprintf(buf, sizeof buf, "loop: round %d complete", e.round); break;
+  }
+  return buf;
+}
+
+/// An observer for run_loop that writes progress_line(e) to `out`, one line per event.
+inline std::function<void(const LoopEvent&)> progress_printer(std::ostream& out) {
+  return [&out](const LoopEvent& e) { out << progress_line(e) << '\n' << std::flush; };
+}
 
 struct LoopResult {
   std::vector<RoundManifest> rounds;   ///< all completed rounds, 1..rounds
