@@ -8,3 +8,8 @@ else()
     failbank_add_test(test_geometry SOURCES ${_geometry_tests})
   endif()
 endif()
+
+# The no-heap-allocation proof replaces the global operator new, so it is its own executable.
+if(TARGET failbank::fcl)
+  failbank_add_test(test_geometry_alloc SOURCES alloc/no_allocation.cpp LIBS failbank::fcl)
+endif()
