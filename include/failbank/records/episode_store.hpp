@@ -83,6 +83,7 @@ class EpisodeWriter {
     const std::filesystem::path steps = dir_ / header_.steps_file;
     fd_ = ::open(steps.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
     if (fd_ < 0) detail::throw_io(steps, "cannot create", errno);
+    buffer_.reserve(kFlushBytes + (64u << 10));  // never regrown: appends stay copies, not reallocations
   }
 
   EpisodeWriter(const EpisodeWriter&) = delete;
@@ -113,7 +114,7 @@ class EpisodeWriter {
     buffer_ += line_;
     buffer_ += '\n';
     ++steps_;
-    if (buffer_.size() >= (1u << 20)) flush();
+    if (buffer_.size() >= kFlushBytes) flush();
   }
 
   /// Append an already-serialised canonical line (without '\n'); for tools that copy stores.
@@ -121,7 +122,7 @@ class EpisodeWriter {
     buffer_.append(canonical_line);
     buffer_ += '\n';
     ++steps_;
-    if (buffer_.size() >= (1u << 20)) flush();
+    if (buffer_.size() >= kFlushBytes) flush();
   }
 
   /// Publish the episode: episode.json (with step_count and finalized_at_utc), an optional inline
@@ -175,6 +176,7 @@ class EpisodeWriter {
     buffer_.clear();
   }
 
+  static constexpr std::size_t kFlushBytes = 1u << 20;
   StoreLayout layout_;
   EpisodeRaw header_;
   EpisodeWriterOptions options_;
