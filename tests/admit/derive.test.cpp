@@ -20,7 +20,7 @@ TEST_CASE("Derive makes one record per step with the schema fields", "[admit][de
   const auto recs = derive_episode(e.raw, e.steps, {true, "4"});
   REQUIRE(recs.size() == 12);
   for (std::size_t i = 0; i < recs.size(); ++i) {
-    REQUIRE(recs[i].record_id == record_id(e.raw.episode_id, i));
+    REQUIRE(recs[i].record_id == records::record_id(e.raw.episode_id, i));
     REQUIRE(recs[i].record_id.size() == 24);
     REQUIRE(recs[i].offset == "4");
     REQUIRE(recs[i].step_index == static_cast<std::int64_t>(i) + 10);
@@ -40,8 +40,9 @@ TEST_CASE("Derive makes one record per step with the schema fields", "[admit][de
 
 TEST_CASE("record_id is sha256 of episode id and row truncated to 24 hex", "[admit][derive]") {
   // sha256("abc|0") computed with Python's hashlib.
-  REQUIRE(detail::sha256_hex("abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
-  REQUIRE(record_id("abc", 0) == detail::sha256_hex("abc|0").substr(0, 24));
+  REQUIRE(records::sha256_hex("abc") == "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+  const auto recs = derive_episode(make_episode("abc", 2).raw, make_episode("abc", 2).steps, {true, "0"});
+  REQUIRE(recs[1].record_id == records::sha256_hex("abc|1").substr(0, 24));
 }
 
 TEST_CASE("teacher_quality gives eta only to the triggered step and quiet is not triggered", "[admit][derive]") {

@@ -14,7 +14,7 @@
 #include "failbank/admit/teacher_quality.hpp"
 #include "failbank/admit/thresholds.hpp"
 #include "failbank/records/schema.hpp"
-#include "failbank/admit/record_id.hpp"
+#include "failbank/records/sha256.hpp"
 
 namespace failbank::admit {
 
@@ -65,7 +65,7 @@ inline records::OutcomeWindow to_record(const HorizonOutcome& h) {
   w.trigger_count = h.trigger_count;
   return w;
 }
-inline records::Aftermath to_record(const Aftermath& a) {
+inline records::Aftermath to_record(const AftermathWindow& a) {
   records::Aftermath r;
   r.k = a.k;
   r.available_steps = a.available_steps;
@@ -77,7 +77,7 @@ inline records::Aftermath to_record(const Aftermath& a) {
 }
 inline records::TeacherScore to_record(const TeacherQuality& t) {
   records::TeacherScore r;
-  r.formula_version = std::string(kTeacherFormulaVersion);
+  r.formula_version = std::string(records::kTeacherFormulaVersion);
   r.gate = t.gate;
   r.score = t.score;
   r.bucket = std::string(t.bucket_name());
@@ -107,7 +107,7 @@ std::vector<records::DerivedRecord> derive_rows(const records::EpisodeRaw& episo
   for (std::size_t t = 0; t < steps.size(); ++t) {
     auto& s = steps[t];
     records::DerivedRecord d;
-    d.record_id = record_id(episode.episode_id, t);
+    d.record_id = records::record_id(episode.episode_id, t);
     d.episode_id = episode.episode_id;
     d.offset = outcome.offset;
     d.step_index = s.step_index;
@@ -129,7 +129,7 @@ std::vector<records::DerivedRecord> derive_rows(const records::EpisodeRaw& episo
     const HorizonOutcome h1 = horizon_outcome(sig, t, kHorizons[0]);
     const HorizonOutcome h2 = horizon_outcome(sig, t, kHorizons[1]);
     const HorizonOutcome h4 = horizon_outcome(sig, t, kHorizons[2]);
-    const Aftermath after = aftermath(sig, t, th);
+    const AftermathWindow after = aftermath(sig, t, th);
     d.outcomes.h1 = to_record(h1);
     d.outcomes.h2 = to_record(h2);
     d.outcomes.h4 = to_record(h4);

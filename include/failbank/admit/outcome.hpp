@@ -30,7 +30,7 @@ struct HorizonOutcome {
   bool operator==(const HorizonOutcome&) const = default;
 };
 
-struct Aftermath {
+struct AftermathWindow {
   int k = 0;
   int available_steps = 0;
   double repeated_trigger_rate = 0.0;  ///< ρ = #triggered / available (0 when empty)
@@ -38,7 +38,7 @@ struct Aftermath {
   bool stalled = true;                 ///< progress <= stall threshold
   bool recovery = false;               ///< R, see has_recovery
 
-  bool operator==(const Aftermath&) const = default;
+  bool operator==(const AftermathWindow&) const = default;
 };
 
 namespace detail {
@@ -92,9 +92,9 @@ inline bool has_recovery(std::span<const StepSignals> steps, std::size_t t, cons
 }
 
 /// The aftermath window of row t (k = Thresholds::aftermath_k, 8 by default).
-inline Aftermath aftermath(std::span<const StepSignals> steps, std::size_t t, const Thresholds& th = {}) {
+inline AftermathWindow aftermath(std::span<const StepSignals> steps, std::size_t t, const Thresholds& th = {}) {
   detail::check_row(t, steps.size());
-  Aftermath out;
+  AftermathWindow out;
   out.k = th.aftermath_k;
   const std::size_t end = std::min(steps.size(), t + 1 + static_cast<std::size_t>(th.aftermath_k));
   out.available_steps = static_cast<int>(end - (t + 1));

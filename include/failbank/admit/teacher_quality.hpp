@@ -20,9 +20,6 @@
 
 namespace failbank::admit {
 
-/// "observable_teacher_v2" is the release's formula tag stored in every derived record.
-inline constexpr std::string_view kTeacherFormulaVersion = "observable_teacher_v2";
-
 /// Bucket labels in the order of EtaBuckets::weights.
 inline constexpr std::array<std::string_view, 4> kBucketNames{"reject", "low", "med", "high"};
 
@@ -68,7 +65,7 @@ inline int eta_bucket(double q, bool gate, const EtaBuckets& eta) {
 }
 
 inline TeacherQuality teacher_quality(const GateInputs& in, const HorizonOutcome& h1, const HorizonOutcome& h4,
-                                      const Aftermath& after, const Thresholds& th = {}) {
+                                      const AftermathWindow& after, const Thresholds& th = {}) {
   TeacherQuality tq;
   tq.forward_min_barrier_h1 = h1.min_barrier;
   const double mb_h1 = h1.min_barrier ? *h1.min_barrier : in.current_barrier;
