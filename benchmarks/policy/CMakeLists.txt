@@ -5,5 +5,6 @@ file(GLOB _policy_benches CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.bench
 if(_policy_benches)
   failbank_add_benchmark(bench_policy SOURCES ${_policy_benches})
   target_link_libraries(bench_policy PRIVATE benchmark::benchmark_main)
-  target_compile_options(bench_policy PRIVATE -march=native)
+  # GCC 12 reports a false maybe-uninitialized inside its own avx512fintrin.h when Eigen uses AVX-512.
+  target_compile_options(bench_policy PRIVATE -march=native -Wno-maybe-uninitialized)
 endif()

@@ -4,8 +4,9 @@
 Runs build-*/benchmarks/policy/bench_policy (Google Benchmark, JSON output) and then the identical
 network in PyTorch, with the same thread count (1 by default: our code is single-threaded):
 
-  network   z0 = [obs 16 | sincos(τ) 32 | x_τ 10·8] → Linear 208→256 → SiLU → 256→256 → SiLU →
-            256→256 → SiLU → 256→80; LoRA rank 32, α 32 on every linear layer (frozen base)
+  network   z0 = [obs 16 | sincos(τ) 32 | x_τ 10·8] → Linear 128→256 → SiLU → (256→256 → SiLU)
+            × (depth − 1) → 256→80, depth 2 by default (--depth n; passed to bench_policy as
+            FAILBANK_BENCH_DEPTH); LoRA rank 32, α 32 on every linear layer (frozen base)
   step      batch 32: forward, weighted first-action flow loss, backward (LoRA only),
             global-norm clip 1.0, AdamW(0.9, 0.95, eps 1e-8, wd 1e-10)
   sample    one chunk: 10 Euler steps, batch 1, no grad (adapter attached and folded)
@@ -15,13 +16,14 @@ Usage: /usr/bin/python3 benchmarks/policy/compare_torch.py --bench build-update/
 import argparse
 import json
 import math
+import os
 import statistics
 import subprocess
 import time
 
 import torch
 
-OBS, TEMB, H, D, WIDTH, DEPTH, RANK, ALPHA, B = 16, 32, 10, 8, 256, 3, 32, 32.0, 32
+OBS, TEMB, H, D, WIDTH, DEPTH, RANK, ALPHA, B = 16, 32, 10, 8, 256, 2, 32, 32.0, 32
 
 
 class LoraLinear(torch.nn.Module):
@@ -70,15 +72,18 @@ class MlpFlow(torch.nn.Module):
 
 
 def median_us(fn, warmup, reps, inner):
+    """Median over `reps` of the mean time per call, as (wall µs, CPU µs). CPU time is the fair
+    figure on a shared machine (other processes inflate wall time for both sides alike)."""
     for _ in range(warmup):
         fn()
-    meds = []
+    wall, cpu = [], []
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(inner):
             fn()
-        meds.append((time.perf_counter() - t0) / inner * 1e6)
-    return statistics.median(meds)
+        wall.append((time.perf_counter() - t0) / inner * 1e6)
+        cpu.append((time.process_time() - c0) / inner * 1e6)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def torch_numbers(reps):
@@ -105,6 +110,10 @@ def torch_numbers(reps):
         opt.step()
 
     step_us = median_us(step, 20, reps, 200)
+    t0, c0 = time.perf_counter(), time.process_time()
+    for _ in range(800):
+        step()
+    update800_us = ((time.perf_counter() - t0) * 1e6, (time.process_time() - c0) * 1e6)
 
     o1 = torch.randn(1, OBS)
     n1 = torch.randn(1, H * D)
@@ -121,22 +130,19 @@ def torch_numbers(reps):
     for layer in model.layers:
         layer.fold()
     sample_folded_us = median_us(sample, 50, reps, 500)
-    t0 = time.perf_counter()
-    for _ in range(800):
-        step()
-    update800_ms = (time.perf_counter() - t0) * 1e3
-    return step_us, sample_adapter_us, sample_folded_us, update800_ms
+    return step_us, sample_adapter_us, sample_folded_us, update800_us
 
 
-def ours(bench, reps):
+def ours(bench, reps, depth):
+    env = dict(os.environ, FAILBANK_BENCH_DEPTH=str(depth))
     out = subprocess.run([bench, "--benchmark_format=json", f"--benchmark_repetitions={reps}",
-                          "--benchmark_report_aggregates_only=true"], check=True, capture_output=True, text=True)
+                          "--benchmark_report_aggregates_only=true"], check=True, capture_output=True, text=True, env=env)
     rows = {}
     for b in json.loads(out.stdout)["benchmarks"]:
         if b.get("aggregate_name") != "median":
             continue
         scale = {"us": 1.0, "ms": 1e3, "ns": 1e-3}[b["time_unit"]]
-        rows[b["run_name"]] = b["real_time"] * scale  # microseconds
+        rows[b["run_name"]] = (b["real_time"] * scale, b["cpu_time"] * scale)  # microseconds
     return rows
 
 
@@ -145,14 +151,18 @@ def main():
     ap.add_argument("--bench", required=True, help="path to bench_policy")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--depth", type=int, default=2)
     args = ap.parse_args()
+    global DEPTH
+    DEPTH = args.depth
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}; ours single-threaded")
-    mine = ours(args.bench, args.reps)
+    print(f"network: width {WIDTH}, depth {DEPTH}, horizon {H}, model dim {D}, LoRA rank {RANK}, batch {B}")
+    mine = ours(args.bench, args.reps, DEPTH)
     t_step, t_sa, t_sf, t_800 = torch_numbers(args.reps)
 
     def get(name):
-        return mine.get(name, float("nan"))
+        return mine.get(name, (float("nan"), float("nan")))
 
     rows = [
         ("LoRA train step, batch 32 (float32)", get("BM_LoraTrainStep<float>"), t_step),
@@ -160,11 +170,11 @@ def main():
         ("sampled chunk, 10 Euler steps, adapter (float32)", get("BM_SampleChunk<float>/0"), t_sa),
         ("sampled chunk, 10 Euler steps, folded (float32)", get("BM_SampleChunk<float>/1"), t_sf),
         ("sampled chunk, folded (ours double)", get("BM_SampleChunk<double>/1"), t_sf),
-        ("800-step update (float32) [ours: full guarded update()]", get("BM_Update800<float>/iterations:1"), t_800 * 1e3),
+        ("800 steps (float32) [ours: whole guarded update()]", get("BM_Update800<float>/iterations:1"), t_800),
     ]
-    print(f"{'benchmark':58s} {'failbank':>12s} {'torch':>12s} {'speed-up':>9s}")
+    print(f"{'benchmark':58s} {'ours wall':>12s} {'torch wall':>12s} {'ours cpu':>12s} {'torch cpu':>12s} {'cpu speed-up':>12s}")
     for name, a, b in rows:
-        print(f"{name:58s} {a:10.1f}us {b:10.1f}us {b / a:8.2f}x")
+        print(f"{name:58s} {a[0]:10.1f}us {b[0]:10.1f}us {a[1]:10.1f}us {b[1]:10.1f}us {b[1] / a[1]:11.2f}x")
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
 // Benchmarks for the default MlpFlowPolicy size (state it once, here and in compare_torch.py):
 //   observation 16, time embedding 32, horizon 10, model dim 8 (7 padded to 8), width 256,
-//   depth 3 (4 linear layers: 208→256→256→256→80), LoRA rank 32 / α 32 on every layer, batch 32.
+//   depth 2 (3 linear layers: 128→256→256→80), LoRA rank 32 / α 32 on every layer, batch 32.
+// FAILBANK_BENCH_DEPTH=<n> in the environment overrides the depth (compare_torch.py --depth n).
 // Run: bench_policy --benchmark_repetitions=5 --benchmark_report_aggregates_only=true
 #include <benchmark/benchmark.h>
 
+#include <cstdlib>
 #include <vector>
 
 #include "failbank/policy/mlp_flow_policy.hpp"
@@ -16,7 +18,11 @@ using namespace failbank;
 
 namespace {
 
-policy::MlpFlowConfig default_config() { return policy::MlpFlowConfig{}; }
+policy::MlpFlowConfig default_config() {
+  policy::MlpFlowConfig c;
+  if (const char* d = std::getenv("FAILBANK_BENCH_DEPTH")) c.depth = std::atoi(d);
+  return c;
+}
 
 template <class Scalar>
 struct StepFixture {

@@ -41,7 +41,10 @@ namespace failbank::policy {
 struct MlpFlowConfig {
   Eigen::Index observation_dim = 16;     ///< O: low-dimensional observation (state features)
   Eigen::Index width = 256;              ///< hidden width
-  int depth = 3;                         ///< hidden layers (depth + 1 linear layers)
+  /// Hidden layers (depth + 1 linear layers). 2 by default: with width 256 a folded float chunk
+  /// (10 Euler steps) then samples well inside 100 µs on one core (benchmarks/policy); depth 3
+  /// costs ~1.6× more per chunk.
+  int depth = 2;
   Eigen::Index horizon = 10;             ///< H: π0.5's action horizon (paper App. E.1)
   Eigen::Index model_dim = 8;            ///< D ≥ 7: actions padded to D on the model side
   Eigen::Index time_embedding_dim = 32;  ///< E (even)
