@@ -26,6 +26,10 @@
 #include <cmath>
 #include <limits>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include <Eigen/Geometry>
 
 #include "failbank/core/status.hpp"
@@ -90,7 +94,7 @@ class ActiveSetQp3 {
         !(problem.bound > 0.0)) {
       return invalid(out, count);
     }
-    std::fill_n(out.multiplier.begin(), count, 0.0);
+    out.multiplier.fill(0.0);
     bound_ = problem.bound;
     m_ = 0;
     double unfixable = 0.0;
@@ -121,6 +125,11 @@ class ActiveSetQp3 {
     }
 
     if (!(poison == 0.0)) return invalid(out, count);
+    if (m_ % 2 == 1) {  // the padding row 0ᵀv ≥ −∞ never binds (its slack is +∞)
+      const std::size_t k = static_cast<std::size_t>(m_);
+      gx_[k] = gy_[k] = gz_[k] = 0.0;
+      b_[k] = -kInf;
+    }
     Working w;
     double delta = 0.0;
     Run r = run(problem.u, delta, w, true);
@@ -236,6 +245,41 @@ class ActiveSetQp3 {
     delta_out = delta;
   }
 
+  void scan_rows(double v0, double v1, double v2, double& raw, int& p) const noexcept {
+#if defined(__SSE2__)
+    const __m128d x = _mm_set1_pd(v0), y = _mm_set1_pd(v1), z = _mm_set1_pd(v2);
+    __m128d mn = _mm_set1_pd(kInf);
+    __m128d id = _mm_setzero_pd();
+    __m128d jj = _mm_set_pd(1.0, 0.0);
+    const __m128d two = _mm_set1_pd(2.0);
+    for (int j = 0; j < m_; j += 2) {
+      const __m128d s = _mm_sub_pd(
+          _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_load_pd(gx_ + j), x), _mm_mul_pd(_mm_load_pd(gy_ + j), y)),
+                     _mm_mul_pd(_mm_load_pd(gz_ + j), z)),
+          _mm_load_pd(b_ + j));
+      const __m128d lt = _mm_cmplt_pd(s, mn);
+      mn = _mm_min_pd(s, mn);
+      id = _mm_or_pd(_mm_and_pd(lt, jj), _mm_andnot_pd(lt, id));
+      jj = _mm_add_pd(jj, two);
+    }
+    alignas(16) double m2[2], i2[2];
+    _mm_store_pd(m2, mn);
+    _mm_store_pd(i2, id);
+    const bool second = m2[1] < m2[0];
+    raw = second ? m2[1] : m2[0];
+    p = static_cast<int>(second ? i2[1] : i2[0]);
+#else
+    raw = kInf;
+    p = 0;
+    for (int j = 0; j < m_; ++j) {
+      const double s = gx_[idx(j)] * v0 + gy_[idx(j)] * v1 + gz_[idx(j)] * v2 - b_[idx(j)];
+      const bool lt = s < raw;
+      raw = lt ? s : raw;
+      p = lt ? j : p;
+    }
+#endif
+  }
+
   // Re-solves the equality problem of the working set at the current delta (v = u + N λ with
   // NᵀN λ = c(δ) − Nᵀu) and drops rows whose λ turns negative, most negative first. This restores
   // the Goldfarb–Idnani invariant (v optimal on the working set, λ ≥ 0) after δ grows.
@@ -292,24 +336,17 @@ class ActiveSetQp3 {
     for (;;) {
       // Most violated row (the scan is the whole cost when u is already safe).
       const double v0 = w.v.x(), v1 = w.v.y(), v2 = w.v.z();
-      // Slacks at δ = 0 in one vectorisable pass (SoA rows), then a branch-free minimum with two
-      // accumulators; the index is looked up only when a row is violated. s_j(δ) = s_j(0) + δ.
-      double sl[MaxConstraints];
-      for (int j = 0; j < m_; ++j) sl[j] = gx_[idx(j)] * v0 + gy_[idx(j)] * v1 + gz_[idx(j)] * v2 - b_[idx(j)];
-      double mn0 = kInf, mn1 = kInf;
-      int j = 0;
-      for (; j + 1 < m_; j += 2) {
-        mn0 = std::min(mn0, sl[j]);
-        mn1 = std::min(mn1, sl[j + 1]);
-      }
-      if (j < m_) mn0 = std::min(mn0, sl[j]);
-      const double raw = std::min(mn0, mn1);
+      // Most violated CBF row: slacks at δ = 0 two rows at a time with their running minimum and
+      // its row index kept branch-free (the comparisons are unpredictable); s_j(δ) = s_j(0) + δ.
+      // Rows are padded to an even count with a never-violated row.
+      double raw;
+      int p_raw;
+      scan_rows(v0, v1, v2, raw, p_raw);
       double worst = -kFeasTol;
       int p = 1 << 30;
       if (raw + delta < worst) {
         worst = raw + delta;
-        p = 0;
-        while (p + 1 < m_ && sl[p] != raw) ++p;
+        p = p_raw;
       }
       for (int a = 0; a < 3; ++a) {
         const double lo = w.v[a] + t;
@@ -415,10 +452,11 @@ class ActiveSetQp3 {
     }
   }
 
-  double gx_[MaxConstraints];
-  double gy_[MaxConstraints];
-  double gz_[MaxConstraints];
-  double b_[MaxConstraints];
+  static constexpr int kPadded = (MaxConstraints + 1) / 2 * 2;
+  alignas(16) double gx_[kPadded];
+  alignas(16) double gy_[kPadded];
+  alignas(16) double gz_[kPadded];
+  alignas(16) double b_[kPadded];
   double inv_norm_[MaxConstraints];
   int row_[MaxConstraints];
   int m_ = 0;
