@@ -2,7 +2,10 @@
 // cloning) on the scripted expert's L0 demonstrations, then evaluated on L0/L1/L2 without any
 // shield. Deterministic from the seed. Writes <out>/base.safetensors (+ normaliser JSON) and
 // prints SR / CC per level and task — the headroom FailBank is meant to work in.
-//   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2]
+//   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=012]
+// demo_levels: the levels the (obstacle-blind) expert demonstrates on. With L0 only, the
+// obstacle slots of the features are constant in training, so the network's weights on them stay
+// at their random init and any obstacle at L1/L2 is out of distribution (measured: SR 0 %).
 // GCC 12 reports a false -Wfree-nonheap-object inside update::AdamW's vector when train_base is
 // inlined at -O2 (a known GCC 12 false positive); it is not a real free of a non-heap pointer.
 #pragma GCC diagnostic ignored "-Wfree-nonheap-object"
@@ -47,6 +50,7 @@ int main(int argc, char** argv) {
   const int train_steps = argc > 3 ? std::atoi(argv[3]) : 3000;
   const int eval_offsets = argc > 4 ? std::atoi(argv[4]) : 10;
   const int threads = argc > 5 ? std::atoi(argv[5]) : 2;
+  const std::string demo_levels = argc > 6 ? argv[6] : "012";
   std::filesystem::create_directories(out);
 
   // 1. Demonstrations: the expert on every L0 offset of every task; target chunk = the next H
@@ -55,11 +59,12 @@ int main(int argc, char** argv) {
   std::vector<arena::Observation> raw_obs;
   const policy::MlpFlowConfig pcfg{arena::Observation::kFeatureDim, 256, 3, kHorizon, 8, 32};
   int demo_successes = 0, episodes = 0;
+  for (char lv : demo_levels)
   for (int task = 0; task < arena::kNumTasks; ++task) {
-    arena::Arena env(task, 0);
+    arena::Arena env(task, lv - '0');
     arena::ScriptedExpert expert(env.task(), env.level());
     for (int off = 0; off < arena::kOffsetsPerTask; ++off) {
-      Rng rng(seed * 1000003 + static_cast<std::uint64_t>(task * 100 + off));
+      Rng rng(seed * 1000003 + static_cast<std::uint64_t>((lv - '0') * 10000 + task * 100 + off));
       auto obs = env.reset(off);
       expert.reset(rng);
       std::vector<arena::Observation> o;
@@ -92,10 +97,15 @@ int main(int argc, char** argv) {
     }
     const double n = static_cast<double>(raw_obs.size());
     norm.mean /= n;
-    norm.scale = (sq / n - norm.mean.cwiseProduct(norm.mean)).cwiseMax(0.0).cwiseSqrt().cwiseMax(1e-2);
+    norm.scale = (sq / n - norm.mean.cwiseProduct(norm.mean)).cwiseMax(0.0).cwiseSqrt();
+    for (Eigen::Index i = 0; i < d; ++i)
+      if (norm.scale(i) < 1e-3) {  // constant in the demos: pass through unscaled
+        norm.scale(i) = 1.0;
+        norm.mean(i) = 0.0;
+      }
   }
   for (std::size_t i = 0; i < raw.size(); ++i) raw[i].observation = norm(raw_obs[i]);
-  std::printf("demonstrations: %d/%d successful L0 episodes, %zu (observation, chunk) pairs\n", demo_successes, episodes, raw.size());
+  std::printf("demonstrations (levels %s): %d/%d successful episodes, %zu (observation, chunk) pairs\n", demo_levels.c_str(), demo_successes, episodes, raw.size());
 
   // 2. Full-parameter training.
   Rng init_rng(seed + 17);

@@ -100,6 +100,9 @@ struct StepResult {
   bool done = false;        ///< success or step limit
   bool success = false;
   bool truncated = false;   ///< the 300-step limit ended the episode
+  /// MuJoCo flagged the integration as unstable (NaN/huge acceleration) during this step and
+  /// reset its state; the episode ends here as a failure (never silently continued).
+  bool unstable = false;
   int step_index = 0;       ///< evaluator t of this step (pre-step; starts at settle_steps)
   std::array<bool, kMaxObstacles> object_contact{};   ///< InContact(object, obstacle s)
   std::array<bool, kMaxObstacles> gripper_contact{};  ///< CheckGripperContact(obstacle s)
@@ -183,9 +186,20 @@ class Arena {
                                "non-finite action");
     StepResult r;
     r.step_index = step_index();
+    const int bad_before = data_->warning[mjWARN_BADQACC].number + data_->warning[mjWARN_BADQVEL].number +
+                           data_->warning[mjWARN_BADQPOS].number;
     apply_and_simulate(action);
     ++steps_;
     evaluate(r);
+    const int bad_after = data_->warning[mjWARN_BADQACC].number + data_->warning[mjWARN_BADQVEL].number +
+                          data_->warning[mjWARN_BADQPOS].number;
+    if (bad_after != bad_before) {
+      r.unstable = true;
+      r.success = false;
+      r.cost = r.contact_cost;  // no success, so no fall charge
+      r.fall_cost = 0.0;
+      r.done = true;
+    }
     cumulative_cost_ += r.cost;
     done_ = r.done;
     success_ = r.success;
