@@ -1,6 +1,9 @@
 #include <catch2/catch.hpp>
 
 #include <cmath>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
 
 #include "failbank/update/update.hpp"
 #include "toy_task.hpp"
@@ -97,6 +100,14 @@ TEST_CASE("a rejected update returns no policy and reports it in the metrics", "
   REQUIRE_FALSE(res.policy.has_value());
   REQUIRE(res.metrics["accepted"] == false);
   REQUIRE(res.metrics["best_step"].is_null());
+  const char* tmp = std::getenv("FAILBANK_TEST_TMP");
+  const std::filesystem::path dir = tmp ? tmp : std::filesystem::temp_directory_path();
+  std::filesystem::create_directories(dir);
+  const auto path = dir / metrics_file_name(res.accepted());
+  REQUIRE(path.filename() == "metrics_rejected.json");
+  write_metrics(path, res.metrics);
+  std::ifstream in(path);
+  REQUIRE(nlohmann::json::parse(in) == res.metrics);
   REQUIRE(res.metrics["validations_run"] == 4);
   REQUIRE(res.metrics["rejected_validations"] == 4);
 }

@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cmath>
 #include <concepts>
+#include <filesystem>
 #include <optional>
 #include <span>
 #include <string>
@@ -24,6 +25,7 @@
 #include "failbank/update/guard.hpp"
 #include "failbank/update/lora.hpp"
 #include "failbank/update/recipe.hpp"
+#include "failbank/update/safetensors.hpp"
 #include "failbank/update/training_set.hpp"
 #include "failbank/update/weighted_loss.hpp"
 
@@ -56,6 +58,14 @@ struct UpdateResult {
 
   bool accepted() const { return status == UpdateStatus::accepted; }
 };
+
+/// Write metrics JSON atomically (temp file + rename), pretty-printed with sorted keys. The release
+/// names it metrics.json when accepted and metrics_rejected.json otherwise (§6.5); `metrics_file_name`
+/// gives that name.
+inline void write_metrics(const std::filesystem::path& path, const nlohmann::json& metrics) {
+  detail::write_file_atomic(path, metrics.dump(2) + "\n");
+}
+inline const char* metrics_file_name(bool accepted) { return accepted ? "metrics.json" : "metrics_rejected.json"; }
 
 namespace detail {
 inline bool is_validation_step(int completed, int total, int interval) {
