@@ -421,3 +421,15 @@ TEST_CASE("the obstacle-blind expert meets cost at L1 and L2", "[.][slow]") {
     CHECK(cost > 0.0);
   }
 }
+
+TEST_CASE("a physics blow-up ends the episode as an unstable failure") {
+  Arena env(0, 1);
+  env.reset(object_in_container(env));
+  env.data()->qvel[env.model()->jnt_dofadr[mj_name2id(env.model(), mjOBJ_JOINT, "obstacle0_free")]] = 1e11;  // > mjMAXVAL
+  const auto r = env.step(zero_open());
+  CHECK(r.unstable);
+  CHECK(r.done);
+  CHECK_FALSE(r.success);
+  CHECK(r.fall_cost == 0.0);
+  CHECK(env.done());
+}
