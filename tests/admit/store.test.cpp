@@ -252,3 +252,17 @@ TEST_CASE("The fused read derive admit write pass equals derive then admit", "[a
   for (const char* f : {"train.jsonl", "validation.jsonl", "manifest.json"})
     REQUIRE(slurp(round_fused / "derived/folds/offset_0" / f) == slurp(round_two_step / "derived/folds/offset_0" / f));
 }
+
+TEST_CASE("An empty COMPLETE episode derives to no records and an inline result json is used", "[admit][store]") {
+  const fs::path root = fresh("empty");
+  records::synthetic::write_store(root, spec(3, 20));
+  records::EpisodeRaw header = records::synthetic::make_episode_header(spec(3, 20), 99);
+  {
+    records::EpisodeWriter w(root, header, records::EpisodeWriterOptions{false});
+    w.commit(nlohmann::json{{"episodes", nlohmann::json::array({{{"success", false}, {"init_state_offset", 0}}})}});
+  }
+  const DeriveSummary s = derive_store(root);
+  REQUIRE(s.refusals.empty());
+  REQUIRE(s.episodes == 4);
+  REQUIRE(s.records == 3 * 20);
+}
