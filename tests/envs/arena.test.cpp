@@ -16,6 +16,7 @@ using arena::Arena;
 using arena::Layout;
 
 static_assert(failbank::Env<Arena>);
+static_assert(failbank::FeatureEnv<Arena>);
 
 namespace {
 
