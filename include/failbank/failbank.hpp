@@ -61,4 +61,5 @@
 #include "failbank/shield/teacher.hpp"
 #include "failbank/shield/aegis.hpp"
 #include "failbank/shield/aegis_barrier.hpp"
+#include "failbank/shield/aegis_teacher.hpp"
 #include "failbank/shield/mvee.hpp"
