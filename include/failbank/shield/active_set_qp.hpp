@@ -17,10 +17,14 @@
 // Infeasibility (no box point meets every row) is reported as QpStatus::infeasible with the
 // least-violation solution: δ* = the smallest δ ≥ 0 for which {|v_i| ≤ T, ĝ_jᵀv ≥ b̂_j − δ ∀j} is
 // non-empty (distance units of v), and v = the exact projection of u onto that relaxed set. δ* is
-// found from the solver's own Farkas certificates (a dual simplex on the LP  min δ, see
-// least_violation()), typically in 1–3 extra solves. A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if
-// b_j ≤ 0 it always holds and is dropped, otherwise the status is infeasible and the violation is
-// at least b_j.
+// found inside the same solve ("elastic" mode of run()): when a row cannot be added, its Farkas
+// certificate gives a lower bound on δ*; δ is raised to it, the working set is re-seated and the
+// solve goes on, until it ends optimal (then δ = δ*: a lower bound that is feasible). This is a
+// dual simplex on the LP  min δ  with bases of at most 4 rows (δ is exact up to a 1e-12 relative
+// nudge used only when rounding returns the same bound twice). least_violation() (certificate
+// restarts, then bisection) is only a fallback for rounding trouble.
+// A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if b_j ≤ 0 it always holds and is dropped,
+// otherwise the status is infeasible and the violation is at least b_j.
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -201,7 +205,8 @@ class ActiveSetQp3 {
     return e;
   }
 
-  // Least violation (see the header comment). Each failed solve at δ returns a Farkas certificate
+  // Fallback for the least violation when the elastic solve gives up (24 raises or the iteration
+  // cap; not seen in tests). Each failed solve at δ returns a Farkas certificate
   // whose bound exceeds δ, and δ* is at least that bound; re-solving at the bound either succeeds
   // (then δ* = the bound: it is both a lower bound and feasible) or yields a strictly better
   // certificate. This is a dual simplex on the LP min δ with at most 4-row bases; it ends in a
