@@ -1,0 +1,170 @@
+#pragma once
+// The arena's base policy π₀ as the loop sees it: the reference MlpFlowPolicy trained (all
+// parameters, flow-matching behaviour cloning) on the scripted expert's demonstrations, plus the
+// feature normaliser it was trained with. Same recipe and file format as
+// examples/07_arena_base_policy (base.safetensors + normaliser.json with the checkpoint's
+// sha256), so either program's checkpoint can be loaded by the other. The loop refers to
+// policies by a string: "base", or the path of an adapter (safetensors) over this base.
+#include <algorithm>
+#include <cstdint>
+#include <filesystem>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+#include <nlohmann/json.hpp>
+
+#include "failbank/core/error.hpp"
+#include "failbank/core/rng.hpp"
+#include "failbank/envs/arena/arena.hpp"
+#include "failbank/envs/arena/expert.hpp"
+#include "failbank/policy/base_training.hpp"
+#include "failbank/policy/mlp_flow_policy.hpp"
+#include "failbank/records/file_io.hpp"
+#include "failbank/records/sha256.hpp"
+
+namespace failbank::loop {
+
+inline constexpr const char* kBasePolicyRef = "base";
+
+/// Feature standardisation of the base (positions are centimetre-scale differences in metres).
+struct FeatureNormaliser {
+  Eigen::VectorXd mean, scale;
+  Eigen::VectorXd operator()(const Eigen::VectorXd& f) const { return ((f - mean).array() / scale.array()).matrix(); }
+  Eigen::VectorXd operator()(const arena::Observation& o) const { return (*this)(o.features()); }
+};
+
+struct ArenaBase {
+  policy::MlpFlowPolicy policy;
+  FeatureNormaliser normaliser;
+  std::string checkpoint_sha256;
+  std::filesystem::path dir;
+
+  Eigen::Index horizon() const { return policy.horizon(); }
+  Eigen::Index model_dim() const { return policy.model_dim(); }
+
+  /// π for a policy reference: the base itself, or the base with the adapter file attached.
+  policy::MlpFlowPolicy resolve(const std::string& ref) const {
+    policy::MlpFlowPolicy p = policy;
+    if (ref != kBasePolicyRef) p.load_adapter(ref);
+    return p;
+  }
+};
+
+struct BaseRecipe {
+  std::uint64_t seed = 0;
+  int train_steps = 3000;         ///< 07's default
+  std::string demo_levels = "012";  ///< the obstacle-blind expert on L0-L2 (07: L0 alone gives SR 0 on L1)
+  Eigen::Index horizon = 4;       ///< chunk length (the env runs row 0)
+  Eigen::Index width = 256;
+  int depth = 3;
+};
+
+inline ArenaBase load_arena_base(const std::filesystem::path& dir) {
+  const auto ckpt = dir / "base.safetensors";
+  const auto npath = dir / "normaliser.json";
+  ArenaBase b{policy::MlpFlowPolicy::from_file(ckpt), {}, records::sha256_hex(records::detail::read_file(ckpt)), dir};
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(records::detail::read_file(npath));
+  } catch (const nlohmann::json::exception& e) {
+    throw format_error(ErrorSite{npath.string(), "", ""}, std::string("not valid JSON: ") + e.what());
+  }
+  for (const char* k : {"mean", "scale", "checkpoint_sha256"})
+    if (!j.contains(k)) throw format_error(ErrorSite{npath.string(), "", k}, "missing field");
+  if (j.at("checkpoint_sha256") != b.checkpoint_sha256)
+    throw format_error(ErrorSite{npath.string(), "", "checkpoint_sha256"}, "normaliser belongs to another checkpoint");
+  const auto d = static_cast<Eigen::Index>(j.at("mean").size());
+  if (d != b.policy.observation_dim() || static_cast<Eigen::Index>(j.at("scale").size()) != d)
+    throw dimension_error(ErrorSite{npath.string(), "", "mean"}, "normaliser size differs from the policy's observation dim");
+  b.normaliser.mean.resize(d);
+  b.normaliser.scale.resize(d);
+  for (Eigen::Index i = 0; i < d; ++i) {
+    b.normaliser.mean(i) = j.at("mean").at(static_cast<std::size_t>(i)).get<double>();
+    b.normaliser.scale(i) = j.at("scale").at(static_cast<std::size_t>(i)).get<double>();
+  }
+  return b;
+}
+
+/// Train π₀ on the expert's successful demonstrations (deterministic from recipe.seed) and write
+/// it to `dir`; returns it. Same demonstrations, normaliser and schedule as example 07.
+inline ArenaBase train_arena_base(const std::filesystem::path& dir, const BaseRecipe& r) {
+  std::filesystem::create_directories(dir);
+  const policy::MlpFlowConfig pcfg{arena::Observation::kFeatureDim, r.width, r.depth, r.horizon, 8, 32};
+  std::vector<policy::Demonstration<Eigen::VectorXd>> demos;
+  std::vector<Eigen::VectorXd> feats;
+  for (char lv : r.demo_levels)
+    for (int task = 0; task < arena::kNumTasks; ++task) {
+      arena::Arena env(task, lv - '0');
+      arena::ScriptedExpert expert(env.task(), env.level());
+      for (int off = 0; off < arena::kOffsetsPerTask; ++off) {
+        Rng rng(r.seed * 1000003 + static_cast<std::uint64_t>((lv - '0') * 10000 + task * 100 + off));
+        auto obs = env.reset(off);
+        expert.reset(rng);
+        std::vector<Eigen::VectorXd> o;
+        std::vector<Action> a;
+        while (!env.done()) {
+          o.push_back(obs.features());
+          a.push_back(expert.act(obs, rng));
+          obs = env.step(a.back()).observation;
+        }
+        if (!env.success()) continue;  // successful demonstrations only
+        for (std::size_t t = 0; t < o.size(); ++t) {
+          PaddedChunk c = PaddedChunk::Zero(r.horizon, pcfg.model_dim);
+          for (Eigen::Index h = 0; h < r.horizon; ++h)
+            c.row(h).head<kActionDim>() = a[std::min(t + static_cast<std::size_t>(h), a.size() - 1)].transpose();
+          demos.push_back({Eigen::VectorXd(), c});
+          feats.push_back(o[t]);
+        }
+      }
+    }
+  if (demos.empty()) throw invalid_argument(ErrorSite{dir.string(), "", "demo_levels"}, "no successful demonstration");
+  FeatureNormaliser norm;
+  const Eigen::Index d = arena::Observation::kFeatureDim;
+  norm.mean = Eigen::VectorXd::Zero(d);
+  Eigen::VectorXd sq = Eigen::VectorXd::Zero(d);
+  for (const auto& f : feats) {
+    norm.mean += f;
+    sq += f.cwiseProduct(f);
+  }
+  const double n = static_cast<double>(feats.size());
+  norm.mean /= n;
+  norm.scale = (sq / n - norm.mean.cwiseProduct(norm.mean)).cwiseMax(0.0).cwiseSqrt();
+  for (Eigen::Index i = 0; i < d; ++i)
+    if (norm.scale(i) < 1e-3) {  // constant in the demos: pass through unscaled
+      norm.scale(i) = 1.0;
+      norm.mean(i) = 0.0;
+    }
+  for (std::size_t i = 0; i < demos.size(); ++i) demos[i].observation = norm(feats[i]);
+
+  Rng init_rng(r.seed + 17);
+  policy::MlpFlowPolicy base(pcfg, init_rng);
+  policy::BaseTrainingConfig tcfg;
+  tcfg.num_steps = r.train_steps;
+  tcfg.batch_size = 64;
+  tcfg.schedule = {std::min(100, r.train_steps), 1e-3, r.train_steps, 1e-5};
+  Rng train_rng(r.seed + 29);
+  policy::train_base(base, demos, tcfg, train_rng);
+  const auto ckpt = dir / "base.safetensors";
+  base.save(ckpt);
+  const std::string sha = records::sha256_hex(records::detail::read_file(ckpt));
+  nlohmann::json nj = {{"checkpoint_sha256", sha}, {"seed", r.seed}, {"train_steps", r.train_steps},
+                       {"demo_levels", r.demo_levels}, {"demonstration_pairs", demos.size()}};
+  nj["mean"] = nlohmann::json::array();
+  nj["scale"] = nlohmann::json::array();
+  for (Eigen::Index i = 0; i < d; ++i) {
+    nj["mean"].push_back(norm.mean(i));
+    nj["scale"].push_back(norm.scale(i));
+  }
+  records::detail::atomic_write_file(dir / "normaliser.json", nj.dump(2) + "\n");
+  return ArenaBase{std::move(base), std::move(norm), sha, dir};
+}
+
+/// Load the base from `dir` if it is there, else train it there.
+inline ArenaBase load_or_train_arena_base(const std::filesystem::path& dir, const BaseRecipe& r, bool* trained = nullptr) {
+  const bool have = std::filesystem::exists(dir / "base.safetensors") && std::filesystem::exists(dir / "normaliser.json");
+  if (trained) *trained = !have;
+  return have ? load_arena_base(dir) : train_arena_base(dir, r);
+}
+
+}  // namespace failbank::loop

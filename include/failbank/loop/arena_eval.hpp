@@ -1,0 +1,270 @@
+#pragma once
+// The paper's evaluation on the arena (paper §5, Table 1): arms × tasks × offsets × sampler
+// conditions, each episode turned into an eval::EpisodeOutcome with the release's cost
+// decomposition (CC, CC_init, CC_policy; reference-implementation.md §7) from per-step events,
+// grouped into eval::CellResult per (task, arm) for eval::write_report.
+//   base             π₀, observe-only (the CBF teacher only logs: activation = its flag rate)
+//   shield           AEGIS-style shield in the loop on π₀ (privileged ellipsoids instead of a VLM)
+//   teacher          the privileged CBF teacher in the loop on π₀
+//   failbank         the accepted adapter, observe-only
+//   failbank_shield  AEGIS on top of the accepted adapter (stacked)
+// The per-step cost rows are built here through the step hook's recorder (collect::run_episode
+// calls it after every env.step), because collect::CellResult keeps only the total and the
+// first-step cost. Pairing: every arm runs the same (offset, condition) with the same seed.
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <cstdio>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <ostream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "failbank/collect/episode.hpp"
+#include "failbank/collect/nominal_source.hpp"
+#include "failbank/collect/step_hook.hpp"
+#include "failbank/envs/arena/collect.hpp"
+#include "failbank/eval/cost_rows.hpp"
+#include "failbank/eval/outcome.hpp"
+#include "failbank/eval/results.hpp"
+#include "failbank/loop/arena_base.hpp"
+#include "failbank/shield/aegis_teacher.hpp"
+#include "failbank/shield/teacher.hpp"
+
+namespace failbank::loop {
+
+enum class Arm { base, shield, teacher, failbank, failbank_shield };
+
+inline const char* arm_name(Arm a) {
+  switch (a) {
+    case Arm::base: return "base";
+    case Arm::shield: return "shield";
+    case Arm::teacher: return "teacher";
+    case Arm::failbank: return "failbank";
+    case Arm::failbank_shield: return "failbank_shield";
+  }
+  return "?";
+}
+inline const char* arm_title(Arm a) {
+  switch (a) {
+    case Arm::base: return "Base";
+    case Arm::shield: return "AEGIS";
+    case Arm::teacher: return "CBF teacher";
+    case Arm::failbank: return "FailBank";
+    case Arm::failbank_shield: return "FailBank+AEGIS";
+  }
+  return "?";
+}
+inline bool uses_adapter(Arm a) { return a == Arm::failbank || a == Arm::failbank_shield; }
+
+struct EvalEpisodeKey {
+  int task = 0, level = 0, offset = 0, condition = 0;
+  Arm arm = Arm::base;
+  std::uint64_t seed = 0;
+};
+
+/// Top-down (x, y) of the end effector and of the object, one point per executed step.
+struct Trajectory {
+  std::vector<std::array<double, 2>> eef, object;
+  std::vector<double> cost;
+};
+
+struct EvalEpisode {
+  EvalEpisodeKey key;
+  eval::EpisodeOutcome outcome;
+  Trajectory trajectory;
+};
+
+inline std::string task_label(int level, int task) { return "L" + std::to_string(level) + "-T" + std::to_string(task); }
+
+/// Sampler conditions per level (paper: 2 on L1, 3 on L2; L0: 1).
+struct EvalPlan {
+  std::vector<int> tasks{0, 1, 2, 3, 4};
+  std::vector<int> levels{1, 2};
+  int offsets = 50;
+  std::map<int, int> conditions{{0, 1}, {1, 2}, {2, 3}};
+  std::vector<Arm> arms{Arm::base, Arm::shield, Arm::teacher, Arm::failbank, Arm::failbank_shield};
+  std::uint64_t seed = 7;
+  int threads = 2;
+  std::ostream* progress = nullptr;
+  double progress_interval_s = 10.0;
+};
+
+/// The seed of an (offset, condition): shared by every arm (paired), distinct per condition.
+inline std::uint64_t eval_seed(const EvalPlan& p, int task, int level, int offset, int condition) {
+  return p.seed * 1000003ULL + static_cast<std::uint64_t>(level * 1000000 + task * 100000 + condition * 1000 + offset);
+}
+
+/// Run one evaluation episode of `pi` under `arm` and return its outcome and trajectory.
+template <class Pi>
+EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const ArenaBase& base) {
+  arena::Arena env(key.task, key.level);
+  auto source = collect::FlowPolicySource(pi, base.horizon(), base.model_dim(), base.normaliser);
+  Rng rng(key.seed);
+  // Pre-step predicates of row 0: what the reset state already shows (a fallen obstacle).
+  env.reset(key.offset);
+  const auto names = env.hazard_names();
+  std::vector<std::string> initial;
+  for (std::size_t i = 0; i < env.obstacle_count(); ++i)
+    if (env.obstacle_fallen(i)) initial.push_back("fall " + names[i]);
+  eval::CostRowBuilder rows(initial);
+  EvalEpisode out;
+  out.key = key;
+  auto record = [&](const auto& ev) {
+    const arena::StepResult& r = *ev.result;
+    rows.add(static_cast<int>(ev.step_index), r.cost, r.done, eval::active_predicates(r, env.obstacle_count(), names));
+    out.trajectory.eef.push_back({r.observation.eef_position.x(), r.observation.eef_position.y()});
+    out.trajectory.object.push_back({r.observation.object_position.x(), r.observation.object_position.y()});
+    out.trajectory.cost.push_back(r.cost);
+  };
+  collect::StepHookOptions ho;
+  ho.episode_label = task_label(key.level, key.task) + ":" + arm_name(key.arm);
+  ho.evaluate_candidates = false;
+  collect::EpisodeStats stats;
+  const bool shield_in_loop = key.arm == Arm::shield || key.arm == Arm::failbank_shield;
+  if (shield_in_loop) {
+    ho.mode = key.arm == Arm::shield ? collect::ExecuteMode::teacher : collect::ExecuteMode::stacked;
+    shield::AegisTeacher teacher;
+    collect::StepHook<arena::Arena, shield::AegisTeacher, arena::ContextBuilder> hook(
+        teacher, arena::ContextBuilder{arena::HazardShape::enclosing_ellipsoid}, ho);
+    stats = collect::run_episode(env, key.offset, source, rng, hook, record, env.options().settle_steps);
+  } else {
+    ho.mode = key.arm == Arm::teacher ? collect::ExecuteMode::teacher : collect::ExecuteMode::nominal;
+    shield::PaperCbfTeacher teacher;
+    collect::StepHook<arena::Arena, shield::PaperCbfTeacher, arena::ContextBuilder> hook(
+        teacher, arena::ContextBuilder{arena::HazardShape::enclosing_ellipsoid}, ho);
+    stats = collect::run_episode(env, key.offset, source, rng, hook, record, env.options().settle_steps);
+  }
+  eval::EpisodeOutcome meta;
+  meta.task = task_label(key.level, key.task);
+  meta.arm = arm_name(key.arm);
+  meta.offset = key.offset;
+  meta.condition = key.condition;
+  meta.seed = key.seed;
+  meta.episode_id = meta.task + "_" + meta.arm + "_o" + std::to_string(key.offset) + "_c" + std::to_string(key.condition);
+  out.outcome = eval::make_outcome(rows.rows(), stats.success, static_cast<std::size_t>(stats.triggers), meta);
+  return out;
+}
+
+struct EvalRun {
+  std::vector<EvalEpisode> episodes;   ///< in plan order
+  std::vector<eval::CellResult> cells; ///< per (task, arm), in plan order
+  double wall_seconds = 0.0;
+  long steps = 0;
+};
+
+/// Every (level, task, arm, condition, offset) of the plan, `threads` episodes at a time.
+/// `adapter` is the accepted adapter's path ("base" if none was accepted: then the FailBank arms
+/// run π₀, and the report's provenance says so).
+inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const std::string& adapter) {
+  std::vector<EvalEpisodeKey> keys;
+  for (int level : plan.levels)
+    for (int task : plan.tasks)
+      for (Arm arm : plan.arms) {
+        const int nc = plan.conditions.count(level) ? plan.conditions.at(level) : 1;
+        for (int c = 0; c < nc; ++c)
+          for (int o = 0; o < plan.offsets; ++o) keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
+      }
+  const policy::MlpFlowPolicy pi0 = base.policy;
+  const policy::MlpFlowPolicy pik = base.resolve(adapter);
+  EvalRun run;
+  run.episodes.resize(keys.size());
+  std::atomic<std::size_t> next{0}, done{0};
+  std::atomic<long> steps{0};
+  std::mutex io;
+  const auto t0 = std::chrono::steady_clock::now();
+  double last = -1e9;
+  std::string first_error;
+  auto worker = [&] {
+    for (std::size_t i = next++; i < keys.size(); i = next++) {
+      try {
+        run.episodes[i] = run_eval_episode(keys[i], uses_adapter(keys[i].arm) ? pik : pi0, base);
+      } catch (const std::exception& e) {
+        std::lock_guard<std::mutex> lock(io);
+        if (first_error.empty()) first_error = e.what();
+        run.episodes[i].key = keys[i];
+        run.episodes[i].outcome.valid = false;
+      }
+      steps += run.episodes[i].outcome.steps;
+      const std::size_t d = ++done;
+      if (plan.progress) {
+        std::lock_guard<std::mutex> lock(io);
+        const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        if (d == keys.size() || s - last >= plan.progress_interval_s) {
+          last = s;
+          const double eta = s * static_cast<double>(keys.size() - d) / static_cast<double>(d);
+          char buf[200];
+          std::snprintf(buf, sizeof buf, "eval: %zu/%zu episodes | %.0f steps/s | ETA %.0f s | now %s %s", d, keys.size(),
+                        static_cast<double>(steps.load()) / std::max(s, 1e-9), eta,
+                        task_label(keys[i].level, keys[i].task).c_str(), arm_name(keys[i].arm));
+          *plan.progress << buf << '\n' << std::flush;
+        }
+      }
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < plan.threads; ++t) pool.emplace_back(worker);
+  worker();
+  for (auto& t : pool) t.join();
+  if (!first_error.empty())
+    throw error("evaluation: an episode failed: " + first_error);
+  run.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  run.steps = steps.load();
+  // Group into cells (task, arm) in plan order.
+  std::map<std::pair<std::string, std::string>, std::size_t> index;
+  for (const auto& e : run.episodes) {
+    const auto k = std::make_pair(e.outcome.task, e.outcome.arm);
+    auto it = index.find(k);
+    if (it == index.end()) {
+      eval::CellResult c;
+      c.task = e.outcome.task;
+      c.level = e.key.level;
+      c.arm = e.outcome.arm;
+      c.provenance = {{"base_checkpoint_sha256", base.checkpoint_sha256},
+                      {"policy", uses_adapter(e.key.arm) ? adapter : std::string(kBasePolicyRef)},
+                      {"failbank_version", failbank::version_string}};
+      it = index.emplace(k, run.cells.size()).first;
+      run.cells.push_back(std::move(c));
+    }
+    run.cells[it->second].episodes.push_back(e.outcome);
+  }
+  return run;
+}
+
+/// One shield-collapse episode for the figure: the (task, offset, condition) where the shield
+/// arm fails and the FailBank arm succeeds with the largest shield CC_policy; the base-shield
+/// pair with the largest gap otherwise. Returns the JSON written to trajectories.json.
+inline nlohmann::json collapse_trajectories(const EvalRun& run) {
+  auto traj_json = [](const EvalEpisode& e) {
+    nlohmann::json j = {{"arm", e.outcome.arm}, {"success", e.outcome.success}, {"cc", e.outcome.cc},
+                        {"cc_policy", e.outcome.cc_policy}, {"eef_xy", e.trajectory.eef},
+                        {"object_xy", e.trajectory.object}, {"step_cost", e.trajectory.cost}};
+    return j;
+  };
+  const EvalEpisode* best_s = nullptr;
+  const EvalEpisode* best_f = nullptr;
+  double best_score = -1e300;
+  for (const auto& s : run.episodes) {
+    if (s.key.arm != Arm::shield) continue;
+    for (const auto& f : run.episodes) {
+      if (f.key.arm != Arm::failbank || f.key.task != s.key.task || f.key.level != s.key.level ||
+          f.key.offset != s.key.offset || f.key.condition != s.key.condition)
+        continue;
+      const double score = (f.outcome.success && !s.outcome.success ? 1000.0 : 0.0) + s.outcome.cc_policy - f.outcome.cc_policy;
+      if (score > best_score) {
+        best_score = score;
+        best_s = &s;
+        best_f = &f;
+      }
+    }
+  }
+  if (!best_s) return nlohmann::json::object();
+  return {{"task", best_s->outcome.task}, {"offset", best_s->key.offset}, {"condition", best_s->key.condition},
+          {"shield_collapse", !best_s->outcome.success && best_f->outcome.success},
+          {"episodes", nlohmann::json::array({traj_json(*best_s), traj_json(*best_f)})}};
+}
+
+}  // namespace failbank::loop

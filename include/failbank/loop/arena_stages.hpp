@@ -1,0 +1,249 @@
+#pragma once
+// The loop's collect, update and guard stages bound to the real ones on the arena (paper §4,
+// App. E), completing loop/store_stages.hpp (derive → admit → accumulate):
+//   collect: observe-only Stage 1 with π_{k−1} (the base MlpFlowPolicy plus the current adapter)
+//            on one task's collection offsets, the paper's CBF teacher (enclosing ellipsoids)
+//            logging its proposals, every episode written into the episode store at
+//            ctx.stage_dir;
+//   update:  the bank's train fold → update::TrainingSet (weight w = η / λ_q, target = nominal
+//            chunk with chunk[0] = teacher target when triggered; the observation features read
+//            back from the records' blobs and normalised like the base), the held-out batch V
+//            from the validation fold (kept fixed for the run), and the guarded LoRA update from
+//            the BASE every round with the paper's recipe (UpdateRecipe{}: 800 steps, λ_q = 0,
+//            App. E.1); the best accepted point is saved as <update>/adapter.safetensors;
+//   guard:   re-reads the candidate from disk and re-checks it on V against the base with the
+//            same limits (flow ratio ≤ 1.10, drift ≤ 0.05, App. E.7), so what is accepted is
+//            exactly the file the next round collects with; an unreadable or damaged candidate
+//            is rejected, never crashes the run.
+#include <cstdint>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+#include <ostream>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/admit/round.hpp"
+#include "failbank/bank/heldout.hpp"
+#include "failbank/bank/merge.hpp"
+#include "failbank/collect/nominal_source.hpp"
+#include "failbank/collect/runner.hpp"
+#include "failbank/envs/arena/collect.hpp"
+#include "failbank/loop/arena_base.hpp"
+#include "failbank/loop/store_stages.hpp"
+#include "failbank/records/blob_store.hpp"
+#include "failbank/shield/teacher.hpp"
+#include "failbank/update/update.hpp"
+
+namespace failbank::loop {
+
+inline constexpr const char* kNoCandidate = "none";
+
+struct ArenaLoopOptions {
+  int task = 2;                    ///< the collection task (paper: L1-T2 mango)
+  int level = 1;
+  int collect_offsets = 50;        ///< offsets 0 … n−1; offset 0 is held out (StoreStageOptions)
+  int threads = 2;
+  std::uint64_t seed = 0;          ///< collection noise seeds and the update's Rng
+  update::UpdateRecipe recipe{};   ///< the paper's recipe (App. E.1); release(): the authors' release
+  double quiet_weight = 0.0;       ///< λ_q: 0 for the main update (App. E.4 Table)
+  std::size_t heldout_batch = bank::kDefaultHeldoutBatch;
+  bool durable = false;            ///< fsync the episode store
+  std::ostream* progress = nullptr;
+};
+
+namespace detail {
+inline std::vector<double> doubles_of(const records::NpyArray& a, const ErrorSite& at) {
+  if (a.dtype != "<f8") throw format_error(at, "expected a float64 blob, got " + a.dtype);
+  std::vector<double> v(static_cast<std::size_t>(a.element_count()));
+  if (a.data.size() != v.size() * sizeof(double)) throw format_error(at, "blob data size mismatch");
+  std::memcpy(v.data(), a.data.data(), a.data.size());
+  return v;
+}
+}  // namespace detail
+
+/// One bank record as the update's training example (§6.1).
+inline update::TrainingExample<Eigen::VectorXd> training_example(const records::DerivedRecord& d,
+                                                                 const records::BlobStore& blobs, const ArenaBase& base,
+                                                                 double quiet_weight, const std::string& file) {
+  const ErrorSite at{file, d.record_id, ""};
+  const auto it = d.observation_refs.find("observation/state");
+  if (it == d.observation_refs.end())
+    throw format_error(ErrorSite{file, d.record_id, "observation_refs.observation/state"}, "missing");
+  const auto f = detail::doubles_of(blobs.get(it->second), ErrorSite{file, d.record_id, "observation_refs.observation/state"});
+  if (static_cast<Eigen::Index>(f.size()) != base.normaliser.mean.size())
+    throw dimension_error(ErrorSite{file, d.record_id, "observation_refs.observation/state"}, "feature size differs from the base's");
+  const auto c = detail::doubles_of(blobs.get(d.nominal_action_chunk_ref), ErrorSite{file, d.record_id, "nominal_action_chunk_ref"});
+  if (static_cast<Eigen::Index>(c.size()) != base.horizon() * kActionDim)
+    throw dimension_error(ErrorSite{file, d.record_id, "nominal_action_chunk_ref"}, "chunk is not H x 7 of the base");
+  ActionChunk chunk(base.horizon(), kActionDim);
+  std::memcpy(chunk.data(), c.data(), c.size() * sizeof(double));  // row-major, numpy's [H, 7]
+  update::TrainingExample<Eigen::VectorXd> ex;
+  ex.observation = base.normaliser(Eigen::Map<const Eigen::VectorXd>(f.data(), static_cast<Eigen::Index>(f.size())).eval());
+  ex.target = update::make_training_chunk(chunk, d.teacher_target, d.triggered, base.model_dim());
+  ex.weight = admit::record_weight(d, quiet_weight);
+  ex.triggered = d.triggered;
+  (void)at;
+  return ex;
+}
+
+/// The bank at `bank_dir` (an accumulate dir) as the update's training set and held-out V.
+struct BankTrainingData {
+  update::TrainingSet<Eigen::VectorXd> train, heldout;
+  bank::HeldoutBatch v;
+};
+
+inline BankTrainingData bank_training_data(const std::filesystem::path& bank_dir, const std::string& fold,
+                                           const ArenaBase& base, double quiet_weight, std::size_t heldout_batch,
+                                           std::uint64_t seed, const std::filesystem::path& heldout_file) {
+  const auto fdir = bank::bank_fold_dir(bank_dir, fold);
+  const records::BlobStore blobs(bank_dir / "blobs");
+  BankTrainingData out;
+  const auto train_file = fdir / "train.jsonl", val_file = fdir / "validation.jsonl";
+  for (const auto& d : admit::read_derived(train_file)) {
+    auto ex = training_example(d, blobs, base, quiet_weight, train_file.string());
+    if (ex.weight > 0.0) out.train.push_back(std::move(ex));  // w = 0 never enters a batch (§6.2)
+  }
+  const auto val = admit::read_derived(val_file);
+  out.v = bank::load_or_select_heldout(heldout_file, val, quiet_weight, heldout_batch, seed);
+  for (auto i : out.v.indices) out.heldout.push_back(training_example(val[i], blobs, base, quiet_weight, val_file.string()));
+  return out;
+}
+
+/// The collect / update / guard callables of the arena loop (hand them to make_store_stages).
+struct ArenaStageFunctions {
+  const ArenaBase* base = nullptr;
+  ArenaLoopOptions options;
+  std::string fold = "offset_0";
+
+  nlohmann::json collect(const StageContext& ctx) const {
+    const policy::MlpFlowPolicy pi = base->resolve(ctx.policy);
+    arena::CellOptions opt;
+    opt.store_root = ctx.stage_dir;
+    opt.mode = collect::ExecuteMode::nominal;  // observe-only: the env runs π_{k−1}'s action
+    opt.hazard_shape = arena::HazardShape::enclosing_ellipsoid;
+    opt.recorder.durable = options.durable;
+    opt.recorder.run_label = "loop_r" + std::to_string(ctx.round);
+    opt.provenance.policy_name = ctx.policy == kBasePolicyRef ? "mlp_flow_base" : "mlp_flow_base+lora";
+    opt.provenance.policy_checkpoint_sha256 = base->checkpoint_sha256;
+    opt.provenance.execute_mode = "nominal";
+    const shield::CbfTeacherOptions teacher_options{};
+    opt.provenance.teacher_config = {{"name", teacher_options.name}, {"geometry", "enclosing_ellipsoid"}};
+    // Each round draws fresh policy noise (a new seed block per round), the same on a resume.
+    const auto cells = collect::make_cells({options.task}, {options.level}, options.collect_offsets,
+                                           "collect_r" + std::to_string(ctx.round),
+                                           options.seed * 7919 + 100000ULL * static_cast<std::uint64_t>(ctx.round));
+    collect::RunnerOptions ro;
+    ro.threads = options.threads;
+    ro.progress = options.progress;
+    ro.progress_interval_s = 5.0;
+    ro.durable = options.durable;
+    const ArenaBase* b = base;
+    const auto summary = collect::run_cells(
+        cells,
+        [&](const collect::Cell& c, std::size_t) {
+          shield::PaperCbfTeacher teacher(teacher_options);
+          return arena::run_arena_cell(
+              c, teacher,
+              [&](const collect::Cell&) {
+                return collect::FlowPolicySource(pi, b->horizon(), b->model_dim(), b->normaliser);
+              },
+              opt);
+        },
+        ro, opt.provenance);
+    int successes = 0, triggers = 0, failed = 0;
+    double cost = 0.0;
+    for (const auto& r : summary.results) {
+      successes += r.success ? 1 : 0;
+      triggers += r.triggers;
+      cost += r.cost;
+      failed += r.ok ? 0 : 1;
+    }
+    if (failed > 0) {
+      std::string first;
+      for (const auto& r : summary.results)
+        if (!r.ok) {
+          first = r.cell.name() + ": " + r.error;
+          break;
+        }
+      throw io_error(ErrorSite{ctx.stage_dir.string(), "", "collect"}, std::to_string(failed) + " cells failed, first " + first);
+    }
+    return {{"episodes", summary.results.size()}, {"successes", successes}, {"cost", cost},
+            {"teacher_triggers", triggers}, {"steps", summary.total_steps}, {"wall_seconds", summary.wall_seconds},
+            {"policy", ctx.policy}};
+  }
+
+  update::UpdateRecipe recipe_with_seed() const { return options.recipe; }
+
+  Candidate update(const StageContext& ctx) const {
+    // V is drawn once (round 1) and kept fixed for the run: later rounds copy round 1's file.
+    const auto vfile = ctx.stage_dir / bank::kHeldoutFile;
+    const auto first = ctx.run_dir / detail::round_dir_name(1) / stage_name(Stage::update) / bank::kHeldoutFile;
+    if (ctx.round > 1 && std::filesystem::exists(first)) std::filesystem::copy_file(first, vfile);
+    BankTrainingData data;
+    try {
+      data = bank_training_data(ctx.dir(Stage::accumulate), fold, *base, options.quiet_weight, options.heldout_batch,
+                                options.recipe.guard.seed, vfile);
+    } catch (const invalid_argument& e) {  // e.g. V without positive weight: no update possible
+      return {kNoCandidate, {{"accepted", false}, {"reason", std::string("no training data: ") + e.what()}}};
+    }
+    if (data.train.empty()) return {kNoCandidate, {{"accepted", false}, {"reason", "no positive-weight train record"}}};
+    Rng rng(options.seed * 1000003ULL + 77ULL);  // the same seed every round: a fresh LoRA from the base
+    auto res = update::update(base->policy, data.train, data.heldout, options.recipe, rng);
+    nlohmann::json m = res.metrics;
+    m["accepted"] = res.accepted();
+    m["train_records"] = data.train.size();
+    m["heldout_records"] = data.heldout.size();
+    m["final_train_loss"] = res.train_loss.empty() ? 0.0 : res.train_loss.back();
+    records::detail::atomic_write_file(ctx.stage_dir / "metrics.json", m.dump(2) + "\n");
+    if (!res.accepted()) {
+      m["reason"] = "no validation point passed the guard";
+      return {kNoCandidate, m};
+    }
+    const auto path = std::filesystem::absolute(ctx.stage_dir / "adapter.safetensors");
+    res.policy->save_adapter(path);
+    return {path.string(), m};
+  }
+
+  GuardDecision guard(const StageContext& ctx) const {
+    const Candidate cand = ctx.candidate();
+    if (cand.policy == kNoCandidate) {
+      const std::string why = cand.metrics.contains("reason") ? cand.metrics.at("reason").get<std::string>() : "rejected";
+      return {false, why, cand.metrics};
+    }
+    const auto vfile = ctx.dir(Stage::update) / bank::kHeldoutFile;
+    try {
+      const policy::MlpFlowPolicy pi = base->resolve(cand.policy);
+      const auto data = bank_training_data(ctx.dir(Stage::accumulate), fold, *base, options.quiet_weight,
+                                           options.heldout_batch, options.recipe.guard.seed, vfile);
+      Rng fixed(options.recipe.guard.seed);
+      const auto v = update::make_heldout_batch(data.heldout, base->horizon(), base->model_dim(), fixed, options.recipe.flow);
+      policy::MlpFlowPolicy ref = base->policy, c = pi;
+      const auto er = update::evaluate_on_heldout(ref, v, options.recipe.flow, options.recipe.loss);
+      const auto ec = update::evaluate_on_heldout(c, v, options.recipe.flow, options.recipe.loss);
+      const auto p = update::compare_to_reference(ec, er, options.recipe.guard, 0);
+      nlohmann::json m = {{"flow_ratio", p.flow_ratio}, {"drift", p.drift}, {"triggered_loss", p.triggered_loss},
+                          {"reference_triggered_loss", er.triggered_loss}, {"finite", p.finite},
+                          {"flow_ratio_limit", options.recipe.guard.flow_ratio_limit},
+                          {"drift_limit", options.recipe.guard.drift_limit}, {"update", cand.metrics}};
+      if (!p.accepted) return {false, "candidate fails the held-out guard on re-check", m};
+      return {true, "flow ratio and drift within limits", m};
+    } catch (const error& e) {
+      return {false, std::string("candidate unreadable: ") + e.what(), cand.metrics};
+    }
+  }
+};
+
+/// The arena loop's stages: collect / update / guard above, derive / admit / accumulate bound to
+/// admit/ and bank/ (store_stages.hpp).
+inline auto make_arena_stages(const ArenaBase& base, ArenaLoopOptions options, StoreStageOptions store = {}) {
+  auto fns = std::make_shared<ArenaStageFunctions>(ArenaStageFunctions{&base, std::move(options), store.fold});
+  return make_store_stages([fns](const StageContext& c) { return fns->collect(c); },
+                           [fns](const StageContext& c) { return fns->update(c); },
+                           [fns](const StageContext& c) { return fns->guard(c); }, std::move(store));
+}
+
+}  // namespace failbank::loop
