@@ -37,6 +37,9 @@
 
 #include <nlohmann/json.hpp>
 
+// thresholds.hpp first: it calls `detail::throw_invalid` unqualified, which breaks once
+// admit::detail exists (derived_json.hpp declares it), so it must be parsed before that.
+#include "failbank/admit/thresholds.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/derived_json.hpp"
 #include "failbank/core/error.hpp"
@@ -80,11 +83,13 @@ struct SplitCounts {
   std::size_t records = 0;
   std::size_t triggered = 0;
   std::size_t quiet = 0;
+  std::size_t triggered_s1 = 0;  ///< triggered S1_early records (the release's merge assert)
   std::map<std::string, std::size_t> stages;  ///< curriculum_stage -> count
   void add(const records::DerivedRecord& d) {
     ++records;
     triggered += d.triggered;
     quiet += d.quiet;
+    triggered_s1 += d.triggered && d.curriculum_stage == "S1_early";
     ++stages[d.curriculum_stage];
   }
 };
@@ -324,12 +329,7 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
                                "merge_bank: round '" + rr.tag + "' contributed no train record (" +
                                    std::to_string(rr.splits[0].records_in) + " read, all duplicates or empty)");
   if (opt.require_triggered_s1) {
-    // Counted directly: a triggered S1_early record in the merged train split.
-    bool found = false;
-    admit::for_each_derived(fold_out / kSplits[0], [&](records::DerivedRecord&& d) {
-      found = found || (d.triggered && d.curriculum_stage == "S1_early");
-    });
-    if (!found)
+    if (rep.splits[0].triggered_s1 == 0)
       throw invalid_argument(ErrorSite{out.string(), "", "curriculum_stage"},
                              "merge_bank: the merged train set has no triggered S1_early record");
   }
