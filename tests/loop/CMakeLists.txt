@@ -3,3 +3,7 @@ file(GLOB _loop_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.test.cpp"
 if(_loop_tests)
   failbank_add_test(test_loop SOURCES ${_loop_tests})
 endif()
+# The loop on the real arena stages (MuJoCo): its own executable, linked to failbank::arena.
+if(TARGET failbank::arena)
+  failbank_add_test(test_loop_arena SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/arena_loop.arena.cpp LIBS failbank::arena)
+endif()
