@@ -121,3 +121,30 @@ TEST_CASE("MlpFlowPolicy LoRA gradient of every layer matches finite differences
   }
   REQUIRE(begin == p.num_adapter_parameters());
 }
+
+TEST_CASE("LoRA on chosen layers only has gradients matching finite differences", "[policy][gradient]") {
+  Rng rng(9);
+  const auto c = small_config();  // 3 linear layers
+  MlpFlowPolicy p(c, rng);
+  failbank::update::LoraConfig lc;
+  lc.rank = 2;
+  lc.alpha = 2.0;
+  lc.init = failbank::update::LoraInit::openpi_normal;
+  lc.init_stddev = 0.3;
+  lc.layers = {0, 2};
+  p.reset_adapter(lc, rng);
+  REQUIRE(p.lora_rank(1) == 0);
+  const auto expected = static_cast<std::size_t>((p.layer_in(0) + p.layer_out(0) + p.layer_in(2) + p.layer_out(2)) * 2);
+  REQUIRE(p.num_adapter_parameters() == expected);
+  Batch bt = make_batch(c, 4, rng);
+  REQUIRE(worst_gradient_error(p, bt, 0, p.num_adapter_parameters()) < 1e-6);
+  // fold keeps the outputs
+  auto folded = p;
+  folded.fold_adapter();
+  FlowMatrix v1, v2;
+  p.velocity(bt.ptrs, bt.x, bt.tau, v1);
+  folded.velocity(bt.ptrs, bt.x, bt.tau, v2);
+  REQUIRE((v1 - v2).cwiseAbs().maxCoeff() < 1e-6);
+  lc.layers = {3};
+  REQUIRE_THROWS_AS(p.reset_adapter(lc, rng), failbank::invalid_argument);
+}

@@ -227,4 +227,19 @@ TEST_CASE("policy and adapter survive a safetensors round trip bit for bit", "[p
   auto pf2 = failbank::policy::MlpFlowPolicyF::from_file(dir / "base_f32.safetensors");
   REQUIRE(pf.sample(o, noise) == pf2.sample(o, noise));
   REQUIRE_THROWS_WITH(pf.load(dir / "base.safetensors"), Catch::Contains("dtype"));
+  // an adapter on chosen layers round-trips with its layer list
+  auto partial = p;
+  LoraConfig lc;
+  lc.rank = 3;
+  lc.alpha = 3;
+  lc.init = LoraInit::openpi_normal;
+  lc.layers = {1, 3};
+  Rng r4(4);
+  partial.reset_adapter(lc, r4);
+  partial.save_adapter(dir / "partial.safetensors");
+  auto q2 = MlpFlowPolicy::from_file(dir / "base.safetensors");
+  q2.load_adapter(dir / "partial.safetensors");
+  REQUIRE(q2.lora_rank(0) == 0);
+  REQUIRE(q2.lora_rank(1) == 3);
+  REQUIRE(partial.sample(o, noise) == q2.sample(o, noise));
 }

@@ -115,15 +115,23 @@ class BasicMlpFlowPolicy {
 
   bool has_adapter() const { return has_adapter_; }
   const update::LoraConfig& lora() const { return lora_; }
-  MatrixMap lora_a(int l) { return MatrixMap(adapter_.data() + a_off_[idx(l)], layer_in(l), lora_.rank); }
-  ConstMatrixMap lora_a(int l) const { return ConstMatrixMap(adapter_.data() + a_off_[idx(l)], layer_in(l), lora_.rank); }
-  MatrixMap lora_b(int l) { return MatrixMap(adapter_.data() + bb_off_[idx(l)], lora_.rank, layer_out(l)); }
-  ConstMatrixMap lora_b(int l) const { return ConstMatrixMap(adapter_.data() + bb_off_[idx(l)], lora_.rank, layer_out(l)); }
+  /// The adapter rank of layer l: lora().rank if the layer is adapted, 0 otherwise.
+  Eigen::Index lora_rank(int l) const { return has_adapter_ && lora_on_[idx(l)] ? lora_.rank : 0; }
+  MatrixMap lora_a(int l) { return MatrixMap(adapter_.data() + a_off_[idx(l)], layer_in(l), lora_rank(l)); }
+  ConstMatrixMap lora_a(int l) const { return ConstMatrixMap(adapter_.data() + a_off_[idx(l)], layer_in(l), lora_rank(l)); }
+  MatrixMap lora_b(int l) { return MatrixMap(adapter_.data() + bb_off_[idx(l)], lora_rank(l), layer_out(l)); }
+  ConstMatrixMap lora_b(int l) const { return ConstMatrixMap(adapter_.data() + bb_off_[idx(l)], lora_rank(l), layer_out(l)); }
 
   /// Attach a fresh adapter (every linear layer), drawn from `rng` per `cfg.init`; the trainable
   /// set becomes the adapter. Replaces any previous adapter.
   void reset_adapter(const update::LoraConfig& cfg, Rng& rng) {
     cfg.validate();
+    lora_on_.assign(static_cast<std::size_t>(num_layers()), cfg.layers.empty() ? 1 : 0);
+    for (int l : cfg.layers) {
+      if (l >= num_layers())
+        throw invalid_argument(ErrorSite{"", "", "lora.layers"}, "layer " + std::to_string(l) + " does not exist");
+      lora_on_[idx(l)] = 1;
+    }
     lora_ = cfg;
     has_adapter_ = true;
     std::size_t off = 0;
@@ -131,9 +139,9 @@ class BasicMlpFlowPolicy {
     bb_off_.assign(static_cast<std::size_t>(num_layers()), 0);
     for (int l = 0; l < num_layers(); ++l) {
       a_off_[idx(l)] = off;
-      off += static_cast<std::size_t>(layer_in(l) * lora_.rank);
+      off += static_cast<std::size_t>(layer_in(l) * lora_rank(l));
       bb_off_[idx(l)] = off;
-      off += static_cast<std::size_t>(lora_.rank * layer_out(l));
+      off += static_cast<std::size_t>(lora_rank(l) * layer_out(l));
     }
     adapter_.assign(off, Scalar(0));
     adapter_grad_.assign(off, Scalar(0));
@@ -156,6 +164,7 @@ class BasicMlpFlowPolicy {
   void fold_adapter() {
     if (!has_adapter_) return;
     for (int l = 0; l < num_layers(); ++l) {
+      if (lora_rank(l) == 0) continue;
       MatrixMap w = weight(l);
       update::fold_lora(w, lora_a(l), lora_b(l), lora_.scale(), "layer " + std::to_string(l));
     }
@@ -228,14 +237,16 @@ class BasicMlpFlowPolicy {
     for (int l = cfg_.depth; l >= 0; --l) {
       const Matrix& z = ws_.z[idx(l)];
       const Matrix& dp = ws_.dp[idx(l)];
-      if (lora_grad) {
-        MatrixMap ga(adapter_grad_.data() + a_off_[idx(l)], layer_in(l), lora_.rank);
-        MatrixMap gb(adapter_grad_.data() + bb_off_[idx(l)], lora_.rank, layer_out(l));
+      const Eigen::Index rl = lora_rank(l);
+      Matrix& dza = ws_.dza[idx(l)];
+      if (lora_grad && rl > 0) {
+        MatrixMap ga(adapter_grad_.data() + a_off_[idx(l)], layer_in(l), rl);
+        MatrixMap gb(adapter_grad_.data() + bb_off_[idx(l)], rl, layer_out(l));
         gb.noalias() += s * (ws_.za[idx(l)].transpose() * dp);
-        ws_.dza.noalias() = s * (dp * lora_b(l).transpose());
-        ga.noalias() += z.transpose() * ws_.dza;
-      } else if (has_adapter_ && l > 0) {
-        ws_.dza.noalias() = s * (dp * lora_b(l).transpose());
+        dza.noalias() = s * (dp * lora_b(l).transpose());
+        ga.noalias() += z.transpose() * dza;
+      } else if (rl > 0 && l > 0) {
+        dza.noalias() = s * (dp * lora_b(l).transpose());
       }
       if (base_grad) {
         MatrixMap gw(base_grad_.data() + w_off_[idx(l)], layer_in(l), layer_out(l));
@@ -246,7 +257,7 @@ class BasicMlpFlowPolicy {
       if (l == 0) break;
       Matrix& dz = ws_.dp[idx(l - 1)];  // ∂L/∂z_l, turned into ∂L/∂p_{l-1} below
       product_panels(dz, dp, weight(l).transpose(), false);
-      if (has_adapter_) dz.noalias() += ws_.dza * lora_a(l).transpose();
+      if (rl > 0) dz.noalias() += dza * lora_a(l).transpose();
       // silu'(p) = σ(p)·(1 + p·(1 − σ(p)))
       const Matrix& p = ws_.p[idx(l - 1)];
       const Matrix& sg = ws_.sig[idx(l - 1)];
@@ -276,7 +287,8 @@ class BasicMlpFlowPolicy {
     w.ob = obs.transpose().template cast<Scalar>();
     w.c0.noalias() = w.ob * weight(0).topRows(o);
     w.c0 += bias(0).transpose();
-    if (r > 0) w.ca0.noalias() = w.ob * lora_a(0).topRows(o);
+    const Eigen::Index r0 = lora_rank(0);
+    if (r0 > 0) w.ca0.head(r0).noalias() = w.ob * lora_a(0).topRows(o);
     for (Eigen::Index i = 0; i < hd; ++i) w.x(i) = static_cast<Scalar>(noise(i / cfg_.model_dim, i % cfg_.model_dim));
     const Scalar s = static_cast<Scalar>(r > 0 ? lora_.scale() : 0.0);
     const int steps = cfg_.num_sampling_steps;
@@ -288,10 +300,10 @@ class BasicMlpFlowPolicy {
       // layer 0
       w.h[0] = w.c0;
       w.h[0].noalias() += w.tx * weight(0).bottomRows(e + hd);
-      if (r > 0) {
-        w.za = w.ca0;
-        w.za.noalias() += w.tx * lora_a(0).bottomRows(e + hd);
-        w.h[0].noalias() += s * (w.za * lora_b(0));
+      if (r0 > 0) {
+        w.za.head(r0) = w.ca0.head(r0);
+        w.za.head(r0).noalias() += w.tx * lora_a(0).bottomRows(e + hd);
+        w.h[0].noalias() += s * (w.za.head(r0) * lora_b(0));
       }
       silu_inplace(w.h[0]);
       for (int l = 1; l <= cfg_.depth; ++l) {
@@ -299,9 +311,10 @@ class BasicMlpFlowPolicy {
         RowVector& outv = w.h[idx(l)];
         outv = bias(l).transpose();
         outv.noalias() += in * weight(l);
-        if (r > 0) {
-          w.za.noalias() = in * lora_a(l);
-          outv.noalias() += s * (w.za * lora_b(l));
+        const Eigen::Index rl = lora_rank(l);
+        if (rl > 0) {
+          w.za.head(rl).noalias() = in * lora_a(l);
+          outv.noalias() += s * (w.za.head(rl) * lora_b(l));
         }
         if (l < cfg_.depth) silu_inplace(outv);
       }
@@ -376,11 +389,15 @@ class BasicMlpFlowPolicy {
   void save_adapter(const std::filesystem::path& path) const {
     if (!has_adapter_) throw invalid_argument(ErrorSite{path.string(), "", ""}, "save_adapter: no adapter attached");
     std::vector<update::Tensor> ts;
+    std::string layers;
     for (int l = 0; l < num_layers(); ++l) {
+      if (lora_rank(l) == 0) continue;
       ts.push_back(to_tensor("layers." + std::to_string(l) + ".lora_a", lora_a(l)));
       ts.push_back(to_tensor("layers." + std::to_string(l) + ".lora_b", lora_b(l)));
+      layers += (layers.empty() ? "" : ",") + std::to_string(l);
     }
     auto meta = config_metadata();
+    meta["lora_layers"] = layers;
     meta["lora_rank"] = std::to_string(lora_.rank);
     meta["lora_alpha"] = format_double(lora_.alpha);
     update::write_safetensors(path, ts, meta);
@@ -396,9 +413,25 @@ class BasicMlpFlowPolicy {
     } catch (const std::logic_error&) {
       throw format_error(ErrorSite{f.path, "__metadata__", "lora_rank"}, "rank/alpha not numbers");
     }
+    try {
+      const std::string list = f.meta("lora_layers");
+      std::size_t pos = 0;
+      while (pos < list.size()) {
+        const std::size_t comma = std::min(list.find(',', pos), list.size());
+        c.layers.push_back(std::stoi(list.substr(pos, comma - pos)));
+        pos = comma + 1;
+      }
+    } catch (const std::logic_error&) {
+      throw format_error(ErrorSite{f.path, "__metadata__", "lora_layers"}, "not a comma-separated list of layer indices");
+    }
     Rng dummy(0);
-    reset_adapter(c, dummy);
+    try {
+      reset_adapter(c, dummy);
+    } catch (const invalid_argument& e) {
+      throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, e.what());
+    }
     for (int l = 0; l < num_layers(); ++l) {
+      if (lora_rank(l) == 0) continue;
       from_tensor(f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype()), lora_a(l));
       from_tensor(f.expect("layers." + std::to_string(l) + ".lora_b", {c.rank, layer_out(l)}, dtype()), lora_b(l));
     }
@@ -454,9 +487,11 @@ class BasicMlpFlowPolicy {
   void prepare(Eigen::Index batch) {
     const int L = num_layers();
     const Eigen::Index r = has_adapter_ ? lora_.rank : 0;
-    if (ws_.batch == batch && ws_.rank == r && static_cast<int>(ws_.z.size()) == L) return;
+    const auto nadapt = static_cast<Eigen::Index>(adapter_.size());
+    if (ws_.batch == batch && ws_.rank == r && ws_.adapter_size == nadapt && static_cast<int>(ws_.z.size()) == L) return;
     ws_.batch = batch;
     ws_.rank = r;
+    ws_.adapter_size = nadapt;
     ws_.z.assign(idx(L), Matrix());
     ws_.p.assign(idx(L), Matrix());
     ws_.sig.assign(idx(L), Matrix());
@@ -465,11 +500,12 @@ class BasicMlpFlowPolicy {
       ws_.z[idx(l)].resize(batch, layer_in(l));
       ws_.p[idx(l)].resize(batch, layer_out(l));
       if (l < cfg_.depth) ws_.sig[idx(l)].resize(batch, layer_out(l));
-      ws_.za[idx(l)].resize(batch, r);
+      ws_.za[idx(l)].resize(batch, lora_rank(l));
     }
     ws_.dp.assign(idx(L), Matrix());
     for (int l = 0; l < L; ++l) ws_.dp[idx(l)].resize(batch, layer_out(l));
-    ws_.dza.resize(batch, r);
+    ws_.dza.assign(idx(L), Matrix());
+    for (int l = 0; l < L; ++l) ws_.dza[idx(l)].resize(batch, lora_rank(l));
   }
 
   void forward_layers() {
@@ -479,7 +515,7 @@ class BasicMlpFlowPolicy {
       Matrix& p = ws_.p[idx(l)];
       product_panels(p, z, weight(l), false);
       p.rowwise() += bias(l).transpose();
-      if (has_adapter_) {
+      if (lora_rank(l) > 0) {
         ws_.za[idx(l)].noalias() = z * lora_a(l);
         p.noalias() += s * (ws_.za[idx(l)] * lora_b(l));
       }
@@ -541,9 +577,8 @@ class BasicMlpFlowPolicy {
   }
 
   struct Workspace {
-    Eigen::Index batch = -1, rank = -1;
-    std::vector<Matrix> z, p, sig, za, dp;
-    Matrix dza;
+    Eigen::Index batch = -1, rank = -1, adapter_size = -1;
+    std::vector<Matrix> z, p, sig, za, dp, dza;
   };
   struct SampleWorkspace {
     Eigen::Index rank = -1;
@@ -568,6 +603,7 @@ class BasicMlpFlowPolicy {
   std::vector<std::size_t> w_off_, b_off_, a_off_, bb_off_;
   std::vector<Scalar> base_, base_grad_, adapter_, adapter_grad_;
   std::vector<double> inv_period_;
+  std::vector<char> lora_on_;  // per layer: adapted or not
   update::LoraConfig lora_{};
   bool has_adapter_ = false;
   Trainable trainable_ = Trainable::base;

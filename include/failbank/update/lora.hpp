@@ -7,6 +7,7 @@
 
 #include <cmath>
 #include <string>
+#include <vector>
 
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
@@ -24,12 +25,17 @@ struct LoraConfig {
   double alpha = 32.0;     ///< α = 32, so the scale α/r = 1
   LoraInit init = LoraInit::zero_b;
   double init_stddev = 0.01;  ///< σ of the normal init (openpi's 0.01), used for A (and B if openpi)
+  /// Which linear layers get an adapter, by index in the policy's own order; empty = all of them
+  /// (openpi puts LoRA on chosen weights only, §C.5; the bundled MLP adapts every layer by default).
+  std::vector<int> layers{};
 
   double scale() const { return alpha / static_cast<double>(rank); }
   void validate() const {
     if (rank < 1) throw invalid_argument(ErrorSite{"", "", "lora.rank"}, "must be >= 1");
     if (!(alpha > 0.0) || !std::isfinite(alpha)) throw invalid_argument(ErrorSite{"", "", "lora.alpha"}, "must be finite and > 0");
     if (!(init_stddev >= 0.0)) throw invalid_argument(ErrorSite{"", "", "lora.init_stddev"}, "must be >= 0");
+    for (int l : layers)
+      if (l < 0) throw invalid_argument(ErrorSite{"", "", "lora.layers"}, "layer indices must be >= 0");
   }
 };
 
