@@ -27,7 +27,7 @@ TEST_CASE("a writer killed with SIGKILL mid write leaves only complete episodes"
   failbank::Rng rng(2024);
   std::size_t next_episode = 0;
   std::size_t total_seen = 0;
-  std::size_t partial_before = 0, killed_mid_episode = 0;
+  std::size_t interrupted = 0;
   for (int round = 0; round < 4; ++round) {
     // Alternate the fsync'd path (≈0.4 s per episode on this VM) and the page-cache path
     // (≈30 ms), killing at a random moment that usually falls inside an episode.
@@ -56,18 +56,19 @@ TEST_CASE("a writer killed with SIGKILL mid write leaves only complete episodes"
     REQUIRE(scan.refusals.empty());
     for (const auto& e : eps) REQUIRE(e.steps.size() == spec.steps_per_episode);
     REQUIRE(eps.size() >= total_seen);
-    std::size_t partial_now = 0;  // episode directories a kill left half-written
-    for (const auto& shard : fs::directory_iterator(root / ".partial"))
-      for (const auto& ep : fs::directory_iterator(shard.path())) partial_now += !fs::is_empty(ep.path());
-    killed_mid_episode += partial_now > partial_before;
-    partial_before = partial_now;
+    // Every episode writes its result.json first: a result without a committed episode is an
+    // episode the kill interrupted (its half-written directory stays under .partial/).
+    std::size_t started = 0;
+    if (fs::exists(root / "results"))
+      for ([[maybe_unused]] const auto& r : fs::directory_iterator(root / "results")) ++started;
+    interrupted = started - eps.size();
     total_seen = eps.size();
     // The next writer continues after the episodes that made it (a half-written one may be left
     // under .partial/ and is simply ignored).
     next_episode = first + 1000;
   }
   CHECK(total_seen > 0);
-  CHECK(killed_mid_episode > 0);  // the kills really did interrupt episodes
+  CHECK(interrupted > 0);  // the kills really did interrupt episodes
 }
 
 namespace {
