@@ -150,7 +150,7 @@ int main(int argc, char** argv) {
                             nlohmann::json{{"rounds", rounds_j}, {"final_policy", adapter}, {"timing", timing},
                                            {"protocol", full ? "full" : "reduced"}}.dump(2) + "\n");
   }
-  std::cout << "\n" << md << "\n";
+  std::cout << "\n" << md << "\n" << std::flush;  // before the figures subprocess writes to the same stdout
 
   // 4. Figures.
   const fs::path script = fs::path(__FILE__).parent_path().parent_path() / "scripts" / "figures.py";
