@@ -282,3 +282,62 @@ TEST_CASE("Exact projection maps barrier values to the CBF QP and reports status
   const ProjectionResult ro = slow.project(Vec3(-0.5, 0.2, 0.0), one, cfg);
   REQUIRE(ro.translation.isApprox(proj.project(Vec3(-0.5, 0.2, 0.0), one, cfg).translation, 1e-12));
 }
+
+// The normalisation reads rows two at a time; a zero-gradient or non-finite row at either position
+// of a pair (or as the odd last row) must take the per-row path and behave exactly as on its own.
+TEST_CASE("Exact projection treats a degenerate row the same at every position among the others", "[shield][qp]") {
+  Rng rng(77);
+  Qp qp;
+  Oracle oracle;
+  Problem base, p;
+  Solution s, o;
+  int checked = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    const int m = 1 + static_cast<int>(rng.uniform_index(9));
+    CbfQpInstanceOptions opt;
+    opt.scale_min = 0.5;
+    opt.scale_max = 3.0;
+    random_cbf_qp(rng, m, base, opt);
+    for (int at = 0; at <= m; ++at) {
+      for (int kind = 0; kind < 3; ++kind) {
+        p.clear();
+        p.u = base.u;
+        p.bound = base.bound;
+        for (int j = 0; j < m; ++j) {
+          if (j == at) {
+            // kind 0: 0ᵀv ≥ −1 always holds; kind 1: 0ᵀv ≥ 0.25 can never hold (violation ≥ 0.25);
+            // kind 2: a NaN gradient.
+            if (kind == 0) p.add(Vec3::Zero(), -1.0);
+            if (kind == 1) p.add(Vec3::Zero(), 0.25);
+            if (kind == 2) p.add(Vec3(std::numeric_limits<double>::quiet_NaN(), 0.0, 1.0), 0.0);
+          }
+          p.add(base.normal[static_cast<std::size_t>(j)], base.rhs[static_cast<std::size_t>(j)]);
+        }
+        if (at == m) {
+          if (kind == 0) p.add(Vec3::Zero(), -1.0);
+          if (kind == 1) p.add(Vec3::Zero(), 0.25);
+          if (kind == 2) p.add(Vec3(0.0, std::numeric_limits<double>::infinity(), 1.0), 0.0);
+        }
+        const QpStatus st = qp.solve(p, s);
+        const QpStatus so = oracle.solve(base, o);
+        REQUIRE(s.v.allFinite());
+        if (kind == 2) {
+          REQUIRE(st == QpStatus::invalid_input);
+          continue;
+        }
+        if (kind == 0) {
+          REQUIRE(st == so);
+          REQUIRE(std::abs(s.violation - o.violation) <= 1e-9);
+          if (so == QpStatus::optimal) REQUIRE((s.v - o.v).norm() <= 1e-9);
+          REQUIRE(s.multiplier[static_cast<std::size_t>(at)] == 0.0);
+        } else {
+          REQUIRE(st == QpStatus::infeasible);
+          REQUIRE(s.violation >= 0.25);
+          REQUIRE(s.violation >= o.violation - 1e-9);
+        }
+        ++checked;
+      }
+    }
+  }
+  REQUIRE(checked > 1000);
+}

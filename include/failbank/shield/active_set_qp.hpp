@@ -98,14 +98,23 @@ class ActiveSetQp3 {
         !(problem.bound > 0.0)) {
       return invalid(out, count);
     }
-    out.multiplier.fill(0.0);
+    // Only [0, count) is part of the answer (see CbfQpSolution); clearing all MaxConstraints
+    // entries cost more than the whole m = 1 solve's arithmetic.
+    for (int j = 0; j < count; ++j) out.multiplier[static_cast<std::size_t>(j)] = 0.0;
     bound_ = problem.bound;
-    m_ = 0;
+    m_ = count;
     double unfixable = 0.0;
     double poison = 0.0;
-    for (int j = 0; j < count; ++j) {
-      const Vec3& g = problem.normal[static_cast<std::size_t>(j)];
-      const double b = problem.rhs[static_cast<std::size_t>(j)];
+    // Normalisation fused with the first violation scan (at v = u, δ = 0): every row is touched
+    // once here, so the first most-violated row costs no second pass over the data. Rows keep
+    // their index (slot j is row j): an unusable row becomes the never-binding 0ᵀv ≥ −∞.
+    const double u0 = problem.u.x(), u1 = problem.u.y(), u2 = problem.u.z();
+    double first_raw = kInf;
+    int first_p = 0;
+    auto scalar_row = [&](int j) {
+      const std::size_t k = static_cast<std::size_t>(j);
+      const Vec3& g = problem.normal[k];
+      const double b = problem.rhs[k];
       const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
       // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for any NaN/Inf (nn overflows to Inf
       // or is NaN): one check after the loop instead of four per row.
@@ -113,20 +122,81 @@ class ActiveSetQp3 {
       poison += probe - probe;
       if (!(nn > 1e-24)) {
         if (b > 0.0) unfixable = std::max(unfixable, b);
-        continue;
+        gx_[k] = gy_[k] = gz_[k] = 0.0;
+        b_[k] = -kInf;
+        inv_norm_[k] = 0.0;
+        return;
       }
       // Unit normals (the distance-form barrier) skip the division: within 1e-14 the unit-Gram
       // formulas below stay exact to far better than the 1e-9 we promise.
       const double inv = std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
-      const std::size_t k = static_cast<std::size_t>(m_);
-      gx_[k] = g.x() * inv;
-      gy_[k] = g.y() * inv;
-      gz_[k] = g.z() * inv;
-      b_[k] = b * inv;
+      const double hx = g.x() * inv, hy = g.y() * inv, hz = g.z() * inv, hb = b * inv;
+      gx_[k] = hx;
+      gy_[k] = hy;
+      gz_[k] = hz;
+      b_[k] = hb;
       inv_norm_[k] = inv;
-      row_[k] = j;
-      ++m_;
+      const double sl = hx * u0 + hy * u1 + hz * u2 - hb;
+      if (sl < first_raw) {
+        first_raw = sl;
+        first_p = j;
+      }
+    };
+    int j = 0;
+#if defined(__SSE2__)
+    {
+      // Two rows per step (the rows arrive as an array of Vec3; they leave as the SoA gx_/gy_/gz_/b_
+      // the scans read). A pair with a degenerate or non-finite normal takes the scalar path.
+      const __m128d one = _mm_set1_pd(1.0), tiny = _mm_set1_pd(1e-24), unit_tol = _mm_set1_pd(1e-14);
+      const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
+      const __m128d x0 = _mm_set1_pd(u0), x1 = _mm_set1_pd(u1), x2 = _mm_set1_pd(u2), two = _mm_set1_pd(2.0);
+      __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf), id = _mm_setzero_pd(), jj = _mm_set_pd(1.0, 0.0);
+      for (; j + 1 < count; j += 2, jj = _mm_add_pd(jj, two)) {
+        const double* g0 = problem.normal[static_cast<std::size_t>(j)].data();
+        const double* g1 = problem.normal[static_cast<std::size_t>(j + 1)].data();
+        const __m128d x = _mm_loadh_pd(_mm_load_sd(g0), g1);
+        const __m128d y = _mm_loadh_pd(_mm_load_sd(g0 + 1), g1 + 1);
+        const __m128d z = _mm_loadh_pd(_mm_load_sd(g0 + 2), g1 + 2);
+        const __m128d bb = _mm_loadu_pd(problem.rhs.data() + j);
+        const __m128d nn = _mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x), _mm_mul_pd(y, y)), _mm_mul_pd(z, z));
+        if (_mm_movemask_pd(_mm_cmpgt_pd(nn, tiny)) != 3) {
+          scalar_row(j);
+          scalar_row(j + 1);
+          continue;
+        }
+        const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
+        pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
+        const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, one), abs_mask), unit_tol);
+        __m128d inv = one;
+        if (_mm_movemask_pd(is_unit) != 3)
+          inv = _mm_or_pd(_mm_and_pd(is_unit, one), _mm_andnot_pd(is_unit, _mm_div_pd(one, _mm_sqrt_pd(nn))));
+        const __m128d hx = _mm_mul_pd(x, inv), hy = _mm_mul_pd(y, inv), hz = _mm_mul_pd(z, inv);
+        const __m128d hb = _mm_mul_pd(bb, inv);
+        _mm_store_pd(gx_ + j, hx);
+        _mm_store_pd(gy_ + j, hy);
+        _mm_store_pd(gz_ + j, hz);
+        _mm_store_pd(b_ + j, hb);
+        _mm_storeu_pd(inv_norm_ + j, inv);
+        const __m128d sl = _mm_sub_pd(
+            _mm_add_pd(_mm_add_pd(_mm_mul_pd(hx, x0), _mm_mul_pd(hy, x1)), _mm_mul_pd(hz, x2)), hb);
+        const __m128d lt = _mm_cmplt_pd(sl, mn);
+        mn = _mm_min_pd(sl, mn);
+        id = _mm_or_pd(_mm_and_pd(lt, jj), _mm_andnot_pd(lt, id));
+      }
+      alignas(16) double m2[2], i2[2], p2[2];
+      _mm_store_pd(m2, mn);
+      _mm_store_pd(i2, id);
+      _mm_store_pd(p2, pois);
+      poison += p2[0] + p2[1];
+      for (int lane = 0; lane < 2; ++lane) {
+        if (m2[lane] < first_raw) {
+          first_raw = m2[lane];
+          first_p = static_cast<int>(i2[lane]);
+        }
+      }
     }
+#endif
+    for (; j < count; ++j) scalar_row(j);
 
     if (!(poison == 0.0)) return invalid(out, count);
     if (m_ % 2 == 1) {  // the padding row 0ᵀv ≥ −∞ never binds (its slack is +∞)
@@ -136,7 +206,7 @@ class ActiveSetQp3 {
     }
     Working w;
     double delta = 0.0;
-    Run r = run(problem.u, delta, w, true);
+    Run r = run(problem.u, delta, w, true, first_raw, first_p);
     if (r == Run::optimal) {
       out.violation = delta;
     } else {
@@ -149,7 +219,7 @@ class ActiveSetQp3 {
     for (int i = 0; i < w.k; ++i) {
       const int code = w.code[i];
       if (code >= 0) {
-        out.multiplier[static_cast<std::size_t>(row_[idx(code)])] = w.lambda[i] * inv_norm_[idx(code)];
+        out.multiplier[idx(code)] = w.lambda[i] * inv_norm_[idx(code)];
         ++out.active_count;
       } else {
         const int axis = (-1 - code) / 2;
@@ -167,6 +237,7 @@ class ActiveSetQp3 {
   static constexpr double kDepTol = 1e-24;
   static constexpr double kDualTol = 1e-12;  // r_i above this blocks the dual step
   static constexpr double kInf = std::numeric_limits<double>::infinity();
+  static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
   enum class Run { optimal, infeasible, stalled };
 
@@ -331,7 +402,9 @@ class ActiveSetQp3 {
   // direction for a violated row a is z = (I − N (NᵀN)⁻¹ Nᵀ) a and the dual one r = (NᵀN)⁻¹ Nᵀ a.
   // elastic: on infeasibility raise delta to the Farkas certificate's bound (δ* is at least that),
   // reseat the working set and go on; the run then ends optimal for the smallest feasible δ.
-  Run run(const Vec3& u, double& delta, Working& w, bool elastic) const noexcept {
+  // first_raw/first_p: the row scan at v = u, δ = 0 when the caller has it (solve() fuses it with
+  // normalisation); NaN means "scan yourself".
+  Run run(const Vec3& u, double& delta, Working& w, bool elastic, double first_raw = kNaN, int first_p = 0) const noexcept {
     w.v = u;
     w.k = 0;
     w.iters = 0;
@@ -344,9 +417,10 @@ class ActiveSetQp3 {
       // Most violated CBF row: slacks at δ = 0 two rows at a time with their running minimum and
       // its row index kept branch-free (the comparisons are unpredictable); s_j(δ) = s_j(0) + δ.
       // Rows are padded to an even count with a never-violated row.
-      double raw;
-      int p_raw;
-      scan_rows(v0, v1, v2, raw, p_raw);
+      double raw = first_raw;
+      int p_raw = first_p;
+      if (!(raw == raw)) scan_rows(v0, v1, v2, raw, p_raw);
+      first_raw = kNaN;
       double worst = -kFeasTol;
       int p = 1 << 30;
       if (raw + delta < worst) {
@@ -463,7 +537,6 @@ class ActiveSetQp3 {
   alignas(16) double gz_[kPadded];
   alignas(16) double b_[kPadded];
   double inv_norm_[MaxConstraints];
-  int row_[MaxConstraints];
   int m_ = 0;
   double bound_ = 1.0;
 };
