@@ -24,6 +24,15 @@ struct PhysicsOptions {
   double finger_force = 15.0;     ///< N, actuator force limit (sets the grasp force)
   double weld_timeconst = 0.02;   ///< s, solref of the palm-mocap weld
   bool elliptic_cone = true;      ///< elliptic friction cones (fewer constraint rows than pyramidal)
+  double tolerance = 1e-8;        ///< solver early-termination tolerance (MuJoCo's default)
+  /// Sparse constraint Jacobian from this many dofs up (MuJoCo's "auto" picks dense below
+  /// nv = 60). nv = 14 + 6 per obstacle (L0 14, L1 20, L2 26). Measured with callgrind, expert,
+  /// 1000 steps over T0-T4: sparse costs +26 % instructions at L0 and +5 % at L1 but saves 9 %
+  /// at L2 (1.665e9 -> 1.518e9), so only L2 goes sparse. 0 = always sparse, huge = never.
+  int sparse_jacobian_min_nv = 26;
+  /// MuJoCo solver name: "Newton", "CG" or "PGS". Measured (L2, callgrind): CG costs 28 % more
+  /// instructions per step and loses the pinch grasp (0 successes), so Newton stays.
+  const char* solver = "Newton";
 };
 
 namespace detail {
@@ -56,7 +65,9 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
   x << "<mujoco model=\"failbank_arena_" << task.object << "_L" << static_cast<int>(level) << "\">\n"
     << "  <compiler angle=\"radian\"/>\n"
     << "  <option timestep=\"" << fmt(phys.timestep) << "\" iterations=\"" << phys.iterations
-    << "\" solver=\"Newton\" cone=\"" << (phys.elliptic_cone ? "elliptic" : "pyramidal") << "\" tolerance=\"1e-8\"/>\n"
+    << "\" solver=\"" << phys.solver << "\" cone=\"" << (phys.elliptic_cone ? "elliptic" : "pyramidal") << "\" tolerance=\""
+    << fmt(phys.tolerance) << "\" jacobian=\""
+    << (14 + 6 * static_cast<int>(obstacles.size()) >= phys.sparse_jacobian_min_nv ? "sparse" : "auto") << "\"/>\n"
     << "  <size nconmax=\"200\" njmax=\"600\"/>\n"
     << "  <default>\n"
     // Collision bits: the table (2) meets only free objects (3); the gripper (1) never meets the
