@@ -6,9 +6,6 @@
 // demo_levels: the levels the (obstacle-blind) expert demonstrates on. With L0 only, the
 // obstacle slots of the features are constant in training, so the network's weights on them stay
 // at their random init and any obstacle at L1/L2 is out of distribution (measured: SR 0 %).
-// GCC 12 reports a false -Wfree-nonheap-object inside update::AdamW's vector when train_base is
-// inlined at -O2 (a known GCC 12 false positive); it is not a real free of a non-heap pointer.
-#pragma GCC diagnostic ignored "-Wfree-nonheap-object"
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>

@@ -67,7 +67,7 @@ struct Thresholds {
   /// Throws invalid_argument (field named) when a value is out of range.
   void validate() const {
     auto fail = [](const char* field, const char* what) {
-      detail::throw_invalid(ErrorSite{"", "", std::string("Thresholds.") + field}, what);
+      failbank::detail::throw_invalid(ErrorSite{"", "", std::string("Thresholds.") + field}, what);
     };
     if (aftermath_k < 0) fail("aftermath_k", "must be >= 0");
     if (recovery_clean_steps < 0) fail("recovery_clean_steps", "must be >= 0");

@@ -8,7 +8,7 @@ namespace failbank {
 enum class QpStatus {
   optimal,        ///< KKT point found to tolerance
   infeasible,     ///< constraint set empty: the solution is the least-violation point
-  invalid_input,  ///< NaN/Inf or inconsistent dimensions in the problem; solution left at the input
+  invalid_input,  ///< NaN/Inf or inconsistent dimensions in the problem; the solution is v = 0, never NaN
 };
 
 inline constexpr std::string_view to_string(QpStatus s) {

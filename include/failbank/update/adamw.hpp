@@ -10,6 +10,8 @@
 #include <span>
 #include <vector>
 
+#include <Eigen/Core>
+
 #include "failbank/core/error.hpp"
 
 namespace failbank::update {
@@ -45,16 +47,19 @@ template <class T = double>
 class AdamW {
  public:
   AdamW() = default;
-  AdamW(std::size_t n, const AdamWConfig& cfg) : cfg_(cfg), m_(n, T(0)), v_(n, T(0)) {}
+  AdamW(std::size_t n, const AdamWConfig& cfg)
+      : cfg_(cfg),
+        m_(Moments::Zero(static_cast<Eigen::Index>(n))),
+        v_(Moments::Zero(static_cast<Eigen::Index>(n))) {}
 
-  std::size_t size() const { return m_.size(); }
+  std::size_t size() const { return static_cast<std::size_t>(m_.size()); }
   long long count() const { return t_; }
   const AdamWConfig& config() const { return cfg_; }
 
   /// Clip `grad` in place, then apply one AdamW update with learning rate `lr` to `params`.
   /// Returns the gradient's global norm before clipping.
   double step(std::span<T> params, std::span<T> grad, double lr) {
-    if (params.size() != m_.size() || grad.size() != m_.size())
+    if (params.size() != size() || grad.size() != size())
       throw dimension_error("AdamW::step: parameter/gradient size differs from the optimiser state");
     const double gnorm = clip_by_global_norm(grad, cfg_.clip_global_norm);
     ++t_;
@@ -68,7 +73,7 @@ class AdamW {
     const T* __restrict g = grad.data();
     T* __restrict m = m_.data();
     T* __restrict v = v_.data();
-    const std::size_t n = m_.size();
+    const std::size_t n = size();
     for (std::size_t i = 0; i < n; ++i) {
       m[i] = b1 * m[i] + ob1 * g[i];
       v[i] = b2 * v[i] + ob2 * g[i] * g[i];
@@ -81,7 +86,10 @@ class AdamW {
 
  private:
   AdamWConfig cfg_{};
-  std::vector<T> m_, v_;
+  // Eigen storage rather than std::vector: GCC 12 reports a false -Wfree-nonheap-object on
+  // std::vector<double> members here once train_base is inlined at -O2.
+  using Moments = Eigen::Matrix<T, Eigen::Dynamic, 1>;
+  Moments m_, v_;
   long long t_ = 0;
 };
 
