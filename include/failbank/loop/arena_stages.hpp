@@ -15,8 +15,10 @@
 //            same limits (flow ratio ≤ 1.10, drift ≤ 0.05, App. E.7), so what is accepted is
 //            exactly the file the next round collects with; an unreadable or damaged candidate
 //            is rejected, never crashes the run.
+#include <algorithm>
 #include <cstdint>
 #include <cstring>
+#include <tuple>
 #include <filesystem>
 #include <memory>
 #include <ostream>
@@ -103,11 +105,22 @@ inline BankTrainingData bank_training_data(const std::filesystem::path& bank_dir
   const records::BlobStore blobs(bank_dir / "blobs");
   BankTrainingData out;
   const auto train_file = fdir / "train.jsonl", val_file = fdir / "validation.jsonl";
-  for (const auto& d : admit::read_derived(train_file)) {
+  // Episode ids carry a pid and a timestamp, so the files' record order differs between two
+  // otherwise identical runs; ordering by content (round, offset, step) makes the update and V
+  // depend on the records only.
+  auto by_content = [](std::vector<records::DerivedRecord> v) {
+    auto key = [](const records::DerivedRecord& d) {
+      return std::make_tuple(d.bank_round.value_or(""), d.offset.size(), d.offset, d.step_index, d.infer_call_index,
+                             d.record_id);
+    };
+    std::stable_sort(v.begin(), v.end(), [&](const auto& a, const auto& b) { return key(a) < key(b); });
+    return v;
+  };
+  for (const auto& d : by_content(admit::read_derived(train_file))) {
     auto ex = training_example(d, blobs, base, quiet_weight, train_file.string());
     if (ex.weight > 0.0) out.train.push_back(std::move(ex));  // w = 0 never enters a batch (§6.2)
   }
-  const auto val = admit::read_derived(val_file);
+  const auto val = by_content(admit::read_derived(val_file));
   out.v = bank::load_or_select_heldout(heldout_file, val, quiet_weight, heldout_batch, seed);
   for (auto i : out.v.indices) out.heldout.push_back(training_example(val[i], blobs, base, quiet_weight, val_file.string()));
   return out;
