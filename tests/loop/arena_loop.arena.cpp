@@ -1,6 +1,6 @@
 // The loop on the REAL arena stages (collect with π_{k−1} → derive → admit → accumulate →
 // guarded LoRA update from the base → guard re-check), on a tiny configuration: a tiny base
-// (width 32, depth 1, 300 training steps), 6 collection offsets, 20 update steps.
+// (width 128, depth 2, 1500 training steps), 10 collection offsets, 20 update steps.
 #pragma GCC diagnostic ignored "-Wfree-nonheap-object"  // GCC 12 false positive in AdamW (see example 07)
 #include <catch2/catch.hpp>
 
@@ -31,10 +31,10 @@ const ArenaBase& tiny_base() {
   static const ArenaBase b = [] {
     BaseRecipe r;
     r.seed = 3;
-    r.train_steps = 300;
-    r.demo_levels = "0";
-    r.width = 32;
-    r.depth = 1;
+    r.train_steps = 1500;  // a base that succeeds sometimes: admit drops failed episodes' records
+    r.demo_levels = "012";
+    r.width = 128;
+    r.depth = 2;
     return train_arena_base(test_dir("base"), r);
   }();
   return b;
@@ -42,7 +42,7 @@ const ArenaBase& tiny_base() {
 
 ArenaLoopOptions tiny_options() {
   ArenaLoopOptions o;
-  o.collect_offsets = 6;
+  o.collect_offsets = 10;
   o.threads = 2;
   o.seed = 5;
   o.recipe.num_steps = 20;
@@ -54,7 +54,7 @@ ArenaLoopOptions tiny_options() {
 StoreStageOptions tiny_store() {
   StoreStageOptions s;
   // The release's "bank has a triggered S1_early record" assert is a sanity check for real
-  // collections; 6 episodes of a tiny policy need not contain one.
+  // collections; 10 episodes of a tiny policy need not contain one.
   s.merge.require_triggered_s1 = false;
   return s;
 }
@@ -112,7 +112,7 @@ TEST_CASE("arena loop two rounds accept then resume after a crash equals the man
   CHECK(fs::exists(m1.candidate.policy));
   CHECK(m1.policy_out == m1.candidate.policy);
   CHECK(m1.bank.records > 0);
-  CHECK(m1.collect.at("episodes") == 6);
+  CHECK(m1.collect.at("episodes") == 10);
   // π_1 (the accepted adapter) collected round 2; the bank grew by round 2's records.
   const auto& m2 = r.rounds[1];
   CHECK(m2.policy_in == m1.candidate.policy);
