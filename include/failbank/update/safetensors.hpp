@@ -128,6 +128,7 @@ inline void write_safetensors(const std::filesystem::path& path, const std::vect
   std::memcpy(bytes.data() + 8, head.data(), head.size());
   char* data = bytes.data() + 8 + head.size();
   for (const Tensor* t : order) {
+    if (t->values.empty()) continue;  // zero-element tensor: no bytes (and memcpy from null is UB)
     if (t->dtype == Dtype::f64) {
       std::memcpy(data, t->values.data(), t->values.size() * 8);
       data += t->values.size() * 8;
