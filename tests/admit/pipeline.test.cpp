@@ -11,20 +11,14 @@
 #include "failbank/bank/merge.hpp"
 #include "failbank/eval/cost.hpp"
 #include "failbank/records/synthetic.hpp"
+#include "../records/test_support.hpp"
 
 using namespace failbank::admit;
 namespace records = failbank::records;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path fresh(const std::string& tag) {
-  const char* base = std::getenv("FAILBANK_TEST_TMP");
-  fs::path p = (base ? fs::path(base) : fs::temp_directory_path() / "failbank-tests") /
-               ("admit-" + tag + "-" + records::detail::unique_suffix());
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p;
-}
+fs::path fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
 std::string slurp(const fs::path& p) {
   std::ifstream in(p, std::ios::binary);
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};

@@ -11,20 +11,14 @@
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/sensitivity.hpp"
 #include "failbank/records/synthetic.hpp"
+#include "../records/test_support.hpp"
 
 using namespace failbank::admit;
 namespace records = failbank::records;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path fresh(const std::string& tag) {
-  const char* base = std::getenv("FAILBANK_TEST_TMP");
-  fs::path p = (base ? fs::path(base) : fs::temp_directory_path() / "failbank-tests") /
-               ("admit-" + tag + "-" + records::detail::unique_suffix());
-  fs::remove_all(p);
-  fs::create_directories(p);
-  return p;
-}
+fs::path fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
 
 records::synthetic::StoreSpec spec(std::size_t episodes = 24, std::size_t steps = 80) {
   records::synthetic::StoreSpec s;
