@@ -1,11 +1,11 @@
-# Numbered examples, one idea each: examples/NN_topic.cpp. Those whose name contains "arena" or
-# "demo" need failbank::arena; "fcl" needs failbank::fcl.
+# Numbered examples, one idea each: examples/NN_topic.cpp. Those whose name contains "arena",
+# "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl.
 file(GLOB _examples RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/[0-9][0-9]_*.cpp")
 list(SORT _examples)
 foreach(_src IN LISTS _examples)
   get_filename_component(_name "${_src}" NAME_WE)
   set(_libs failbank::failbank)
-  if(_name MATCHES "arena|demo|loop")
+  if(_name MATCHES "arena|demo|loop|ablation|rounds")
     if(NOT TARGET failbank::arena)
       continue()
     endif()

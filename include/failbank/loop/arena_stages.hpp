@@ -1,7 +1,8 @@
 #pragma once
 // The loop's collect, update and guard stages bound to the real ones on the arena (paper §4,
 // App. E), completing loop/store_stages.hpp (derive → admit → accumulate):
-//   collect: observe-only Stage 1 with π_{k−1} (the base MlpFlowPolicy plus the current adapter)
+//   collect: observe-only Stage 1 (ArenaLoopOptions::execute = teacher: shield-in-loop, for the
+//            ablation) with π_{k−1} (the base MlpFlowPolicy plus the current adapter)
 //            on one task's collection offsets, the paper's CBF teacher (enclosing ellipsoids)
 //            logging its proposals, every episode written into the episode store at
 //            ctx.stage_dir;
@@ -55,6 +56,12 @@ struct ArenaLoopOptions {
   std::size_t heldout_batch = bank::kDefaultHeldoutBatch;
   bool durable = false;            ///< fsync the episode store
   std::ostream* progress = nullptr;
+  /// What the env executes while collecting: the nominal (observe-only, the paper's Stage 1 and
+  /// the default) or the teacher's correction (shield-in-loop collection, the ablation of §5.3).
+  collect::ExecuteMode execute = collect::ExecuteMode::nominal;
+  /// Also list every episode's outcome (offset, seed, success, cost, triggers, steps) in the collect
+  /// stage's result; the collection ablation's outcome matrix needs one row per cell. Off: unchanged.
+  bool per_episode_results = false;
 };
 
 namespace detail {
@@ -136,13 +143,13 @@ struct ArenaStageFunctions {
     const policy::MlpFlowPolicy pi = base->resolve(ctx.policy);
     arena::CellOptions opt;
     opt.store_root = ctx.stage_dir;
-    opt.mode = collect::ExecuteMode::nominal;  // observe-only: the env runs π_{k−1}'s action
+    opt.mode = options.execute;  // default observe-only: the env runs π_{k−1}'s action
     opt.hazard_shape = arena::HazardShape::enclosing_ellipsoid;
     opt.recorder.durable = options.durable;
     opt.recorder.run_label = "loop_r" + std::to_string(ctx.round);
     opt.provenance.policy_name = ctx.policy == kBasePolicyRef ? "mlp_flow_base" : "mlp_flow_base+lora";
     opt.provenance.policy_checkpoint_sha256 = base->checkpoint_sha256;
-    opt.provenance.execute_mode = "nominal";
+    opt.provenance.execute_mode = std::string(collect::to_string(options.execute));
     const shield::CbfTeacherOptions teacher_options{};
     opt.provenance.teacher_config = {{"name", teacher_options.name}, {"geometry", "enclosing_ellipsoid"}};
     // Each round draws fresh policy noise (a new seed block per round), the same on a resume.
@@ -184,9 +191,18 @@ struct ArenaStageFunctions {
         }
       throw io_error(ErrorSite{ctx.stage_dir.string(), "", "collect"}, std::to_string(failed) + " cells failed, first " + first);
     }
-    return {{"episodes", summary.results.size()}, {"successes", successes}, {"cost", cost},
-            {"teacher_triggers", triggers}, {"steps", summary.total_steps}, {"wall_seconds", summary.wall_seconds},
-            {"policy", ctx.policy}};
+    nlohmann::json out = {{"episodes", summary.results.size()}, {"successes", successes}, {"cost", cost},
+                          {"teacher_triggers", triggers}, {"steps", summary.total_steps},
+                          {"wall_seconds", summary.wall_seconds}, {"policy", ctx.policy}};
+    if (options.per_episode_results) {
+      nlohmann::json rows = nlohmann::json::array();
+      for (const auto& r : summary.results)
+        rows.push_back({{"offset", r.cell.offset}, {"seed", r.cell.seed}, {"success", r.success}, {"cost", r.cost},
+                        {"teacher_triggers", r.triggers}, {"steps", r.steps}, {"episode_id", r.episode_id}});
+      out["execute"] = std::string(collect::to_string(options.execute));
+      out["per_episode"] = std::move(rows);
+    }
+    return out;
   }
 
   update::UpdateRecipe recipe_with_seed() const { return options.recipe; }
