@@ -10,7 +10,6 @@
 // few minutes on 2 cores. --full: the whole protocol (two rounds on 50 offsets, all five
 // tasks of L1 and L2, 50 offsets, 2 sampler conditions on L1 and 3 on L2, all arms).
 // Resumable: re-running with the same --out picks the loop up where it stopped.
-#pragma GCC diagnostic ignored "-Wfree-nonheap-object"  // GCC 12 false positive in AdamW (see example 07)
 #include <sys/resource.h>
 
 #include <chrono>

@@ -1,7 +1,6 @@
 // The loop on the REAL arena stages (collect with π_{k−1} → derive → admit → accumulate →
 // guarded LoRA update from the base → guard re-check), on a tiny configuration: a tiny base
 // (width 128, depth 2, 1500 training steps), 10 collection offsets, 20 update steps.
-#pragma GCC diagnostic ignored "-Wfree-nonheap-object"  // GCC 12 false positive in AdamW (see example 07)
 #include <catch2/catch.hpp>
 
 #include <cstdlib>
