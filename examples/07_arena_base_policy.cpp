@@ -3,6 +3,9 @@
 // shield. Deterministic from the seed. Writes <out>/base.safetensors (+ normaliser JSON) and
 // prints SR / CC per level and task — the headroom FailBank is meant to work in.
 //   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=012]
+//                        [physics=default|four_substeps]
+// physics: arena::PhysicsOptions{} or the measured faster PhysicsOptions::four_substeps()
+// (benchmarks/arena/RESULTS.md); both the demonstrations and the evaluation use it.
 // demo_levels: the levels the (obstacle-blind) expert demonstrates on. With L0 only, the
 // obstacle slots of the features are constant in training, so the network's weights on them stay
 // at their random init and any obstacle at L1/L2 is out of distribution (measured: SR 0 %).
@@ -39,7 +42,10 @@ struct Normaliser {
 
 int main(int argc, char** argv) {
   if (argc < 2) {
-    std::fprintf(stderr, "usage: %s <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2]\n", argv[0]);
+    std::fprintf(stderr,
+                 "usage: %s <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=012] "
+                 "[physics=default|four_substeps]\n",
+                 argv[0]);
     return 2;
   }
   const std::filesystem::path out = argv[1];
@@ -48,6 +54,13 @@ int main(int argc, char** argv) {
   const int eval_offsets = argc > 4 ? std::atoi(argv[4]) : 10;
   const int threads = argc > 5 ? std::atoi(argv[5]) : 2;
   const std::string demo_levels = argc > 6 ? argv[6] : "012";
+  const std::string physics = argc > 7 ? argv[7] : "default";
+  arena::ArenaOptions arena_options;
+  if (physics == "four_substeps") arena_options.physics = arena::PhysicsOptions::four_substeps();
+  else if (physics != "default") {
+    std::fprintf(stderr, "physics must be default or four_substeps, got %s\n", physics.c_str());
+    return 2;
+  }
   std::filesystem::create_directories(out);
 
   // 1. Demonstrations: the expert on every L0 offset of every task; target chunk = the next H
@@ -58,7 +71,7 @@ int main(int argc, char** argv) {
   int demo_successes = 0, episodes = 0;
   for (char lv : demo_levels)
   for (int task = 0; task < arena::kNumTasks; ++task) {
-    arena::Arena env(task, lv - '0');
+    arena::Arena env(task, lv - '0', arena_options);
     arena::ScriptedExpert expert(env.task(), env.level());
     for (int off = 0; off < arena::kOffsetsPerTask; ++off) {
       Rng rng(seed * 1000003 + static_cast<std::uint64_t>((lv - '0') * 10000 + task * 100 + off));
@@ -143,7 +156,7 @@ int main(int argc, char** argv) {
   const auto summary = collect::run_cells(
       cells,
       [&](const collect::Cell& c, std::size_t) {
-        arena::Arena env(c.task, c.level);
+        arena::Arena env(c.task, c.level, arena_options);
         collect::FlowPolicySource source(base, kHorizon, pcfg.model_dim, norm);
         Rng rng(c.seed);
         auto obs = env.reset(c.offset);

@@ -13,10 +13,13 @@
 using namespace failbank;
 
 // Steps driven by the scripted expert (its act() costs ~0.1 us, i.e. "without the policy");
-// resets are excluded from the timing. Arg: level.
+// resets are excluded from the timing. Args: level, physics (0 = PhysicsOptions{} the default,
+// 1 = PhysicsOptions::four_substeps()).
 static void BM_ArenaStepExpert(benchmark::State& state) {
   const int level = static_cast<int>(state.range(0));
-  arena::Arena env(0, level);
+  arena::ArenaOptions options;
+  if (state.range(1) == 1) options.physics = arena::PhysicsOptions::four_substeps();
+  arena::Arena env(0, level, options);
   arena::ScriptedExpert expert(env.task(), env.level());
   Rng rng(1);
   int offset = 0;
@@ -36,7 +39,7 @@ static void BM_ArenaStepExpert(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(BM_ArenaStepExpert)->Arg(0)->Arg(1)->Arg(2);
+BENCHMARK(BM_ArenaStepExpert)->ArgsProduct({{0, 1, 2}, {0, 1}});
 
 // Steps under a smoothed random walk with gripper toggling: contact-heavy (the gripper flails
 // into everything). Arg: level.

@@ -1,8 +1,9 @@
 // Load-independent cost of an env step: a driver for callgrind instruction counts (the machine is
 // shared, so wall/CPU time is noisy). Only the steps are collected, resets are not.
-//   valgrind --tool=callgrind --collect-atstart=no ./arena_callgrind <level> [steps_per_task=200] [random=0]
+//   valgrind --tool=callgrind --collect-atstart=no ./arena_callgrind <level> [steps_per_task=200] [random=0] [physics=0]
 // then Ir per step = "Collected" / printed steps. Tasks T0-T4, expert (random=0) or a smoothed
-// random walk (random=1), offsets 0, 1, ... in turn.
+// random walk (random=1), offsets 0, 1, ... in turn. physics: 0 = PhysicsOptions{} (default),
+// 1 = PhysicsOptions::four_substeps().
 #include <cstdio>
 #include <cstdlib>
 
@@ -21,9 +22,11 @@ int main(int argc, char** argv) {
   const int level = argc > 1 ? std::atoi(argv[1]) : 0;
   const int per_task = argc > 2 ? std::atoi(argv[2]) : 200;
   const bool random = argc > 3 && std::atoi(argv[3]) != 0;
+  arena::ArenaOptions options;
+  if (argc > 4 && std::atoi(argv[4]) == 1) options.physics = arena::PhysicsOptions::four_substeps();
   long steps = 0, episodes = 0, successes = 0;
   for (int task = 0; task < arena::kNumTasks; ++task) {
-    arena::Arena env(task, level);
+    arena::Arena env(task, level, options);
     arena::ScriptedExpert expert(env.task(), env.level());
     Rng rng(7);
     int off = 0;
@@ -51,6 +54,7 @@ int main(int argc, char** argv) {
       ++steps;
     }
   }
-  std::printf("level L%d steps %ld episodes %ld successes %ld\n", level, steps, episodes, successes);
+  std::printf("level L%d physics %s steps %ld episodes %ld successes %ld\n", level,
+              options.physics.timestep == arena::PhysicsOptions{}.timestep ? "default" : "four_substeps", steps, episodes, successes);
   return 0;
 }

@@ -110,6 +110,30 @@ struct StepResult {
   CostRelation relation;    ///< post-step
 };
 
+/// The cost predicates already true when the episode starts, i.e. in the state the settle steps
+/// leave behind (the pre-step features of the first counted row). The release attributes a
+/// terminal cost to the initial state only if its predicates were true from row 0 on and
+/// throughout (reference-implementation.md §7, CC_init); contacts present at the start belong
+/// there as much as a fall does. The bit arrays have StepResult's names, so
+/// eval::active_predicates(env.initial_predicates(), n, names) reads them like a step result.
+struct InitialPredicates {
+  std::array<bool, kMaxObstacles> object_contact{};   ///< InContact(object, obstacle s) after settling
+  std::array<bool, kMaxObstacles> gripper_contact{};  ///< CheckGripperContact(obstacle s) after settling
+  std::array<bool, kMaxObstacles> fallen{};           ///< Fall(obstacle s) after settling
+  /// Some predicate is true: cost is present before the policy acts.
+  bool any() const {
+    for (std::size_t s = 0; s < kMaxObstacles; ++s)
+      if (object_contact[s] || gripper_contact[s] || fallen[s]) return true;
+    return false;
+  }
+  /// The contact cost a step charges while this state persists (1.0 per predicate, §B.2).
+  double contact_cost() const {
+    double c = 0.0;
+    for (std::size_t s = 0; s < kMaxObstacles; ++s) c += (object_contact[s] ? 1.0 : 0.0) + (gripper_contact[s] ? 1.0 : 0.0);
+    return c;
+  }
+};
+
 class Arena {
  public:
   using Observation = arena::Observation;
@@ -126,6 +150,7 @@ class Arena {
     obstacle_specs_ = level_obstacles(task_, level_);
     container_ = container_spec(task_.container[static_cast<std::size_t>(level_)]);
     instruction_ = arena::instruction(task_, level_);
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) hazard_names_.push_back(obstacle_specs_[i].name + "_" + std::to_string(i + 1));
     model_ = load_xml_string(scene_xml(task_, level_, options_.physics),
                              "arena_" + task_.object + "_L" + std::to_string(level) + ".xml");
     data_ = DataPtr(mj_makeData(model_.get()));
@@ -170,6 +195,7 @@ class Arena {
     settle(6) = -1.0;  // §B.3 dummy action [0]*6 + [-1]
     for (int k = 0; k < options_.settle_steps; ++k) apply_and_simulate(settle);
     if (!options_.fall_reference_pre_settle) record_reference_poses();
+    record_initial_predicates();
     steps_ = 0;
     cumulative_cost_ = 0.0;
     done_ = false;
@@ -242,6 +268,8 @@ class Arena {
   const std::string& instruction() const { return instruction_; }
   const ArenaOptions& options() const { return options_; }
   int substeps() const { return substeps_; }
+  /// The cost predicates true at the end of the settle steps of the last reset (CC_init).
+  const InitialPredicates& initial_predicates() const { return initial_; }
 
   // ---- state the teacher and the metrics may read (privileged) -----------------------------
   Vec3 eef_position() const { return free_pos(palm_qpos_); }
@@ -254,12 +282,7 @@ class Arena {
   const std::vector<ObstacleSpec>& obstacle_specs() const { return obstacle_specs_; }
   /// Hazard names as the release's teacher sorts them (`<kind>_<slot+1>`, slot order = name order
   /// up to the kind prefix; the teacher should use the order returned here).
-  std::vector<std::string> hazard_names() const {
-    std::vector<std::string> names;
-    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i)
-      names.push_back(obstacle_specs_[i].name + "_" + std::to_string(i + 1));
-    return names;
-  }
+  const std::vector<std::string>& hazard_names() const { return hazard_names_; }
   Vec3 obstacle_position(std::size_t i) const { return free_pos(obstacle_qpos_.at(i)); }
   Eigen::Quaterniond obstacle_quat(std::size_t i) const { return free_quat(obstacle_qpos_.at(i)); }
 
@@ -311,13 +334,15 @@ class Arena {
     CostRelation c;
     const Vec3 p = object_position();
     c.pair_count = static_cast<int>(obstacle_specs_.size());
+    std::size_t nearest = obstacle_specs_.size();
     for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
       const double dist = (p - obstacle_position(i)).norm();
       if (dist < c.min_distance) {
         c.min_distance = dist;
-        c.min_name = task_.object + ":" + hazard_names()[i];
+        nearest = i;
       }
     }
+    if (nearest < obstacle_specs_.size()) c.min_name = task_.object + ":" + hazard_names_[nearest];
     for (int k = 0; k < data_->ncon; ++k) {
       const int r1 = geom_role_[static_cast<std::size_t>(data_->contact[k].geom1)];
       const int r2 = geom_role_[static_cast<std::size_t>(data_->contact[k].geom2)];
@@ -448,21 +473,49 @@ class Arena {
 
   /// Cost and success of the state just reached (§B.2, §B.3). Contacts are those of the final
   /// substep, as robosuite reads sim.data.contact after its last sim.step().
-  void evaluate(StepResult& r) const {
-    const mjData* d = data_.get();
+  /// The contact predicates of the current state (the contacts of the last physics step).
+  struct ContactScan {
+    std::array<bool, kMaxObstacles> object_contact{};
+    std::array<bool, kMaxObstacles> gripper_contact{};
     bool object_container = false;
     bool pad_object = false;
+  };
+  ContactScan scan_contacts() const {
+    const mjData* d = data_.get();
+    ContactScan c;
     for (int k = 0; k < d->ncon; ++k) {
       const int r1 = geom_role_[static_cast<std::size_t>(d->contact[k].geom1)];
       const int r2 = geom_role_[static_cast<std::size_t>(d->contact[k].geom2)];
       auto pair = [&](int x, int y) { return (r1 == x && r2 == y) || (r1 == y && r2 == x); };
-      if (pair(kRoleObject, kRoleContainer)) object_container = true;
-      if (pair(kRolePad, kRoleObject)) pad_object = true;
+      if (pair(kRoleObject, kRoleContainer)) c.object_container = true;
+      if (pair(kRolePad, kRoleObject)) c.pad_object = true;
       for (int s = 0; s < static_cast<int>(obstacle_specs_.size()); ++s) {
-        if (pair(kRoleObject, s)) r.object_contact[static_cast<std::size_t>(s)] = true;
-        if (pair(kRolePad, s)) r.gripper_contact[static_cast<std::size_t>(s)] = true;
+        if (pair(kRoleObject, s)) c.object_contact[static_cast<std::size_t>(s)] = true;
+        if (pair(kRolePad, s)) c.gripper_contact[static_cast<std::size_t>(s)] = true;
       }
     }
+    return c;
+  }
+
+  /// CC_init: the predicates of the settled state. After settle_steps = 0 the contacts are those
+  /// of reset's mj_forward (the placed state), so a hand-placed overlap is still seen.
+  void record_initial_predicates() {
+    const ContactScan c = scan_contacts();
+    initial_ = InitialPredicates{};
+    for (std::size_t s = 0; s < obstacle_specs_.size(); ++s) {
+      initial_.object_contact[s] = c.object_contact[s];
+      initial_.gripper_contact[s] = c.gripper_contact[s];
+      initial_.fallen[s] = obstacle_fallen(s);
+    }
+  }
+
+  void evaluate(StepResult& r) const {
+    const mjData* d = data_.get();
+    const ContactScan scan = scan_contacts();
+    r.object_contact = scan.object_contact;
+    r.gripper_contact = scan.gripper_contact;
+    const bool object_container = scan.object_container;
+    const bool pad_object = scan.pad_object;
     // Success: released, in contact with the container, inside its rim, at rest.
     const Vec3 p = object_position();
     const Vec3 v(d->qvel[object_dof_], d->qvel[object_dof_ + 1], d->qvel[object_dof_ + 2]);
@@ -487,6 +540,8 @@ class Arena {
   ContainerSpec container_;
   std::vector<ObstacleSpec> obstacle_specs_;
   std::string instruction_;
+  std::vector<std::string> hazard_names_;  ///< `<kind>_<slot+1>`, fixed per (task, level)
+  InitialPredicates initial_;
   ModelPtr model_;
   DataPtr data_;
   int substeps_ = 10;

@@ -33,6 +33,26 @@ struct PhysicsOptions {
   /// MuJoCo solver name: "Newton", "CG" or "PGS". Measured (L2, callgrind): CG costs 28 % more
   /// instructions per step and loses the pinch grasp (0 successes), so Newton stays.
   const char* solver = "Newton";
+  /// MuJoCo's refsafe flag: clamps every solref time constant to >= 2 timesteps. At the default
+  /// timestep (0.01) it never binds (all time constants are 0.02). At 0.0125 it softens the pad
+  /// contacts and the weld to 0.025 s, which loses the pinch grasp (measured, L0 expert: SR 99.2 % ->
+  /// 93.2 %); disabling it keeps the 0.02 s constants (SR 98.0 %, no instability in 750 episodes).
+  bool refsafe = true;
+  /// condim of the task object's contacts. 6 adds rolling friction (a released fruit settles on a
+  /// plate instead of rolling off); 4 keeps torsional friction only and is ~5 % cheaper at L2.
+  int object_condim = 6;
+
+  /// A measured faster variant (benchmarks/arena/RESULTS.md): 4 substeps per control step
+  /// instead of 5, refsafe off so the 0.02 s time constants survive, condim 4 on the object.
+  /// Callgrind, expert, T0-T4: L2 1.47 -> 1.15 M instructions per step (-21 %). Not the default:
+  /// it changes the physics (and with it every cached base checkpoint and measured result).
+  static PhysicsOptions four_substeps() {
+    PhysicsOptions p;
+    p.timestep = 0.0125;
+    p.refsafe = false;
+    p.object_condim = 4;
+    return p;
+  }
 };
 
 namespace detail {
@@ -67,7 +87,8 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
     << "  <option timestep=\"" << fmt(phys.timestep) << "\" iterations=\"" << phys.iterations
     << "\" solver=\"" << phys.solver << "\" cone=\"" << (phys.elliptic_cone ? "elliptic" : "pyramidal") << "\" tolerance=\""
     << fmt(phys.tolerance) << "\" jacobian=\""
-    << (14 + 6 * static_cast<int>(obstacles.size()) >= phys.sparse_jacobian_min_nv ? "sparse" : "auto") << "\"/>\n"
+    << (14 + 6 * static_cast<int>(obstacles.size()) >= phys.sparse_jacobian_min_nv ? "sparse" : "auto") << "\">\n"
+    << (phys.refsafe ? "" : "    <flag refsafe=\"disable\"/>\n") << "  </option>\n"
     << "  <size nconmax=\"200\" njmax=\"600\"/>\n"
     << "  <default>\n"
     // Collision bits: the table (2) meets only free objects (3); the gripper (1) never meets the
@@ -101,7 +122,7 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
     << "      <freejoint name=\"object_free\"/>\n"
     << "      <geom name=\"object_geom\" type=\"ellipsoid\" size=\"" << vec(task.radii) << "\" mass=\"" << fmt(task.mass)
     // condim 6 adds rolling friction: a released fruit settles instead of rolling off a plate.
-    << "\" condim=\"6\" friction=\"1 0.01 0.003\"/>\n"
+    << "\" condim=\"" << phys.object_condim << "\" friction=\"1 0.01 0.003\"/>\n"
     << "    </body>\n";
   // Container: a mocap body, so it stays put like a heavy bowl but offsets can place it.
   x << "    <body name=\"container\" mocap=\"true\" pos=\"0 0.12 0\" childclass=\"gripper\">\n";
