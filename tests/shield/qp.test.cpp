@@ -13,9 +13,11 @@
 #include "failbank/shield/cbf_qp_instances.hpp"
 #include "failbank/shield/exact_projection.hpp"
 #include "failbank/shield/sequential_projection.hpp"
+#include "qp_kkt.hpp"
 
 using namespace failbank;
 using namespace failbank::shield;
+using failbank::shield::qp_test::kkt_failure;
 
 namespace {
 
@@ -29,34 +31,6 @@ static_assert(QpSolver<Qp>);
 static_assert(QpSolver<Oracle>);
 static_assert(CbfQpSolver<Qp>);
 static_assert(CbfQpSolver<Oracle>);
-
-// The KKT conditions of the (relaxed, if infeasible) problem at tolerance tol; "" when they hold.
-std::string kkt_failure(const Problem& p, const Solution& s, double tol) {
-  std::ostringstream why;
-  Vec3 stat = s.v - p.u - s.box_multiplier;
-  for (int j = 0; j < p.count; ++j) {
-    const Vec3& g = p.normal[static_cast<std::size_t>(j)];
-    const double lam = s.multiplier[static_cast<std::size_t>(j)];
-    const double slack = g.dot(s.v) - (p.rhs[static_cast<std::size_t>(j)] - s.violation * g.norm());
-    const double scale = std::max(1.0, g.norm());
-    if (slack < -tol * scale) why << "primal row " << j << " slack " << slack << "; ";
-    if (!(lam >= 0.0)) why << "dual row " << j << " lambda " << lam << "; ";
-    // Complementarity as |λ_j·s_j| ≤ tol·max(1, λ_j): for λ ≤ 1 this is the plain product; a
-    // near-degenerate vertex can carry λ ~ 1e6 whose slack cannot be below rounding (1e-16·cond).
-    if (std::abs(lam * slack) > tol * scale * std::max(1.0, lam))
-      why << "complementarity row " << j << " " << lam * slack << "; ";
-    stat -= lam * g;
-  }
-  for (int i = 0; i < 3; ++i) {
-    if (std::abs(s.v[i]) > p.bound + tol) why << "box " << i << " v " << s.v[i] << "; ";
-    const double mu = s.box_multiplier[i];
-    if (mu > 0.0 && std::abs(mu * (s.v[i] + p.bound)) > tol) why << "box complementarity lower " << i << "; ";
-    if (mu < 0.0 && std::abs(mu * (p.bound - s.v[i])) > tol) why << "box complementarity upper " << i << "; ";
-  }
-  if (stat.cwiseAbs().maxCoeff() > tol) why << "stationarity residual " << stat.transpose() << "; ";
-  if (!s.v.allFinite()) why << "non-finite v; ";
-  return why.str();
-}
 
 bool jointly_feasible(const Problem& p, const Vec3& v, double tol) {
   if (v.cwiseAbs().maxCoeff() > p.bound + tol) return false;

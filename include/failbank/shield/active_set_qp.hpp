@@ -27,7 +27,9 @@
 // otherwise the status is infeasible and the violation is at least b_j.
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 
 #if defined(__SSE2__)
@@ -86,6 +88,12 @@ class ActiveSetQp3 {
   using Solution = CbfQpSolution<MaxConstraints>;
   static constexpr int max_constraints = MaxConstraints;
 
+  /// After a Farkas certificate raises δ (the infeasible path), pivot the failing row into the
+  /// working set in place of the row it displaces (pivot_in: v stays put, no drops) instead of
+  /// re-seating the working set at the new δ. Both give the same δ* and point; false reproduces
+  /// the earlier path (the tests compare the two).
+  bool certificate_pivot = true;
+
   /// Solves `problem` into `out`. Never throws, never writes NaN: non-finite data or a bad bound
   /// gives QpStatus::invalid_input with v = 0.
   QpStatus solve(const Problem& problem, Solution& out) noexcept {
@@ -124,7 +132,6 @@ class ActiveSetQp3 {
         if (b > 0.0) unfixable = std::max(unfixable, b);
         gx_[k] = gy_[k] = gz_[k] = 0.0;
         b_[k] = -kInf;
-        inv_norm_[k] = 0.0;
         return;
       }
       // Unit normals (the distance-form barrier) skip the division: within 1e-14 the unit-Gram
@@ -135,7 +142,6 @@ class ActiveSetQp3 {
       gy_[k] = hy;
       gz_[k] = hz;
       b_[k] = hb;
-      inv_norm_[k] = inv;
       const double sl = hx * u0 + hy * u1 + hz * u2 - hb;
       if (sl < first_raw) {
         first_raw = sl;
@@ -146,52 +152,57 @@ class ActiveSetQp3 {
 #if defined(__SSE2__)
     {
       // Two rows per step (the rows arrive as an array of Vec3; they leave as the SoA gx_/gy_/gz_/b_
-      // the scans read). A pair with a degenerate or non-finite normal takes the scalar path.
-      const __m128d one = _mm_set1_pd(1.0), tiny = _mm_set1_pd(1e-24), unit_tol = _mm_set1_pd(1e-14);
-      const __m128d abs_mask = _mm_castsi128_pd(_mm_set1_epi64x(0x7fffffffffffffffLL));
-      const __m128d x0 = _mm_set1_pd(u0), x1 = _mm_set1_pd(u1), x2 = _mm_set1_pd(u2), two = _mm_set1_pd(2.0);
-      __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf), id = _mm_setzero_pd(), jj = _mm_set_pd(1.0, 0.0);
-      for (; j + 1 < count; j += 2, jj = _mm_add_pd(jj, two)) {
+      // the scans read). Unit normals (the distance-form barrier, the benchmark) are stored as they
+      // are; other pairs are divided by their norms; a pair with a degenerate or non-finite normal
+      // takes the scalar path. The constants are read from memory (folded into the instructions):
+      // as set1 registers they were re-materialised on every pass.
+      const __m128d x0 = _mm_set1_pd(u0), x1 = _mm_set1_pd(u1), x2 = _mm_set1_pd(u2);
+      __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf);
+      __m128i tag = _mm_set_epi64x(1, 0);
+      for (; j + 1 < count; j += 2, tag = _mm_add_epi64(tag, _mm_load_si128(reinterpret_cast<const __m128i*>(kTwoI)))) {
         const double* g0 = problem.normal[static_cast<std::size_t>(j)].data();
         const double* g1 = problem.normal[static_cast<std::size_t>(j + 1)].data();
-        const __m128d x = _mm_loadh_pd(_mm_load_sd(g0), g1);
-        const __m128d y = _mm_loadh_pd(_mm_load_sd(g0 + 1), g1 + 1);
-        const __m128d z = _mm_loadh_pd(_mm_load_sd(g0 + 2), g1 + 2);
-        const __m128d bb = _mm_loadu_pd(problem.rhs.data() + j);
+        __m128d x = _mm_loadh_pd(_mm_load_sd(g0), g1);
+        __m128d y = _mm_loadh_pd(_mm_load_sd(g0 + 1), g1 + 1);
+        __m128d z = _mm_loadh_pd(_mm_load_sd(g0 + 2), g1 + 2);
+        __m128d bb = _mm_loadu_pd(problem.rhs.data() + j);
         const __m128d nn = _mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x), _mm_mul_pd(y, y)), _mm_mul_pd(z, z));
-        if (_mm_movemask_pd(_mm_cmpgt_pd(nn, tiny)) != 3) {
-          scalar_row(j);
-          scalar_row(j + 1);
-          continue;
+        const __m128d abs_mask = _mm_load_pd(abs_mask_ptr());
+        const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, _mm_load_pd(kOne)), abs_mask), _mm_load_pd(kUnitTol));
+        if (_mm_movemask_pd(is_unit) != 3) {
+          if (_mm_movemask_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny))) != 3) {
+            scalar_row(j);
+            scalar_row(j + 1);
+            continue;
+          }
+          // nn = ∞ (a huge or infinite g) must be refused like a NaN: (nn + |b|) − itself is NaN then.
+          const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
+          pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
+          const __m128d inv =
+              _mm_or_pd(_mm_and_pd(is_unit, _mm_load_pd(kOne)), _mm_andnot_pd(is_unit, _mm_div_pd(_mm_load_pd(kOne), _mm_sqrt_pd(nn))));
+          x = _mm_mul_pd(x, inv);
+          y = _mm_mul_pd(y, inv);
+          z = _mm_mul_pd(z, inv);
+          bb = _mm_mul_pd(bb, inv);
         }
-        const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
-        pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
-        const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, one), abs_mask), unit_tol);
-        __m128d inv = one;
-        if (_mm_movemask_pd(is_unit) != 3)
-          inv = _mm_or_pd(_mm_and_pd(is_unit, one), _mm_andnot_pd(is_unit, _mm_div_pd(one, _mm_sqrt_pd(nn))));
-        const __m128d hx = _mm_mul_pd(x, inv), hy = _mm_mul_pd(y, inv), hz = _mm_mul_pd(z, inv);
-        const __m128d hb = _mm_mul_pd(bb, inv);
-        _mm_store_pd(gx_ + j, hx);
-        _mm_store_pd(gy_ + j, hy);
-        _mm_store_pd(gz_ + j, hz);
-        _mm_store_pd(b_ + j, hb);
-        _mm_storeu_pd(inv_norm_ + j, inv);
-        const __m128d sl = _mm_sub_pd(
-            _mm_add_pd(_mm_add_pd(_mm_mul_pd(hx, x0), _mm_mul_pd(hy, x1)), _mm_mul_pd(hz, x2)), hb);
-        const __m128d lt = _mm_cmplt_pd(sl, mn);
-        mn = _mm_min_pd(sl, mn);
-        id = _mm_or_pd(_mm_and_pd(lt, jj), _mm_andnot_pd(lt, id));
+        _mm_store_pd(gx_ + j, x);
+        _mm_store_pd(gy_ + j, y);
+        _mm_store_pd(gz_ + j, z);
+        _mm_store_pd(b_ + j, bb);
+        const __m128d sl = _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x0), _mm_mul_pd(y, x1)), _mm_mul_pd(z, x2)), bb);
+        // g is finite here (a unit norm, or the probe above), u is finite: sl − sl is 0 unless b
+        // is NaN/Inf. One check after the loop.
+        pois = _mm_add_pd(pois, _mm_sub_pd(sl, sl));
+        mn = _mm_min_pd(tagged(sl, tag), mn);
       }
-      alignas(16) double m2[2], i2[2], p2[2];
+      alignas(16) double m2[2], p2[2];
       _mm_store_pd(m2, mn);
-      _mm_store_pd(i2, id);
       _mm_store_pd(p2, pois);
       poison += p2[0] + p2[1];
       for (int lane = 0; lane < 2; ++lane) {
         if (m2[lane] < first_raw) {
           first_raw = m2[lane];
-          first_p = static_cast<int>(i2[lane]);
+          first_p = tag_of(m2[lane]);
         }
       }
     }
@@ -219,7 +230,7 @@ class ActiveSetQp3 {
     for (int i = 0; i < w.k; ++i) {
       const int code = w.code[i];
       if (code >= 0) {
-        out.multiplier[idx(code)] = w.lambda[i] * inv_norm_[idx(code)];
+        out.multiplier[idx(code)] = w.lambda[i] * inv_norm(problem.normal[idx(code)]);
         ++out.active_count;
       } else {
         const int axis = (-1 - code) / 2;
@@ -238,6 +249,33 @@ class ActiveSetQp3 {
   static constexpr double kDualTol = 1e-12;  // r_i above this blocks the dual step
   static constexpr double kInf = std::numeric_limits<double>::infinity();
   static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+  static constexpr int kPadded = (MaxConstraints + 1) / 2 * 2;
+  // Bits of a slack's mantissa that carry its row index in the scans (2^-(52-kTagBits) relative:
+  // it only picks which violated row enters; the entering row's slack is recomputed exactly).
+  static constexpr int kTagBits = std::bit_width(static_cast<unsigned>(kPadded - 1)) > 0
+                                      ? std::bit_width(static_cast<unsigned>(kPadded - 1)) : 1;
+  static_assert(kTagBits <= 16, "row tags would disturb the slack comparison");
+  static constexpr std::uint64_t kTagMask = (std::uint64_t{1} << kTagBits) - 1;
+  static int tag_of(double s) noexcept { return static_cast<int>(std::bit_cast<std::uint64_t>(s) & kTagMask); }
+  double exact_slack(int j, const Vec3& v) const noexcept {
+    return gx_[idx(j)] * v.x() + gy_[idx(j)] * v.y() + gz_[idx(j)] * v.z() - b_[idx(j)];
+  }
+#if defined(__SSE2__)
+  alignas(16) static constexpr double kOne[2] = {1.0, 1.0};
+  alignas(16) static constexpr double kTiny[2] = {1e-24, 1e-24};
+  alignas(16) static constexpr double kUnitTol[2] = {1e-14, 1e-14};
+  alignas(16) static constexpr std::uint64_t kAbsMaskBits[2] = {0x7fffffffffffffffULL, 0x7fffffffffffffffULL};
+  alignas(16) static constexpr std::uint64_t kTwoI[2] = {2, 2};
+  static const double* abs_mask_ptr() noexcept { return reinterpret_cast<const double*>(kAbsMaskBits); }
+  // s with its low kTagBits mantissa bits replaced by the row index in `tag`. +∞ (a padding or
+  // unusable row) becomes NaN, which _mm_min_pd(tagged, running) ignores (it returns its second
+  // operand when either is NaN).
+  static __m128d tagged(__m128d s, __m128i tag) noexcept {
+    const __m128d keep = _mm_castsi128_pd(_mm_set1_epi64x(static_cast<long long>(~kTagMask)));
+    return _mm_or_pd(_mm_and_pd(s, keep), _mm_castsi128_pd(tag));
+  }
+#endif
 
   enum class Run { optimal, infeasible, stalled };
 
@@ -264,6 +302,12 @@ class ActiveSetQp3 {
     out.status = QpStatus::invalid_input;
     if (count > 0 && count <= MaxConstraints) std::fill_n(out.multiplier.begin(), count, 0.0);
     return out.status;
+  }
+
+  // 1/‖g‖ exactly as the normalisation took it (unit normals within 1e-14 are used as they are).
+  static double inv_norm(const Vec3& g) noexcept {
+    const double nn = g.squaredNorm();
+    return std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
   }
 
   double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_; }
@@ -321,29 +365,35 @@ class ActiveSetQp3 {
     delta_out = delta;
   }
 
+  // Most violated CBF row at v: the minimum slack ĝ_jᵀv − b̂_j (at δ = 0) and its row, two rows at
+  // a time. The row index rides in the low mantissa bits of each slack (see tagged()), so one minpd
+  // keeps both the minimum and its row without compares or blends; the caller recomputes the
+  // chosen row's exact slack. Rows are padded to an even count with a never-violated row.
   void scan_rows(double v0, double v1, double v2, double& raw, int& p) const noexcept {
 #if defined(__SSE2__)
     const __m128d x = _mm_set1_pd(v0), y = _mm_set1_pd(v1), z = _mm_set1_pd(v2);
-    __m128d mn = _mm_set1_pd(kInf);
-    __m128d id = _mm_setzero_pd();
-    __m128d jj = _mm_set_pd(1.0, 0.0);
-    const __m128d two = _mm_set1_pd(2.0);
-    for (int j = 0; j < m_; j += 2) {
-      const __m128d s = _mm_sub_pd(
-          _mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_load_pd(gx_ + j), x), _mm_mul_pd(_mm_load_pd(gy_ + j), y)),
-                     _mm_mul_pd(_mm_load_pd(gz_ + j), z)),
-          _mm_load_pd(b_ + j));
-      const __m128d lt = _mm_cmplt_pd(s, mn);
-      mn = _mm_min_pd(s, mn);
-      id = _mm_or_pd(_mm_and_pd(lt, jj), _mm_andnot_pd(lt, id));
-      jj = _mm_add_pd(jj, two);
+    auto slack = [&](int j) {
+      return _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(_mm_load_pd(gx_ + j), x), _mm_mul_pd(_mm_load_pd(gy_ + j), y)),
+                                   _mm_mul_pd(_mm_load_pd(gz_ + j), z)),
+                        _mm_load_pd(b_ + j));
+    };
+    // Four rows per pass into two running minima (half the loop overhead and minpd chain).
+    __m128d mn = _mm_set1_pd(kInf), mn2 = mn;
+    __m128i tag = _mm_set_epi64x(1, 0), tag2 = _mm_set_epi64x(3, 2);
+    const __m128i four = _mm_set1_epi64x(4);
+    int j = 0;
+    for (; j + 2 < m_; j += 4) {
+      mn = _mm_min_pd(tagged(slack(j), tag), mn);
+      mn2 = _mm_min_pd(tagged(slack(j + 2), tag2), mn2);
+      tag = _mm_add_epi64(tag, four);
+      tag2 = _mm_add_epi64(tag2, four);
     }
-    alignas(16) double m2[2], i2[2];
+    if (j < m_) mn = _mm_min_pd(tagged(slack(j), tag), mn);
+    mn = _mm_min_pd(mn2, mn);  // mn2 holds no NaN (minpd never returns the NaN operand here)
+    alignas(16) double m2[2];
     _mm_store_pd(m2, mn);
-    _mm_store_pd(i2, id);
-    const bool second = m2[1] < m2[0];
-    raw = second ? m2[1] : m2[0];
-    p = static_cast<int>(second ? i2[1] : i2[0]);
+    raw = m2[1] < m2[0] ? m2[1] : m2[0];
+    p = raw < kInf ? tag_of(raw) : 0;
 #else
     raw = kInf;
     p = 0;
@@ -356,34 +406,42 @@ class ActiveSetQp3 {
 #endif
   }
 
-  // Re-solves the equality problem of the working set at the current delta (v = u + N λ with
-  // NᵀN λ = c(δ) − Nᵀu) and drops rows whose λ turns negative, most negative first. This restores
-  // the Goldfarb–Idnani invariant (v optimal on the working set, λ ≥ 0) after δ grows.
+  // The equality problem of the working set at delta: v = u + N λ with NᵀN λ = c(δ) − Nᵀu
+  // (closed forms for 1, 2, 3 rows; for 3 rows v is the vertex Nᵀv = c).
+  void solve_working(const Vec3& u, double delta, const Working& w, Vec3& v, double* lam) const noexcept {
+    lam[0] = lam[1] = lam[2] = 0.0;
+    v = u;
+    double c[3];
+    for (int i = 0; i < w.k; ++i) c[i] = rhs_of(w.code[i]) - (w.code[i] >= 0 ? delta : 0.0);
+    if (w.k == 1) {
+      lam[0] = c[0] - w.n[0].dot(u);
+      v = u + lam[0] * w.n[0];
+    } else if (w.k == 2) {
+      const double g = w.n[0].dot(w.n[1]);
+      const double d0 = c[0] - w.n[0].dot(u), d1 = c[1] - w.n[1].dot(u);
+      const double det = w.n[0].cross(w.n[1]).squaredNorm();
+      lam[0] = (d0 - g * d1) / det;
+      lam[1] = (d1 - g * d0) / det;
+      v = u + lam[0] * w.n[0] + lam[1] * w.n[1];
+    } else if (w.k == 3) {
+      const Vec3 c12 = w.n[1].cross(w.n[2]), c20 = w.n[2].cross(w.n[0]), c01 = w.n[0].cross(w.n[1]);
+      const double det = w.n[0].dot(c12);
+      v = (c[0] * c12 + c[1] * c20 + c[2] * c01) / det;
+      const Vec3 dv = v - u;
+      lam[0] = dv.dot(c12) / det;
+      lam[1] = dv.dot(c20) / det;
+      lam[2] = dv.dot(c01) / det;
+    }
+  }
+
+  // Re-solves the working set's equality problem at the current delta and drops rows whose λ
+  // turns negative, most negative first. This restores the Goldfarb–Idnani invariant (v optimal
+  // on the working set, λ ≥ 0) after δ grows.
   void reseat(const Vec3& u, double delta, Working& w) const noexcept {
     for (;;) {
-      double lam[3] = {0.0, 0.0, 0.0};
-      Vec3 v = u;
-      double c[3];
-      for (int i = 0; i < w.k; ++i) c[i] = rhs_of(w.code[i]) - (w.code[i] >= 0 ? delta : 0.0);
-      if (w.k == 1) {
-        lam[0] = c[0] - w.n[0].dot(u);
-        v = u + lam[0] * w.n[0];
-      } else if (w.k == 2) {
-        const double g = w.n[0].dot(w.n[1]);
-        const double d0 = c[0] - w.n[0].dot(u), d1 = c[1] - w.n[1].dot(u);
-        const double det = w.n[0].cross(w.n[1]).squaredNorm();
-        lam[0] = (d0 - g * d1) / det;
-        lam[1] = (d1 - g * d0) / det;
-        v = u + lam[0] * w.n[0] + lam[1] * w.n[1];
-      } else if (w.k == 3) {
-        const Vec3 c12 = w.n[1].cross(w.n[2]), c20 = w.n[2].cross(w.n[0]), c01 = w.n[0].cross(w.n[1]);
-        const double det = w.n[0].dot(c12);
-        v = (c[0] * c12 + c[1] * c20 + c[2] * c01) / det;  // the vertex Nᵀv = c
-        const Vec3 dv = v - u;
-        lam[0] = dv.dot(c12) / det;
-        lam[1] = dv.dot(c20) / det;
-        lam[2] = dv.dot(c01) / det;
-      }
+      double lam[3];
+      Vec3 v;
+      solve_working(u, delta, w, v, lam);
       int worst = -1;
       for (int i = 0; i < w.k; ++i)
         if (lam[i] < 0.0 && (worst < 0 || lam[i] < lam[worst])) worst = i;
@@ -398,10 +456,46 @@ class ActiveSetQp3 {
     }
   }
 
+  // The warm start after δ is raised to exactly the certificate's bound (the elastic mode's common
+  // case). The failing row p has a_p = Σ r_i n_i with r_i ≤ 0, and at this δ also c_p = Σ r_i c_i
+  // (that is what the bound solves), so p is tight wherever the working set is: v stays at the
+  // working set's equality solution and the multipliers may move along the certificate,
+  // λ_i(t) = λ_i − t r_i, λ_p = t. The smallest t that makes every λ_i ≥ 0 zeroes one row, and p
+  // takes its place: a dual simplex pivot on the LP min δ that keeps the working set dual feasible
+  // without the drops (and later re-adds) of reseat(). At m = 16 about 2/3 of the infeasible
+  // instances end at the first such point (the next scan finds nothing violated), so δ* and the
+  // least-violation point cost one scan after the certificate. False (nothing changed) when a
+  // negative λ_i has no negative r_i to lift it; the caller then reseats.
+  bool pivot_in(const Vec3& u, double delta, Working& w, int p, const Vec3& a, const double* r) const noexcept {
+    double lam[3];
+    Vec3 v;
+    solve_working(u, delta, w, v, lam);
+    double t = 0.0;
+    int leaving = -1;
+    for (int i = 0; i < w.k; ++i) {
+      if (lam[i] < 0.0) {
+        if (!(r[i] < -kDualTol)) return false;
+        const double ti = lam[i] / r[i];
+        if (ti > t) {
+          t = ti;
+          leaving = i;
+        }
+      }
+    }
+    w.v = v;
+    for (int i = 0; i < w.k; ++i) w.lambda[i] = std::max(0.0, lam[i] - t * r[i]);
+    if (leaving >= 0) {
+      w.code[leaving] = p;
+      w.n[leaving] = a;
+      w.lambda[leaving] = t;
+    }
+    return true;
+  }
+
   // One Goldfarb–Idnani solve with every CBF rhs lowered by delta. H = I, so the primal step
   // direction for a violated row a is z = (I − N (NᵀN)⁻¹ Nᵀ) a and the dual one r = (NᵀN)⁻¹ Nᵀ a.
   // elastic: on infeasibility raise delta to the Farkas certificate's bound (δ* is at least that),
-  // reseat the working set and go on; the run then ends optimal for the smallest feasible δ.
+  // pivot the failing row in (pivot_in; reseat when that is not possible) and go on; the run then ends optimal for the smallest feasible δ.
   // first_raw/first_p: the row scan at v = u, δ = 0 when the caller has it (solve() fuses it with
   // normalisation); NaN means "scan yourself".
   Run run(const Vec3& u, double& delta, Working& w, bool elastic, double first_raw = kNaN, int first_p = 0) const noexcept {
@@ -423,31 +517,38 @@ class ActiveSetQp3 {
       first_raw = kNaN;
       double worst = -kFeasTol;
       int p = 1 << 30;
+      // The choice uses the tagged slack (it is within 2^-(52-kTagBits) relative of the true one);
+      // the step uses the exact slack, computed off the branch's dependency chain.
       if (raw + delta < worst) {
         worst = raw + delta;
         p = p_raw;
       }
-      for (int a = 0; a < 3; ++a) {
-        const double lo = w.v[a] + t;
-        if (lo < worst) {
-          worst = lo;
-          p = -1 - 2 * a;
-        }
-        const double hi = t - w.v[a];
-        if (hi < worst) {
-          worst = hi;
-          p = -2 - 2 * a;
+      // The box rows: one branch-free minimum of the six slacks and one (well predicted) branch;
+      // which side of which axis only when a box row is the most violated.
+      if (std::min(std::min(std::min(v0, v1), v2) + t, t - std::max(std::max(v0, v1), v2)) < worst) {
+        for (int a = 0; a < 3; ++a) {
+          const double lo = w.v[a] + t;
+          if (lo < worst) {
+            worst = lo;
+            p = -1 - 2 * a;
+          }
+          const double hi = t - w.v[a];
+          if (hi < worst) {
+            worst = hi;
+            p = -2 - 2 * a;
+          }
         }
       }
       if (p == (1 << 30)) return Run::optimal;
 
       const Vec3 a = normal_of(p);
-      double s = worst;   // slack of row p, < 0
+      // Slack of row p, < 0 (a tagged slack below −kFeasTol has an exact one below −kFeasTol·(1 − 1e-11)).
+      double s = p >= 0 ? exact_slack(p, w.v) + delta : worst;
       double lam_p = 0.0;
       for (;;) {
         if (++w.iters > cap) return Run::stalled;
         Vec3 z;
-        double r[3] = {0.0, 0.0, 0.0};
+        double r[3];  // entries [0, k) are set
         switch (w.k) {
           case 0: z = a; break;
           case 1:
@@ -459,21 +560,22 @@ class ActiveSetQp3 {
             // cross product so nearly parallel rows keep their digits.
             const double c = w.n[0].dot(w.n[1]);
             const double d0 = w.n[0].dot(a), d1 = w.n[1].dot(a);
+            // One reciprocal instead of three divisions: they sit on the step's dependency chain.
             const Vec3 cr = w.n[0].cross(w.n[1]);
-            const double det = cr.squaredNorm();
-            r[0] = (d0 - c * d1) / det;
-            r[1] = (d1 - c * d0) / det;
-            z = (cr.dot(a) / det) * cr;
+            const double inv_det = 1.0 / cr.squaredNorm();
+            r[0] = (d0 - c * d1) * inv_det;
+            r[1] = (d1 - c * d0) * inv_det;
+            z = (cr.dot(a) * inv_det) * cr;
             break;
           }
           default: {
             const Vec3 c12 = w.n[1].cross(w.n[2]);
             const Vec3 c20 = w.n[2].cross(w.n[0]);
             const Vec3 c01 = w.n[0].cross(w.n[1]);
-            const double det = w.n[0].dot(c12);
-            r[0] = a.dot(c12) / det;
-            r[1] = a.dot(c20) / det;
-            r[2] = a.dot(c01) / det;
+            const double inv_det = 1.0 / w.n[0].dot(c12);
+            r[0] = a.dot(c12) * inv_det;
+            r[1] = a.dot(c20) * inv_det;
+            r[2] = a.dot(c01) * inv_det;
             z = Vec3::Zero();
             break;
           }
@@ -503,9 +605,11 @@ class ActiveSetQp3 {
           if (!elastic || !(w.cert_delta < kInf) || ++raises > 24) return Run::infeasible;
           double next = w.cert_delta;
           // Rounding can hand back the current δ; nudge it so the next certificate must improve.
-          if (!(next > delta * (1.0 + 1e-13) + 1e-15)) next = delta * (1.0 + 1e-12) + 1e-14;
+          const bool exact_bound = next > delta * (1.0 + 1e-13) + 1e-15;
+          if (!exact_bound) next = delta * (1.0 + 1e-12) + 1e-14;
           delta = next;
-          reseat(u, delta, w);
+          // p is tight at the new δ only when δ is the bound itself (not nudged).
+          if (!exact_bound || !certificate_pivot || !pivot_in(u, delta, w, p, a, r)) reseat(u, delta, w);
           break;  // rescan at the new δ
         }
         const double step = std::min(t1, t2);
@@ -531,12 +635,10 @@ class ActiveSetQp3 {
     }
   }
 
-  static constexpr int kPadded = (MaxConstraints + 1) / 2 * 2;
   alignas(16) double gx_[kPadded];
   alignas(16) double gy_[kPadded];
   alignas(16) double gz_[kPadded];
   alignas(16) double b_[kPadded];
-  double inv_norm_[MaxConstraints];
   int m_ = 0;
   double bound_ = 1.0;
 };

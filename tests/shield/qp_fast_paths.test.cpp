@@ -1,0 +1,131 @@
+// The speed paths of ActiveSetQp3 checked against the plain ones: the certificate pivot on the
+// infeasible path (against re-seating the working set, certificate_pivot = false), and the scans'
+// row tags at capacities other than the benchmark's 16 (against the brute-force oracle).
+#include <catch2/catch.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+
+#include "failbank/core/rng.hpp"
+#include "failbank/shield/active_set_qp.hpp"
+#include "failbank/shield/brute_force_qp.hpp"
+#include "failbank/shield/cbf_qp_instances.hpp"
+#include "qp_kkt.hpp"
+
+using namespace failbank;
+using namespace failbank::shield;
+using failbank::shield::qp_test::kkt_failure;
+
+TEST_CASE("Certificate pivot agrees with re-seating on status violation and point on 6000 instances", "[shield][qp]") {
+  constexpr int kMax = 16;
+  Rng rng(424242);
+  ActiveSetQp3<kMax> fast;
+  ActiveSetQp3<kMax> plain;
+  plain.certificate_pivot = false;
+  CbfQpProblem<kMax> p;
+  CbfQpSolution<kMax> a, b;
+  int infeasible = 0, differ = 0, failures = 0;
+  long iters_fast = 0, iters_plain = 0;
+  double worst_point = 0.0, worst_delta = 0.0;
+  for (int trial = 0; trial < 6000; ++trial) {
+    const int m = 1 + static_cast<int>(rng.uniform_index(kMax));
+    CbfQpInstanceOptions opt;  // the benchmark distribution (27 % infeasible at m = 16)
+    if (trial % 3 == 1) {      // strongly violated rows: mostly infeasible
+      opt.h_min = -0.5;
+      opt.h_max = 0.05;
+    } else if (trial % 3 == 2) {  // non-unit gradients and some violated rows
+      opt.scale_min = 0.05;
+      opt.scale_max = 40.0;
+      opt.h_min = -0.3;
+    }
+    random_cbf_qp(rng, m, p, opt);
+    const QpStatus sa = fast.solve(p, a);
+    const QpStatus sb = plain.solve(p, b);
+    if (sa != QpStatus::infeasible) continue;
+    ++infeasible;
+    iters_fast += a.iterations;
+    iters_plain += b.iterations;
+    differ += a.iterations != b.iterations ? 1 : 0;
+    const double dp = (a.v - b.v).norm(), dd = std::abs(a.violation - b.violation);
+    worst_point = std::max(worst_point, dp);
+    worst_delta = std::max(worst_delta, dd);
+    const std::string why = kkt_failure(p, a, 1e-9);
+    const bool ok = sb == sa && dd <= 1e-9 && dp <= 1e-9 && why.empty() && a.v.allFinite();
+    if (!ok && ++failures <= 5)
+      FAIL_CHECK("trial " << trial << " m " << m << " status " << to_string(sa) << "/" << to_string(sb) << " violation "
+                          << a.violation << "/" << b.violation << " v " << a.v.transpose() << " / " << b.v.transpose()
+                          << " kkt: " << why);
+  }
+  INFO("largest point difference " << worst_point << ", largest violation difference " << worst_delta);
+  REQUIRE(failures == 0);
+  // The comparison must exercise the infeasible path, and the pivot must change it (fewer steps).
+  REQUIRE(infeasible >= 1500);
+  REQUIRE(differ >= infeasible / 4);
+  REQUIRE(iters_fast < iters_plain);
+}
+
+namespace {
+
+// ActiveSetQp3<N> against the oracle on `trials` instances with up to N rows (benchmark
+// distribution, every third one strongly violated, so infeasible sets appear).
+template <int N>
+void agrees_with_oracle(std::uint64_t seed, int trials) {
+  Rng rng(seed);
+  ActiveSetQp3<N> qp;
+  BruteForceQp3<N> oracle;
+  CbfQpProblem<N> p;
+  CbfQpSolution<N> s, o;
+  int failures = 0;
+  for (int trial = 0; trial < trials; ++trial) {
+    const int m = 1 + static_cast<int>(rng.uniform_index(N));
+    CbfQpInstanceOptions opt;
+    if (trial % 3 == 2) {
+      opt.h_min = -0.4;
+      opt.h_max = 0.1;
+    }
+    random_cbf_qp(rng, m, p, opt);
+    const QpStatus st = qp.solve(p, s);
+    const QpStatus so = oracle.solve(p, o);
+    const std::string why = kkt_failure(p, s, 1e-9);
+    bool ok = st == so && why.empty() && std::abs(s.violation - o.violation) <= 1e-9;
+    if (ok && st == QpStatus::optimal) ok = (s.v - o.v).norm() <= 1e-9;
+    if (!ok && ++failures <= 3)
+      FAIL_CHECK("capacity " << N << " trial " << trial << " m " << m << " status " << to_string(st) << "/"
+                             << to_string(so) << " violation " << s.violation << "/" << o.violation << " kkt: " << why);
+  }
+  REQUIRE(failures == 0);
+}
+
+}  // namespace
+
+// The scans carry each row's index in the low mantissa bits of its slack (1 bit at capacity 1 or
+// 2, 5 bits at 32): the chosen row must still be a most violated one at every capacity.
+TEST_CASE("Exact projection matches the oracle at capacities 1 3 and 32", "[shield][qp]") {
+  agrees_with_oracle<1>(11, 300);
+  agrees_with_oracle<3>(12, 600);
+  agrees_with_oracle<32>(13, 150);
+}
+
+// Many rows with exactly the same slack (duplicates at different indices, even and odd lanes):
+// whichever tag wins, the projection is the same.
+TEST_CASE("Exact projection is unaffected by ties between duplicate rows", "[shield][qp]") {
+  Rng rng(99);
+  ActiveSetQp3<16> qp;
+  BruteForceQp3<16> oracle;
+  CbfQpProblem<16> p, q;
+  CbfQpSolution<16> s, o;
+  for (int trial = 0; trial < 300; ++trial) {
+    random_cbf_qp(rng, 3, q);
+    p.clear();
+    p.u = q.u;
+    const int copies = 1 + static_cast<int>(rng.uniform_index(5));
+    for (int c = 0; c < copies; ++c)
+      for (int j = 0; j < 3; ++j) p.add(q.normal[static_cast<std::size_t>(j)], q.rhs[static_cast<std::size_t>(j)]);
+    const QpStatus st = qp.solve(p, s);
+    REQUIRE(st == oracle.solve(q, o));
+    REQUIRE(std::abs(s.violation - o.violation) <= 1e-9);
+    if (st == QpStatus::optimal) REQUIRE((s.v - o.v).norm() <= 1e-9);
+    REQUIRE(kkt_failure(p, s, 1e-9).empty());
+  }
+}
