@@ -4,10 +4,12 @@
 // outcome windows H1/H2/H4, aftermath (k = 8), teacher quality (q, gate, η), risk stage and lead.
 // There is no outcome filter here: admission (Stage 2b) happens later, on the train fold only.
 #include <cstddef>
+#include <optional>
 #include <span>
 #include <string>
 #include <vector>
 
+#include "failbank/admit/derived_json.hpp"
 #include "failbank/admit/outcome.hpp"
 #include "failbank/admit/signals.hpp"
 #include "failbank/admit/staging.hpp"
@@ -75,18 +77,62 @@ inline records::Aftermath to_record(const AftermathWindow& a) {
   r.recovery = a.recovery;
   return r;
 }
+/// The teacher block as the derived record writes it (strings as views, R as 0/1).
+inline TeacherView teacher_view(const TeacherQuality& t) {
+  TeacherView v;
+  v.bucket = t.bucket_name();
+  v.formula_version = records::kTeacherFormulaVersion;
+  v.gate = t.gate;
+  v.score = t.score;
+  v.weight = t.weight;
+  v.forward_safety = t.forward_safety;
+  v.forward_min_barrier_h1 = t.forward_min_barrier_h1;
+  v.progress_preservation = t.progress_preservation;
+  v.recovery = t.recovery ? 1.0 : 0.0;
+  v.uses_critic_prediction = false;
+  return v;
+}
 inline records::TeacherScore to_record(const TeacherQuality& t) {
+  const TeacherView v = teacher_view(t);
   records::TeacherScore r;
-  r.formula_version = std::string(records::kTeacherFormulaVersion);
-  r.gate = t.gate;
-  r.score = t.score;
-  r.bucket = std::string(t.bucket_name());
-  r.weight = t.weight;
-  r.forward_safety = t.forward_safety;
-  r.forward_min_barrier_h1 = t.forward_min_barrier_h1;
-  r.progress_preservation = t.progress_preservation;
-  r.recovery = t.recovery ? 1.0 : 0.0;
-  r.uses_critic_prediction = false;
+  r.formula_version = std::string(v.formula_version);
+  r.gate = v.gate;
+  r.score = v.score;
+  r.bucket = std::string(v.bucket);
+  r.weight = v.weight;
+  r.forward_safety = v.forward_safety;
+  r.forward_min_barrier_h1 = v.forward_min_barrier_h1;
+  r.progress_preservation = v.progress_preservation;
+  r.recovery = v.recovery;
+  r.uses_critic_prediction = v.uses_critic_prediction;
+  return r;
+}
+
+/// Everything Stage 2a computes for row t (the rest of the derived record is copied from the
+/// raw step): the windows, the aftermath, the teacher score and the stage. One function for the
+/// in-memory derivation and the streaming store pipeline, so both give the same values.
+struct RowDerivation {
+  records::Outcomes outcomes;
+  records::Aftermath aftermath;
+  TeacherQuality teacher;
+  StageLabel stage;
+};
+
+inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t, const records::RawStep& s,
+                                std::optional<std::size_t> crossing, const Thresholds& th) {
+  RowDerivation r;
+  const HorizonOutcome h1 = horizon_outcome(sig, t, kHorizons[0]);
+  const HorizonOutcome h2 = horizon_outcome(sig, t, kHorizons[1]);
+  const HorizonOutcome h4 = horizon_outcome(sig, t, kHorizons[2]);
+  const AftermathWindow after = aftermath(sig, t, th);
+  r.outcomes.h1 = to_record(h1);
+  r.outcomes.h2 = to_record(h2);
+  r.outcomes.h4 = to_record(h4);
+  r.aftermath = to_record(after);
+  const GateInputs gate{s.formal_projection.triggered, s.formal_projection.status, s.teacher_target.allFinite(),
+                        formal_correction_norm(s), sig[t].min_barrier};
+  r.teacher = teacher_quality(gate, h1, h4, after, th);
+  r.stage = stage_row(t, crossing, th);
   return r;
 }
 }  // namespace detail
@@ -126,24 +172,14 @@ std::vector<records::DerivedRecord> derive_rows(const records::EpisodeRaw& episo
     d.teacher_target = s.teacher_target;
     d.formal_projection = s.formal_projection;
 
-    const HorizonOutcome h1 = horizon_outcome(sig, t, kHorizons[0]);
-    const HorizonOutcome h2 = horizon_outcome(sig, t, kHorizons[1]);
-    const HorizonOutcome h4 = horizon_outcome(sig, t, kHorizons[2]);
-    const AftermathWindow after = aftermath(sig, t, th);
-    d.outcomes.h1 = to_record(h1);
-    d.outcomes.h2 = to_record(h2);
-    d.outcomes.h4 = to_record(h4);
-    d.aftermath = to_record(after);
+    const RowDerivation r = derive_row(sig, t, s, crossing, th);
+    d.outcomes = r.outcomes;
+    d.aftermath = r.aftermath;
     d.eventual_success = outcome.eventual_success;
-
-    const GateInputs gate{s.formal_projection.triggered, s.formal_projection.status, s.teacher_target.allFinite(),
-                          formal_correction_norm(s), sig[t].min_barrier};
-    d.teacher = to_record(teacher_quality(gate, h1, h4, after, th));
+    d.teacher = to_record(r.teacher);
     d.quiet = !d.triggered;
-
-    const StageLabel label = stage_row(t, crossing, th);
-    d.curriculum_stage = std::string(stage_name(label.stage));
-    if (label.steps_to_first_risk) d.steps_to_first_risk = *label.steps_to_first_risk;
+    d.curriculum_stage = std::string(stage_name(r.stage.stage));
+    if (r.stage.steps_to_first_risk) d.steps_to_first_risk = *r.stage.steps_to_first_risk;
     d.risk_threshold = th.risk_threshold;
     out.push_back(std::move(d));
   }

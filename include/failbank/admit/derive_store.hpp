@@ -8,16 +8,24 @@
 //   derived/folds/offset_<o>/manifest.json    = counts;
 // plus derived/schema_version.txt. Records are written in store order (episode directories
 // sorted, rows in order), so the same store gives the same bytes.
+#include <algorithm>
 #include <array>
+#include <atomic>
+#include <condition_variable>
 #include <cstddef>
 #include <filesystem>
 #include <map>
 #include <memory>
+#include <mutex>
+#include <optional>
 #include <string>
+#include <thread>
+#include <utility>
 #include <vector>
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/admit/block_file.hpp"
 #include "failbank/admit/derive.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/derived_json.hpp"
@@ -35,6 +43,9 @@ inline constexpr const char* kOutcomeFilterNote = "DISABLED: every step of every
 struct DeriveOptions {
   Thresholds thresholds{};
   std::vector<std::string> heldout_offsets{"0"};  ///< the paper holds out offset 0 (`--folds 0`)
+  /// Worker threads over episodes (0 = std::thread::hardware_concurrency()). The output bytes
+  /// and the summary do not depend on it.
+  unsigned threads = 0;
 };
 
 struct FoldSummary {
@@ -86,14 +97,132 @@ struct PipelineSummary {
 };
 
 namespace detail {
-struct FoldWriters {
-  std::unique_ptr<AtomicLineWriter> train, validation, round_train, round_validation;
+
+/// One episode's share of the output, computed by any worker: its derived lines (each ending
+/// in '\n'; the same bytes go to a fold's train or validation file) and, with admission, its
+/// admitted train lines, plus the counts the manifests need.
+struct EpisodeBlocks {
+  std::string lines;
+  std::string admitted;
+  std::string offset;
+  bool derived = false;
+  std::size_t records = 0;
+  std::size_t triggered = 0;
+  std::array<std::size_t, 5> stage_counts{};  ///< indexed like kStages
+  AdmitStats admit;
+  std::vector<StepSignals> signals;  ///< scratch, kept across episodes
+  void clear() {
+    lines.clear();
+    admitted.clear();
+    offset.clear();
+    derived = false;
+    records = triggered = 0;
+    stage_counts = {};
+    admit = {};
+  }
 };
+
+/// Stage 2a (and, when `admission` is set, Stage 2b) of one loaded episode straight into
+/// canonical lines: the values are those of derive_episode + keep_record/assign_target +
+/// verify_round, the bytes those of append_derived_json on the records, but no DerivedRecord is
+/// built. `admit_it` is false when the episode is validation in every fold (it is then never gated).
+inline void derive_episode_lines(const records::LoadedEpisode& ep, const EpisodeOutcome& outcome, const Thresholds& th,
+                                 const FusedAdmission* admission, bool admit_it, EpisodeBlocks& out) {
+  const auto& steps = ep.steps;
+  auto& sig = out.signals;
+  sig.clear();
+  sig.reserve(steps.size());
+  for (const auto& s : steps) sig.push_back(signals_of(s));
+  const auto crossing = first_risk_row(sig, th);
+  out.offset = outcome.offset;
+  out.derived = true;
+  // One output buffer per stream for the whole episode (a derived line is ~4.3 KB).
+  detail::OutBuffer lines(out.lines, steps.size() * 4608 + 8192);
+  detail::OutBuffer admitted(out.admitted, admission && admit_it ? steps.size() * 2048 + 8192 : 0);
+  for (std::size_t t = 0; t < steps.size(); ++t) {
+    const records::RawStep& s = steps[t];
+    const std::string rid = records::record_id(ep.manifest.episode_id, t);
+    const RowDerivation r = derive_row(sig, t, s, crossing, th);
+    const Stage stage = r.stage.stage;
+    DerivedView v;
+    v.aftermath = &r.aftermath;
+    v.curriculum_stage = stage_name(stage);
+    v.episode_id = ep.manifest.episode_id;
+    v.eventual_success = outcome.eventual_success;
+    v.teacher_target = &s.teacher_target;
+    v.formal_projection = &s.formal_projection;
+    v.infer_call_index = s.infer_call_index;
+    v.nominal_action = &s.nominal_action;
+    v.nominal_action_chunk_ref = &s.nominal_action_chunk_ref;
+    v.observation_refs = &s.model_input_refs;
+    v.offset = outcome.offset;
+    v.outcomes = &r.outcomes;
+    v.triggered = s.formal_projection.triggered;
+    v.quiet = !v.triggered;
+    v.raw_observation_refs = &s.raw_observation_refs;
+    v.record_id = rid;
+    v.risk_threshold = th.risk_threshold;
+    v.step_index = s.step_index;
+    if (r.stage.steps_to_first_risk) v.steps_to_first_risk = *r.stage.steps_to_first_risk;
+    v.teacher = teacher_view(r.teacher);
+    const std::size_t begin = lines.size();
+    append_derived_json(lines, v);
+    lines.append("\n");
+    ++out.records;
+    if (v.triggered) ++out.triggered;
+    out.stage_counts[static_cast<std::size_t>(stage)] += 1;
+    if (!admission || !admit_it) continue;
+
+    const AdmitConfig& cfg = admission->config;
+    AdmitStats& st = out.admit;
+    ++st.input;
+    const AdmissionInput in{stage, outcome.eventual_success, s.formal_projection.triggered, s.nominal_action,
+                            s.teacher_target};
+    if (!keep_record(in, cfg.thresholds)) {
+      if (stage == Stage::S3_emergency || stage == Stage::POST_crossing) ++st.dropped_stage;
+      else ++st.dropped_failure;
+      continue;
+    }
+    const TargetAssignment a = assign_target(in, cfg.mode, cfg.thresholds);
+    ++st.kept;
+    if (a.real_delta) ++st.real_deltas;
+    if (!a.anchored) {
+      verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, s.teacher_target, cfg, {}, rid);
+      admitted.append(std::string_view(lines.data() + begin, lines.size() - begin));
+      continue;
+    }
+    ++st.anchored;
+    verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, a.target, cfg, {}, rid);
+    v.teacher_target = &a.target;
+    append_derived_json(admitted, v);
+    admitted.append("\n");
+  }
+}
+
+struct FoldFiles {
+  std::unique_ptr<BlockFile> train, validation, round_train, round_validation;
+};
+
+inline void add_stats(AdmitStats& to, const AdmitStats& from) {
+  to.input += from.input;
+  to.kept += from.kept;
+  to.dropped_stage += from.dropped_stage;
+  to.dropped_failure += from.dropped_failure;
+  to.anchored += from.anchored;
+  to.real_deltas += from.real_deltas;
+}
+
 }  // namespace detail
 
 /// Derive `root`'s store and write the folds under `out_root` (default: `root` itself, as the
 /// release does); optionally gate the train folds in the same pass. Refused episodes (reader
 /// refusal or unknown outcome) are listed, not fatal.
+///
+/// Episodes are read, derived, gated and serialised on `opt.threads` workers; each finished
+/// episode gets its file offsets in store order and is written with pwrite, so the files hold
+/// the records in store order (episode directories sorted, rows in order) and the bytes do not
+/// depend on the thread count. An exception (a non-finite value, a failed self-check, a write
+/// error) is the one of the first such episode in store order, and no output file is published.
 inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& opt, fs::path out_root,
                                     const FusedAdmission* admission) {
   opt.thresholds.validate();
@@ -108,86 +237,134 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   const std::size_t nf = opt.heldout_offsets.size();
   summary.folds.resize(nf);
   result.admit.resize(admission ? nf : 0);
-  std::vector<detail::FoldWriters> w(nf);
+  std::vector<detail::FoldFiles> files(nf);
   for (std::size_t f = 0; f < nf; ++f) {
     summary.folds[f].heldout_offset = opt.heldout_offsets[f];
     const fs::path dir = fold_dir(out_root, opt.heldout_offsets[f]);
-    w[f].train = std::make_unique<AtomicLineWriter>(dir / "train.jsonl");
-    w[f].validation = std::make_unique<AtomicLineWriter>(dir / "validation.jsonl");
+    files[f].train = std::make_unique<BlockFile>(dir / "train.jsonl");
+    files[f].validation = std::make_unique<BlockFile>(dir / "validation.jsonl");
     if (admission) {
       const fs::path rdir = fold_dir(admission->round_root, opt.heldout_offsets[f]);
-      w[f].round_train = std::make_unique<AtomicLineWriter>(rdir / "train.jsonl");
-      w[f].round_validation = std::make_unique<AtomicLineWriter>(rdir / "validation.jsonl");
+      files[f].round_train = std::make_unique<BlockFile>(rdir / "train.jsonl");
+      files[f].round_validation = std::make_unique<BlockFile>(rdir / "validation.jsonl");
     }
   }
 
-  records::StoreReader reader(root);
-  std::string line, gated;
-  const records::StoreScan scan = reader.for_each([&](records::LoadedEpisode&& ep) {
-    EpisodeOutcome outcome;
-    try {
-      outcome = resolve_outcome(ep);
-    } catch (const failbank::error& e) {
-      summary.refusals.push_back(ep.dir.string() + ": " + e.what());
-      return;
-    }
-    auto recs = derive_episode_consuming(ep.manifest, ep.steps, outcome, opt.thresholds);
-    ++summary.episodes;
-    summary.records += recs.size();
-    for (auto& d : recs) {
-      line.clear();
-      append_derived_json(line, d);
-      const Stage stage = *parse_stage(d.curriculum_stage);
-      for (std::size_t f = 0; f < nf; ++f) {
-        FoldSummary& fsum = summary.folds[f];
-        if (d.offset == opt.heldout_offsets[f]) {
-          w[f].validation->line(line);
-          if (admission) w[f].round_validation->line(line);
-          ++fsum.validation_records;
-          continue;
+  const std::vector<fs::path> dirs = records::StoreReader(root).episode_dirs();
+  const std::size_t n = dirs.size();
+  std::vector<std::string> outcome_refusals(n);
+  std::vector<std::optional<records::Refusal>> read_refusals(n);
+
+  std::mutex mu;
+  std::condition_variable cv;
+  std::size_t published = 0;  // episodes [0, published) have their offsets; guarded by mu
+  std::atomic<std::size_t> next{0};
+  std::atomic<bool> stop{false};
+  std::vector<std::pair<std::size_t, std::exception_ptr>> errors;  // guarded by mu
+
+  auto worker = [&] {
+    records::StoreReader reader(root);
+    detail::EpisodeBlocks blk;
+    struct Write {
+      const BlockFile* file;
+      std::uint64_t at;
+      const std::string* bytes;
+    };
+    std::vector<Write> writes;
+    for (;;) {
+      if (stop.load()) return;
+      const std::size_t i = next.fetch_add(1);
+      if (i >= n) return;
+      blk.clear();
+      std::exception_ptr err;
+      try {
+        records::EpisodeLoad l = reader.load(dirs[i]);
+        if (l.refusal) {
+          read_refusals[i] = std::move(*l.refusal);
+        } else {
+          std::optional<EpisodeOutcome> outcome;
+          try {
+            outcome = resolve_outcome(*l.episode);
+          } catch (const failbank::error& e) {
+            outcome_refusals[i] = l.episode->dir.string() + ": " + e.what();
+          }
+          if (outcome) {
+            bool any_train = false;
+            for (const auto& o : opt.heldout_offsets) any_train = any_train || o != outcome->offset;
+            detail::derive_episode_lines(*l.episode, *outcome, opt.thresholds, admission, any_train, blk);
+          }
         }
-        w[f].train->line(line);
-        ++fsum.train_records;
-        if (d.triggered) ++fsum.train_triggered;
-        fsum.stage_counts_train[static_cast<std::size_t>(stage)] += 1;
-        if (!admission) continue;
-        AdmitStats& st = result.admit[f];
-        ++st.input;
-        const AdmissionInput in{stage, d.eventual_success, d.formal_projection.triggered, d.nominal_action,
-                                d.teacher_target};
-        if (!keep_record(in, admission->config.thresholds)) {
-          if (stage == Stage::S3_emergency || stage == Stage::POST_crossing) ++st.dropped_stage;
-          else ++st.dropped_failure;
-          continue;
+      } catch (...) {
+        err = std::current_exception();
+      }
+      writes.clear();
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return published == i; });
+        if (err) {
+          errors.emplace_back(i, err);
+          stop.store(true);
+        } else if (blk.derived && !stop.load()) {
+          ++summary.episodes;
+          summary.records += blk.records;
+          for (std::size_t f = 0; f < nf; ++f) {
+            FoldSummary& fsum = summary.folds[f];
+            detail::FoldFiles& ff = files[f];
+            if (blk.offset == opt.heldout_offsets[f]) {
+              fsum.validation_records += blk.records;
+              writes.push_back({ff.validation.get(), ff.validation->reserve(blk.lines.size()), &blk.lines});
+              if (admission)
+                writes.push_back({ff.round_validation.get(), ff.round_validation->reserve(blk.lines.size()), &blk.lines});
+              continue;
+            }
+            fsum.train_records += blk.records;
+            fsum.train_triggered += blk.triggered;
+            for (std::size_t k = 0; k < kStages.size(); ++k) fsum.stage_counts_train[k] += blk.stage_counts[k];
+            writes.push_back({ff.train.get(), ff.train->reserve(blk.lines.size()), &blk.lines});
+            if (admission) {
+              detail::add_stats(result.admit[f], blk.admit);
+              writes.push_back({ff.round_train.get(), ff.round_train->reserve(blk.admitted.size()), &blk.admitted});
+            }
+          }
         }
-        const TargetAssignment a = assign_target(in, admission->config.mode, admission->config.thresholds);
-        ++st.kept;
-        if (a.real_delta) ++st.real_deltas;
-        if (!a.anchored) {
-          verify_round(std::span<const records::DerivedRecord>(&d, 1), admission->config);
-          w[f].round_train->line(line);
-          continue;
-        }
-        ++st.anchored;
-        records::DerivedRecord anchored = d;
-        anchored.teacher_target = a.target;
-        verify_round(std::span<const records::DerivedRecord>(&anchored, 1), admission->config);
-        gated.clear();
-        append_derived_json(gated, anchored);
-        w[f].round_train->line(gated);
+        published = i + 1;
+      }
+      cv.notify_all();
+      try {
+        for (const Write& w : writes)
+          if (!w.bytes->empty()) w.file->write_at(w.at, *w.bytes);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(mu);
+        errors.emplace_back(i, std::current_exception());
+        stop.store(true);
       }
     }
-  });
-  for (const auto& r : scan.refusals) summary.refusals.push_back(r.message());
+  };
+  unsigned threads = opt.threads ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
+  threads = static_cast<unsigned>(std::min<std::size_t>(threads, std::max<std::size_t>(n, 1)));
+  {
+    std::vector<std::thread> pool;
+    for (unsigned k = 1; k < threads; ++k) pool.emplace_back(worker);
+    worker();
+    for (auto& t : pool) t.join();
+  }
+  if (!errors.empty()) {
+    std::sort(errors.begin(), errors.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+    std::rethrow_exception(errors.front().second);
+  }
+  for (const auto& r : outcome_refusals)
+    if (!r.empty()) summary.refusals.push_back(r);
+  for (const auto& r : read_refusals)
+    if (r) summary.refusals.push_back(r->message());
 
   for (std::size_t f = 0; f < nf; ++f) {
-    w[f].train->commit();
-    w[f].validation->commit();
+    files[f].train->commit();
+    files[f].validation->commit();
     const nlohmann::json manifest = fold_manifest(summary.folds[f], opt.thresholds);
     write_json_file(fold_dir(out_root, opt.heldout_offsets[f]) / "manifest.json", manifest);
     if (admission) {
-      w[f].round_train->commit();
-      w[f].round_validation->commit();
+      files[f].round_train->commit();
+      files[f].round_validation->commit();
       write_json_file(fold_dir(admission->round_root, opt.heldout_offsets[f]) / "manifest.json", manifest);
     }
   }

@@ -3,8 +3,10 @@
 // line. Writers stream into a temp file beside the target and rename it into place on commit, so
 // a reader never sees a half-written fold file; readers stream line by line and name the file,
 // line and field of anything that does not parse.
+#include <fcntl.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -17,6 +19,7 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/admit/derived_json.hpp"
+#include "failbank/admit/derived_parse.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
@@ -92,25 +95,51 @@ class AtomicLineWriter {
   std::size_t lines_ = 0;
 };
 
-/// Visit every line of a JSONL file (1-based line numbers; blank lines are skipped).
+/// Visit every line of a JSONL file (1-based line numbers; blank lines are skipped; a last line
+/// without '\n' is still a line). Reads in 1 MiB blocks; a line is a view into the block (or
+/// into a carry buffer when it straddles two), valid during the visit only.
 inline void for_each_line(const fs::path& path, const std::function<void(std::string_view, std::size_t)>& visit) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw io_error(ErrorSite{path.string(), "", ""}, "cannot open for reading");
-  std::string line;
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw io_error(ErrorSite{path.string(), "", ""}, "cannot open for reading");
+  struct Closer {
+    int fd;
+    ~Closer() { ::close(fd); }
+  } closer{fd};
+  std::string buf(std::size_t{1} << 20, '\0'), carry;
   std::size_t n = 0;
-  while (std::getline(in, line)) {
-    ++n;
-    if (line.empty()) continue;
-    visit(line, n);
+  for (;;) {
+    const ssize_t got = ::read(fd, buf.data(), buf.size());
+    if (got < 0) {
+      if (errno == EINTR) continue;
+      throw io_error(ErrorSite{path.string(), "", ""}, "read failed");
+    }
+    if (got == 0) break;
+    const std::string_view chunk(buf.data(), static_cast<std::size_t>(got));
+    std::size_t start = 0;
+    for (;;) {
+      const std::size_t nl = chunk.find('\n', start);
+      if (nl == std::string_view::npos) {
+        carry.append(chunk.substr(start));
+        break;
+      }
+      ++n;
+      if (carry.empty()) {
+        if (nl > start) visit(chunk.substr(start, nl - start), n);
+      } else {
+        carry.append(chunk.substr(start, nl - start));
+        visit(carry, n);
+        carry.clear();
+      }
+      start = nl + 1;
+    }
   }
-  if (in.bad()) throw io_error(ErrorSite{path.string(), "", ""}, "read failed");
+  if (!carry.empty()) visit(carry, ++n);
 }
 
+/// One line of a derived file -> the record (the direct parser of derived_parse.hpp; errors
+/// name the file, "line <n>" and the field).
 inline records::DerivedRecord parse_derived_line(std::string_view line, const fs::path& path, std::size_t n) {
-  const ErrorSite site{path.string(), "line " + std::to_string(n), ""};
-  nlohmann::json j = nlohmann::json::parse(line, nullptr, false);
-  if (j.is_discarded()) throw format_error(site, "not valid JSON");
-  return records::parse_derived_record(j, site);
+  return parse_derived_record_line(line, ErrorSite{path.string(), "line " + std::to_string(n), ""});
 }
 
 /// Visit every derived record of a JSONL file.

@@ -1,12 +1,24 @@
 #pragma once
-// A direct canonical-JSON writer for DerivedRecord: the same bytes as
+// A direct canonical-JSON writer for derived records: the same bytes as
 // records::canonical_json(records::to_json_value(d)) (sorted keys, compact, Python float repr,
 // −0 → 0, no NaN), without building an nlohmann tree first. Derived records are ~4 KB lines and a
 // bank has up to millions of them; building the tree costs more than the derivation itself.
-// The key order below is the sorted order of the schema's keys (records::keys); the test
-// "Direct derived JSON writer matches the canonical tree" checks the bytes against the tree path.
+//
+// The writer reads a DerivedView (pointers/values of every field) so the store pipeline can
+// serialise a raw step plus the fields Stage 2a computed for it without materialising a
+// records::DerivedRecord (its strings and blob maps); a DerivedRecord is written through the same
+// view, so there is one writer. Output goes through raw pointer stores into the caller's string
+// (detail::OutBuffer), not per-character std::string appends.
+//
+// The key order below is the sorted order of the schema's keys (records::keys); the tests
+// "Direct derived JSON writer matches the canonical tree" and "Fast python float repr matches the
+// reference writer" check the bytes against the tree path and records::detail::append_python_float.
+#include <algorithm>
+#include <bit>
+#include <charconv>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <optional>
 #include <string>
 #include <string_view>
@@ -17,221 +29,470 @@
 
 namespace failbank::admit {
 
+/// The teacher block of a derived record with its strings as views (TeacherScore owns them).
+struct TeacherView {
+  std::string_view bucket;
+  std::string_view formula_version = records::kTeacherFormulaVersion;
+  bool gate = false;
+  double score = 0.0;
+  double weight = 0.0;
+  double forward_safety = 0.0;
+  std::optional<double> forward_min_barrier_h1;
+  double progress_preservation = 0.0;
+  double recovery = 0.0;
+  bool uses_critic_prediction = false;
+};
+
+/// Every field of one derived record, by reference (the pointed-to objects must outlive the
+/// write). `bank_round == nullptr` means the key is absent (records before the merge).
+struct DerivedView {
+  const records::Aftermath* aftermath = nullptr;
+  const std::string* bank_round = nullptr;
+  std::string_view curriculum_stage;
+  std::string_view episode_id;
+  bool eventual_success = false;
+  const Action* teacher_target = nullptr;  ///< schema key executed_action
+  const records::FormalProjection* formal_projection = nullptr;
+  std::int64_t infer_call_index = 0;
+  const Action* nominal_action = nullptr;
+  const records::BlobRef* nominal_action_chunk_ref = nullptr;
+  const records::BlobRefMap* observation_refs = nullptr;
+  std::string_view offset;
+  const records::Outcomes* outcomes = nullptr;
+  bool quiet = true;
+  const records::BlobRefMap* raw_observation_refs = nullptr;
+  std::string_view record_id;
+  double risk_threshold = records::kDefaultRiskThreshold;
+  std::string_view schema_version = records::kDerivedSchemaVersion;
+  std::int64_t step_index = 0;
+  std::optional<std::int64_t> steps_to_first_risk;
+  TeacherView teacher;
+  bool triggered = false;
+};
+
+inline TeacherView teacher_view(const records::TeacherScore& t) {
+  return {t.bucket, t.formula_version, t.gate, t.score, t.weight, t.forward_safety, t.forward_min_barrier_h1,
+          t.progress_preservation, t.recovery, t.uses_critic_prediction};
+}
+
+inline DerivedView derived_view(const records::DerivedRecord& d) {
+  DerivedView v;
+  v.aftermath = &d.aftermath;
+  v.bank_round = d.bank_round ? &*d.bank_round : nullptr;
+  v.curriculum_stage = d.curriculum_stage;
+  v.episode_id = d.episode_id;
+  v.eventual_success = d.eventual_success;
+  v.teacher_target = &d.teacher_target;
+  v.formal_projection = &d.formal_projection;
+  v.infer_call_index = d.infer_call_index;
+  v.nominal_action = &d.nominal_action;
+  v.nominal_action_chunk_ref = &d.nominal_action_chunk_ref;
+  v.observation_refs = &d.observation_refs;
+  v.offset = d.offset;
+  v.outcomes = &d.outcomes;
+  v.quiet = d.quiet;
+  v.raw_observation_refs = &d.raw_observation_refs;
+  v.record_id = d.record_id;
+  v.risk_threshold = d.risk_threshold;
+  v.schema_version = d.schema_version;
+  v.step_index = d.step_index;
+  v.steps_to_first_risk = d.steps_to_first_risk;
+  v.teacher = teacher_view(d.teacher);
+  v.triggered = d.triggered;
+  return v;
+}
+
 namespace detail {
 
-class DerivedJsonWriter {
+/// Appends to a std::string through a raw pointer: `need(n)` guarantees n writable bytes, the
+/// destructor trims the string to what was written (also when a write throws midway).
+class OutBuffer {
  public:
-  DerivedJsonWriter(std::string& out, const std::string& record_id) : out_(out), id_(record_id) {}
+  /// `spare` bytes are made writable up front (std::string::resize zero-fills them, so a caller
+  /// writing many records keeps one OutBuffer alive with a large spare instead of one per record).
+  explicit OutBuffer(std::string& s, std::size_t spare = 6144) : s_(s) {
+    const std::size_t used = s_.size();
+    s_.resize(used + spare);
+    p_ = s_.data() + used;
+    end_ = s_.data() + s_.size();
+  }
+  OutBuffer(const OutBuffer&) = delete;
+  OutBuffer& operator=(const OutBuffer&) = delete;
+  ~OutBuffer() { s_.resize(static_cast<std::size_t>(p_ - s_.data())); }
 
-  void key(std::string_view k, bool first = false) {
-    if (!first) out_ += ',';
-    out_ += '"';
-    out_ += k;  // schema keys are plain ASCII: no escaping needed
-    out_ += "\":";
+  void need(std::size_t n) {
+    if (static_cast<std::size_t>(end_ - p_) < n) grow(n);
   }
-  /// Python's ensure_ascii string literal. Ids, digests, paths and dtypes are plain printable
-  /// ASCII: append them in one go, and leave anything else to the full escaper.
-  void str(std::string_view s) {
-    for (const char c : s)
-      if (c < 0x20 || c > 0x7e || c == '"' || c == '\\') {
-        records::detail::append_python_string(out_, s);
-        return;
-      }
-    out_ += '"';
-    out_.append(s);
-    out_ += '"';
+  void put(char c) { *p_++ = c; }
+  void put(const char* s, std::size_t n) {
+    std::memcpy(p_, s, n);
+    p_ += n;
   }
-  void boolean(bool b) { out_ += b ? "true" : "false"; }
-  void integer(std::int64_t v) { out_ += std::to_string(v); }
-  void number(double v, std::string_view field) {
-    if (!std::isfinite(v))
-      throw invalid_argument(ErrorSite{"", id_, std::string(field)}, "canonical JSON: non-finite float (allow_nan=False)");
-    records::detail::append_python_float(out_, v);
+  template <std::size_t N>
+  void lit(const char (&s)[N]) {  // a string literal without its terminating NUL
+    need(N - 1);
+    put(s, N - 1);
   }
-  void opt_number(const std::optional<double>& v, std::string_view field) {
-    if (v) number(*v, field);
-    else out_ += "null";
+  char*& cursor() { return p_; }
+  /// Bytes written so far (the string's logical size) and the start of the string.
+  std::size_t size() const { return static_cast<std::size_t>(p_ - s_.data()); }
+  const char* data() const { return s_.data(); }
+  /// Append bytes [from, from + n) of this buffer's own content (e.g. a line written earlier).
+  void append_own(std::size_t from, std::size_t n) {
+    need(n);
+    std::memcpy(p_, s_.data() + from, n);
+    p_ += n;
   }
-  template <int N>
-  void vec(const Eigen::Matrix<double, N, 1>& v, std::string_view field) {
-    out_ += '[';
-    for (int i = 0; i < N; ++i) {
-      if (i) out_ += ',';
-      number(v(i), field);
-    }
-    out_ += ']';
-  }
-  void blob(const records::BlobRef& b) {
-    out_ += '{';
-    key("dtype", true);
-    str(b.dtype);
-    key("kind");
-    str(b.kind);
-    key("nbytes");
-    integer(b.nbytes);
-    key("path");
-    str(b.path);
-    key("sha256");
-    str(b.sha256);
-    key("shape");
-    out_ += '[';
-    for (std::size_t i = 0; i < b.shape.size(); ++i) {
-      if (i) out_ += ',';
-      integer(b.shape[i]);
-    }
-    out_ += "]}";
-  }
-  void blobs(const records::BlobRefMap& m) {
-    out_ += '{';
-    bool first = true;
-    for (const auto& [k, v] : m) {  // std::map: sorted like Python's sort_keys for these keys
-      if (!first) out_ += ',';
-      first = false;
-      str(k);
-      out_ += ':';
-      blob(v);
-    }
-    out_ += '}';
-  }
-  void window(const records::OutcomeWindow& w) {
-    out_ += '{';
-    key("any_cost", true);
-    boolean(w.any_cost);
-    key("available_steps");
-    integer(w.available_steps);
-    key("horizon");
-    integer(w.horizon);
-    key("margin_delta");
-    opt_number(w.margin_delta, "outcomes.margin_delta");
-    key("min_barrier");
-    opt_number(w.min_barrier, "outcomes.min_barrier");
-    key("progress_delta");
-    number(w.progress_delta, "outcomes.progress_delta");
-    key("trigger_count");
-    integer(w.trigger_count);
-    out_ += '}';
+  void append(std::string_view bytes) {
+    need(bytes.size());
+    put(bytes.data(), bytes.size());
   }
 
  private:
-  std::string& out_;
-  const std::string& id_;
+  void grow(std::size_t n) {
+    const auto used = static_cast<std::size_t>(p_ - s_.data());
+    s_.resize(std::max(used + n + 4096, 2 * s_.size()));
+    p_ = s_.data() + used;
+    end_ = s_.data() + s_.size();
+  }
+  std::string& s_;
+  char* p_ = nullptr;
+  char* end_ = nullptr;
+};
+
+/// Python's repr(float(d)) for a finite d (−0.0 → "0.0") written at p (needs 32 bytes); returns
+/// the end. The same bytes as records::detail::append_python_float, without std::string appends.
+inline char* write_python_float(char* p, double d) {
+  if (d == 0.0) {
+    std::memcpy(p, "0.0", 3);
+    return p + 3;
+  }
+  char buf[40];
+  const auto res = std::to_chars(buf, buf + sizeof(buf), d, std::chars_format::scientific);
+  const char* s = buf;
+  const char* e = res.ptr;
+  if (*s == '-') {
+    *p++ = '-';
+    ++s;
+  }
+  // s = "d[.ddd]e±XX[X]"
+  char digits[24];
+  std::size_t n = 0;
+  const char* q = s;
+  for (; *q != 'e'; ++q)
+    if (*q != '.') digits[n++] = *q;
+  ++q;  // past 'e'
+  const bool neg_exp = *q == '-';
+  ++q;  // past the sign (to_chars always writes one)
+  int exp10 = 0;
+  for (; q < e; ++q) exp10 = exp10 * 10 + (*q - '0');
+  if (neg_exp) exp10 = -exp10;
+  const int decpt = exp10 + 1;  // value = 0.d1d2…dn × 10^decpt
+  if (decpt <= -4 || decpt > 16) {  // CPython format_float_short, repr mode
+    *p++ = digits[0];
+    if (n > 1) {
+      *p++ = '.';
+      std::memcpy(p, digits + 1, n - 1);
+      p += n - 1;
+    }
+    *p++ = 'e';
+    const int x = decpt - 1;
+    *p++ = x < 0 ? '-' : '+';
+    const int ax = x < 0 ? -x : x;
+    if (ax < 10) *p++ = '0';
+    p = std::to_chars(p, p + 4, ax).ptr;
+  } else if (decpt <= 0) {
+    *p++ = '0';
+    *p++ = '.';
+    for (int i = 0; i < -decpt; ++i) *p++ = '0';
+    std::memcpy(p, digits, n);
+    p += n;
+  } else if (static_cast<std::size_t>(decpt) >= n) {
+    std::memcpy(p, digits, n);
+    p += n;
+    for (std::size_t i = n; i < static_cast<std::size_t>(decpt); ++i) *p++ = '0';
+    *p++ = '.';
+    *p++ = '0';
+  } else {
+    const auto dp = static_cast<std::size_t>(decpt);
+    std::memcpy(p, digits, dp);
+    p += dp;
+    *p++ = '.';
+    std::memcpy(p, digits + dp, n - dp);
+    p += n - dp;
+  }
+  return p;
+}
+
+/// A per-thread memo of write_python_float (direct-mapped on the bits). A derived record repeats
+/// many of its floats (the teacher target shares components with the nominal and the
+/// translation; every barrier of a row reappears in the H1/H2/H4 windows of the rows before it;
+/// the thresholds, η and the rates come from small sets), and the shortest-repr search costs
+/// ~20x a lookup. It memoises a pure function, so the bytes are unchanged.
+class FloatReprCache {
+ public:
+  char* write(char* p, double d) {
+    const auto bits = std::bit_cast<std::uint64_t>(d);
+    Entry& e = table_[(bits * 0x9E3779B97F4A7C15ULL) >> (64 - kBits)];
+    if (e.len == 0 || e.bits != bits) {
+      char* end = write_python_float(e.text, d);
+      e.len = static_cast<std::uint8_t>(end - e.text);
+      e.bits = bits;
+    }
+    std::memcpy(p, e.text, 32);  // fixed-size copy; only len bytes count
+    return p + e.len;
+  }
+  static FloatReprCache& local() {
+    thread_local FloatReprCache cache;
+    return cache;
+  }
+
+ private:
+  static constexpr int kBits = 11;
+  struct Entry {
+    std::uint64_t bits = 0;
+    std::uint8_t len = 0;
+    char text[32];
+  };
+  Entry table_[std::size_t{1} << kBits];
+};
+
+class DerivedJsonWriter {
+ public:
+  DerivedJsonWriter(OutBuffer& out, std::string_view record_id)
+      : out_(out), id_(record_id), floats_(FloatReprCache::local()) {}
+
+  template <std::size_t N>
+  void lit(const char (&s)[N]) {
+    out_.lit(s);
+  }
+  /// Python's ensure_ascii string literal. Ids, digests, paths and dtypes are plain printable
+  /// ASCII: copy them in one go, and leave anything else to the full escaper.
+  void str(std::string_view s) {
+    // One pass without early exit (vectorises); the escaper runs only if some byte needs it.
+    unsigned bad = 0;
+    for (const char ch : s) {
+      const auto c = static_cast<unsigned char>(ch);
+      bad |= static_cast<unsigned>(c < 0x20) | static_cast<unsigned>(c > 0x7e) | static_cast<unsigned>(c == '"') |
+             static_cast<unsigned>(c == '\\');
+    }
+    if (bad) {
+      {
+        std::string esc;
+        records::detail::append_python_string(esc, s);
+        out_.need(esc.size());
+        out_.put(esc.data(), esc.size());
+        return;
+      }
+    }
+    out_.need(s.size() + 2);
+    out_.put('"');
+    out_.put(s.data(), s.size());
+    out_.put('"');
+  }
+  void boolean(bool b) {
+    if (b) lit("true");
+    else lit("false");
+  }
+  void integer(std::int64_t v) {
+    out_.need(24);
+    char*& p = out_.cursor();
+    p = std::to_chars(p, p + 24, v).ptr;
+  }
+  void number(double v, const char* field) {
+    if (!std::isfinite(v))
+      throw invalid_argument(ErrorSite{"", std::string(id_), field}, "canonical JSON: non-finite float (allow_nan=False)");
+    out_.need(32);
+    char*& p = out_.cursor();
+    p = floats_.write(p, v);
+  }
+  void opt_number(const std::optional<double>& v, const char* field) {
+    if (v) number(*v, field);
+    else lit("null");
+  }
+  template <int N>
+  void vec(const Eigen::Matrix<double, N, 1>& v, const char* field) {
+    out_.need(1);
+    out_.put('[');
+    for (int i = 0; i < N; ++i) {
+      if (i) {
+        out_.need(1);
+        out_.put(',');
+      }
+      number(v(i), field);
+    }
+    lit("]");
+  }
+  void blob(const records::BlobRef& b) {
+    lit("{\"dtype\":");
+    str(b.dtype);
+    lit(",\"kind\":");
+    str(b.kind);
+    lit(",\"nbytes\":");
+    integer(b.nbytes);
+    lit(",\"path\":");
+    str(b.path);
+    lit(",\"sha256\":");
+    str(b.sha256);
+    lit(",\"shape\":[");
+    for (std::size_t i = 0; i < b.shape.size(); ++i) {
+      if (i) lit(",");
+      integer(b.shape[i]);
+    }
+    lit("]}");
+  }
+  void blobs(const records::BlobRefMap& m) {
+    lit("{");
+    bool first = true;
+    for (const auto& [k, v] : m) {  // std::map: sorted like Python's sort_keys for these keys
+      if (!first) lit(",");
+      first = false;
+      str(k);
+      lit(":");
+      blob(v);
+    }
+    lit("}");
+  }
+  void window(const records::OutcomeWindow& w) {
+    lit("{\"any_cost\":");
+    boolean(w.any_cost);
+    lit(",\"available_steps\":");
+    integer(w.available_steps);
+    lit(",\"horizon\":");
+    integer(w.horizon);
+    lit(",\"margin_delta\":");
+    opt_number(w.margin_delta, "outcomes.margin_delta");
+    lit(",\"min_barrier\":");
+    opt_number(w.min_barrier, "outcomes.min_barrier");
+    lit(",\"progress_delta\":");
+    number(w.progress_delta, "outcomes.progress_delta");
+    lit(",\"trigger_count\":");
+    integer(w.trigger_count);
+    lit("}");
+  }
+
+ private:
+  OutBuffer& out_;
+  std::string_view id_;
+  FloatReprCache& floats_;
 };
 
 }  // namespace detail
 
-/// Append the canonical JSON of `d` (no newline) to `out`.
-inline void append_derived_json(std::string& out, const records::DerivedRecord& d) {
+/// Append the canonical JSON of the record `d` views (no newline) to `out`. Throws
+/// invalid_argument naming the record and field on a non-finite float (out then holds a partial line).
+inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
   detail::DerivedJsonWriter w(out, d.record_id);
-  out += '{';
-  w.key("aftermath", true);
   {
-    const auto& a = d.aftermath;
-    out += '{';
-    w.key("available_steps", true);
+    const auto& a = *d.aftermath;
+    w.lit("{\"aftermath\":{\"available_steps\":");
     w.integer(a.available_steps);
-    w.key("k");
+    w.lit(",\"k\":");
     w.integer(a.k);
-    w.key("progress_delta");
+    w.lit(",\"progress_delta\":");
     w.number(a.progress_delta, "aftermath.progress_delta");
-    w.key("recovery");
+    w.lit(",\"recovery\":");
     w.boolean(a.recovery);
-    w.key("repeated_trigger_rate");
+    w.lit(",\"repeated_trigger_rate\":");
     w.number(a.repeated_trigger_rate, "aftermath.repeated_trigger_rate");
-    w.key("stalled");
+    w.lit(",\"stalled\":");
     w.boolean(a.stalled);
-    out += '}';
+    w.lit("}");
   }
   if (d.bank_round) {
-    w.key("bank_round");
+    w.lit(",\"bank_round\":");
     w.str(*d.bank_round);
   }
-  w.key("curriculum_stage");
+  w.lit(",\"curriculum_stage\":");
   w.str(d.curriculum_stage);
-  w.key("episode_id");
+  w.lit(",\"episode_id\":");
   w.str(d.episode_id);
-  w.key("eventual_success");
+  w.lit(",\"eventual_success\":");
   w.boolean(d.eventual_success);
-  w.key("executed_action");  // the teacher target under the schema's historical key
-  w.vec<kActionDim>(d.teacher_target, "executed_action");
-  w.key("formal_projection");
+  w.lit(",\"executed_action\":");  // the teacher target under the schema's historical key
+  w.vec<kActionDim>(*d.teacher_target, "executed_action");
   {
-    const auto& p = d.formal_projection;
-    out += '{';
-    w.key("active_constraints", true);
+    const auto& p = *d.formal_projection;
+    w.lit(",\"formal_projection\":{\"active_constraints\":");
     w.integer(p.active_constraints);
-    w.key("min_barrier");
+    w.lit(",\"min_barrier\":");
     w.opt_number(p.min_barrier, "formal_projection.min_barrier");
-    w.key("status");
+    w.lit(",\"status\":");
     w.str(p.status);
-    w.key("translation");
+    w.lit(",\"translation\":");
     w.vec<3>(p.translation, "formal_projection.translation");
-    w.key("triggered");
+    w.lit(",\"triggered\":");
     w.boolean(p.triggered);
-    out += '}';
+    w.lit("}");
   }
-  w.key("infer_call_index");
+  w.lit(",\"infer_call_index\":");
   w.integer(d.infer_call_index);
-  w.key("nominal_action");
-  w.vec<kActionDim>(d.nominal_action, "nominal_action");
-  w.key("nominal_action_chunk_ref");
-  w.blob(d.nominal_action_chunk_ref);
-  w.key("observation_refs");
-  w.blobs(d.observation_refs);
-  w.key("offset");
+  w.lit(",\"nominal_action\":");
+  w.vec<kActionDim>(*d.nominal_action, "nominal_action");
+  w.lit(",\"nominal_action_chunk_ref\":");
+  w.blob(*d.nominal_action_chunk_ref);
+  w.lit(",\"observation_refs\":");
+  w.blobs(*d.observation_refs);
+  w.lit(",\"offset\":");
   w.str(d.offset);
-  w.key("outcomes");
-  out += '{';
-  w.key("H1", true);
-  w.window(d.outcomes.h1);
-  w.key("H2");
-  w.window(d.outcomes.h2);
-  w.key("H4");
-  w.window(d.outcomes.h4);
-  out += '}';
-  w.key("quiet");
+  w.lit(",\"outcomes\":{\"H1\":");
+  w.window(d.outcomes->h1);
+  w.lit(",\"H2\":");
+  w.window(d.outcomes->h2);
+  w.lit(",\"H4\":");
+  w.window(d.outcomes->h4);
+  w.lit("},\"quiet\":");
   w.boolean(d.quiet);
-  w.key("raw_observation_refs");
-  w.blobs(d.raw_observation_refs);
-  w.key("record_id");
+  w.lit(",\"raw_observation_refs\":");
+  w.blobs(*d.raw_observation_refs);
+  w.lit(",\"record_id\":");
   w.str(d.record_id);
-  w.key("risk_threshold");
+  w.lit(",\"risk_threshold\":");
   w.number(d.risk_threshold, "risk_threshold");
-  w.key("schema_version");
+  w.lit(",\"schema_version\":");
   w.str(d.schema_version);
-  w.key("step_index");
+  w.lit(",\"step_index\":");
   w.integer(d.step_index);
-  w.key("steps_to_first_risk");
+  w.lit(",\"steps_to_first_risk\":");
   if (d.steps_to_first_risk) w.integer(*d.steps_to_first_risk);
-  else out += "null";
-  w.key("teacher");
+  else w.lit("null");
   {
     const auto& t = d.teacher;
-    out += '{';
-    w.key("bucket", true);
+    w.lit(",\"teacher\":{\"bucket\":");
     w.str(t.bucket);
-    w.key("formula_version");
+    w.lit(",\"formula_version\":");
     w.str(t.formula_version);
-    w.key("forward_min_barrier_h1");
+    w.lit(",\"forward_min_barrier_h1\":");
     w.opt_number(t.forward_min_barrier_h1, "teacher.forward_min_barrier_h1");
-    w.key("forward_safety");
+    w.lit(",\"forward_safety\":");
     w.number(t.forward_safety, "teacher.forward_safety");
-    w.key("gate");
+    w.lit(",\"gate\":");
     w.boolean(t.gate);
-    w.key("progress_preservation");
+    w.lit(",\"progress_preservation\":");
     w.number(t.progress_preservation, "teacher.progress_preservation");
-    w.key("recovery");
+    w.lit(",\"recovery\":");
     w.number(t.recovery, "teacher.recovery");
-    w.key("score");
+    w.lit(",\"score\":");
     w.number(t.score, "teacher.score");
-    w.key("uses_critic_prediction");
+    w.lit(",\"uses_critic_prediction\":");
     w.boolean(t.uses_critic_prediction);
-    w.key("weight");
+    w.lit(",\"weight\":");
     w.number(t.weight, "teacher.weight");
-    out += '}';
+    w.lit("}");
   }
-  w.key("triggered");
+  w.lit(",\"triggered\":");
   w.boolean(d.triggered);
-  out += '}';
+  w.lit("}");
+}
+
+inline void append_derived_json(std::string& out, const DerivedView& d) {
+  detail::OutBuffer buf(out);
+  append_derived_json(buf, d);
+}
+
+/// Append the canonical JSON of `d` (no newline) to `out`.
+inline void append_derived_json(std::string& out, const records::DerivedRecord& d) {
+  append_derived_json(out, derived_view(d));
 }
 
 inline std::string derived_json(const records::DerivedRecord& d) {

@@ -5,6 +5,7 @@
 #include <cstddef>
 #include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "failbank/admit/admission.hpp"
@@ -116,31 +117,36 @@ inline AdmitResult admit_train(std::span<const records::DerivedRecord> train, co
   return out;
 }
 
+namespace detail {
+/// The self-check of one admitted record from its fields (verify_round's body; the store
+/// pipeline calls it without building a DerivedRecord).
+inline void verify_admitted(Stage s, bool eventual_success, bool triggered, const Action& nominal, const Action& target,
+                            const AdmitConfig& cfg, const std::string& file, std::string_view record_id) {
+  namespace k = records::keys;
+  const std::string stage(stage_name(s));
+  auto site = [&](const char* field) { return ErrorSite{file, std::string(record_id), field}; };
+  if (s == Stage::S3_emergency || s == Stage::POST_crossing)
+    throw format_error(site(k::curriculum_stage), "self-check: dropped stage " + stage + " is in the admitted round");
+  const bool residual = residual_norm(nominal, target, cfg.thresholds.max_translation) > cfg.thresholds.target_identity_eps;
+  if (!eventual_success) {
+    if (s != Stage::S1_early) throw format_error(site(k::curriculum_stage), "self-check: failed-episode record is not S1_early");
+    if (!residual) throw format_error(site(k::teacher_target), "self-check: failed-episode target equals the clipped nominal");
+  }
+  // Untriggered records may carry a sub-trigger residual (<= override_eps); only triggered
+  // targets count as deltas, as in the release's real-delta count.
+  if (triggered && residual && !in_delta_set(s, cfg.mode))
+    throw format_error(site(k::teacher_target), "self-check: stage " + stage + " carries a nonzero delta outside mode " +
+                                                    std::string(mode_name(cfg.mode)));
+}
+}  // namespace detail
+
 /// The release's self-check after writing a round (§4.5 step 6). Throws format_error naming the
 /// file, the first offending record and the field.
 inline void verify_round(std::span<const records::DerivedRecord> admitted, const AdmitConfig& cfg = {},
                          const std::string& file = {}) {
-  namespace k = records::keys;
-  for (const auto& d : admitted) {
-    const Stage s = stage_of(d, file);
-    const ErrorSite at_stage{file, d.record_id, k::curriculum_stage};
-    if (s == Stage::S3_emergency || s == Stage::POST_crossing)
-      throw format_error(at_stage, "self-check: dropped stage " + d.curriculum_stage + " is in the admitted round");
-    const bool residual = has_residual(d, cfg.thresholds);
-    if (!d.eventual_success) {
-      if (s != Stage::S1_early)
-        throw format_error(at_stage, "self-check: failed-episode record is not S1_early");
-      if (!residual)
-        throw format_error(ErrorSite{file, d.record_id, k::teacher_target},
-                           "self-check: failed-episode target equals the clipped nominal");
-    }
-    // Untriggered records may carry a sub-trigger residual (<= override_eps); only triggered
-    // targets count as deltas, as in the release's real-delta count.
-    if (d.triggered && residual && !in_delta_set(s, cfg.mode))
-      throw format_error(ErrorSite{file, d.record_id, k::teacher_target},
-                         "self-check: stage " + d.curriculum_stage + " carries a nonzero delta outside mode " +
-                             std::string(mode_name(cfg.mode)));
-  }
+  for (const auto& d : admitted)
+    detail::verify_admitted(stage_of(d, file), d.eventual_success, d.triggered, d.nominal_action, d.teacher_target, cfg,
+                            file, d.record_id);
 }
 
 }  // namespace failbank::admit
