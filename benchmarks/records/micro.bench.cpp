@@ -69,6 +69,18 @@ static void BM_RawStepParseDirect(benchmark::State& st) {
 }
 BENCHMARK(BM_RawStepParseDirect);
 
+static void BM_RawStepParseGeneral(benchmark::State& st) {
+  std::vector<std::string> lines;
+  for (const auto& s : sample_steps(256)) lines.push_back(raw_step_json(s));
+  std::size_t i = 0;
+  for (auto _ : st) {
+    auto s = parse_raw_step_line_general(lines[i++ % lines.size()], {});
+    benchmark::DoNotOptimize(s.step_index);
+  }
+  st.SetItemsProcessed(static_cast<std::int64_t>(st.iterations()));
+}
+BENCHMARK(BM_RawStepParseGeneral);
+
 static void BM_RawStepParseTree(benchmark::State& st) {
   std::vector<std::string> lines;
   for (const auto& s : sample_steps(256)) lines.push_back(raw_step_json(s));

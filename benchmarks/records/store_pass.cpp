@@ -24,6 +24,7 @@ int main(int argc, char** argv) {
   std::filesystem::path dir = std::filesystem::temp_directory_path() / "failbank-bench-store";
   int repeat = 3;
   bool keep = false;
+  bool no_write = false;  // read an existing store (kept by an earlier --keep run)
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -39,18 +40,21 @@ int main(int argc, char** argv) {
     else if (a == "--durable") spec.durable = true;
     else if (a == "--repeat") repeat = std::stoi(next());
     else if (a == "--keep") keep = true;
+    else if (a == "--no-write") no_write = true;
     else {
       std::fprintf(stderr, "usage: %s [--episodes N] [--steps S] [--dir PATH] [--durable] [--repeat R] [--keep]\n", argv[0]);
       return 2;
     }
   }
-  std::filesystem::remove_all(dir);
+  if (!no_write) std::filesystem::remove_all(dir);
   std::printf("store %s: %zu episodes x %zu steps = %zu step records, durable=%d\n", dir.c_str(), spec.episodes,
               spec.steps_per_episode, spec.episodes * spec.steps_per_episode, spec.durable ? 1 : 0);
 
-  const auto w = bench::run_phase("write", [&] { return bench::build_store(dir, spec); });
-  bench::print_phase(w);
-  if (!w.ok) return 1;
+  if (!no_write) {
+    const auto w = bench::run_phase("write", [&] { return bench::build_store(dir, spec); });
+    bench::print_phase(w);
+    if (!w.ok) return 1;
+  }
   std::uintmax_t bytes = 0;
   for (const auto& f : std::filesystem::recursive_directory_iterator(dir))
     if (f.is_regular_file()) bytes += f.file_size();

@@ -18,13 +18,19 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <condition_variable>
 #include <cstdint>
+#include <cstring>
 #include <filesystem>
 #include <functional>
+#include <map>
+#include <mutex>
 #include <optional>
 #include <set>
 #include <string>
 #include <string_view>
+#include <thread>
+#include <unordered_map>
 #include <utility>
 #include <vector>
 
@@ -214,6 +220,10 @@ struct ReaderOptions {
   bool verify_blobs = false;
   /// Keep the verified raw lines (for tools that copy or re-hash).
   bool keep_lines = false;
+  /// Threads that load and verify episodes in for_each / load_all: 0 = min(2, hardware threads),
+  /// 1 = everything in the calling thread. The visitor always runs in the calling thread, one
+  /// episode at a time, in episode_dirs() order, so results do not depend on this number.
+  unsigned threads = 0;
 };
 
 /// The outcome of loading one episode directory: exactly one of the two is set.
@@ -229,12 +239,52 @@ struct StoreScan {
   std::vector<Refusal> refusals;
 };
 
+namespace detail {
+
+/// Per-thread buffers of the reader, reused across episodes (a 300-step raw_steps.jsonl is ~2 MB).
+struct LoadScratch {
+  ByteBuffer file;
+  std::vector<std::size_t> line_ends;
+  RawStep step;  ///< parse target when steps are verified but not kept
+};
+
+/// Digests of blobs already verified during a scan, shared by the loading threads. A blob is
+/// hashed once per store, not once per episode or step.
+class VerifiedBlobs {
+ public:
+  /// The verified size of blob `sha`, if it was verified.
+  std::optional<std::int64_t> find(std::string_view sha) const {
+    std::lock_guard<std::mutex> lk(m_);
+    auto it = sizes_.find(sha);
+    if (it == sizes_.end()) return std::nullopt;
+    return it->second;
+  }
+  void insert(std::string_view sha, std::int64_t size) {
+    std::lock_guard<std::mutex> lk(m_);
+    sizes_.emplace(std::string(sha), size);
+  }
+
+ private:
+  mutable std::mutex m_;
+  std::map<std::string, std::int64_t, std::less<>> sizes_;
+};
+
+/// True iff `path` is blobs/-relative "<sha[:2]>/<sha>.npy" (BlobStore::relative_path, without
+/// building the string).
+inline bool blob_path_matches(std::string_view path, std::string_view sha) {
+  return path.size() == sha.size() + 7 && sha.size() >= 2 && path.compare(0, 2, sha.substr(0, 2)) == 0 && path[2] == '/' &&
+         path.compare(3, sha.size(), sha) == 0 && path.compare(3 + sha.size(), 4, ".npy") == 0;
+}
+
+}  // namespace detail
+
 class StoreReader {
  public:
   explicit StoreReader(std::filesystem::path root, ReaderOptions options = {})
       : layout_{std::move(root)}, options_(options), blobs_(layout_.blobs(), BlobStoreOptions{false}) {}
 
   const StoreLayout& layout() const noexcept { return layout_; }
+  const ReaderOptions& options() const noexcept { return options_; }
 
   /// Every episodes/<shard>/<id> directory, sorted (deterministic order). .partial/ is ignored.
   std::vector<std::filesystem::path> episode_dirs() const {
@@ -251,10 +301,17 @@ class StoreReader {
 
   /// Load and verify one episode directory. Bad data never throws: it is a Refusal.
   EpisodeLoad load(const std::filesystem::path& dir) {
+    detail::LoadScratch scratch;
+    return load(dir, scratch);
+  }
+
+  /// The same with caller-owned buffers (reuse one per thread when loading many episodes).
+  /// Safe to call from several threads at once on one reader.
+  EpisodeLoad load(const std::filesystem::path& dir, detail::LoadScratch& scratch) {
     EpisodeLoad out;
     try {
       std::string reason;
-      LoadedEpisode ep = load_checked(dir, reason);
+      LoadedEpisode ep = load_checked(dir, scratch, reason);
       if (!reason.empty()) out.refusal = Refusal{dir, reason};
       else out.episode = std::move(ep);
     } catch (const std::exception& e) {
@@ -263,20 +320,87 @@ class StoreReader {
     return out;
   }
 
-  /// Visit every good episode in order; refused ones are collected in the returned scan.
+  /// Visit every good episode in episode_dirs() order; refused ones are collected in the returned
+  /// scan. Episodes are loaded and verified by ReaderOptions::threads threads a few episodes
+  /// ahead of the visitor, which runs in the calling thread. An exception from the visitor stops
+  /// the loaders and propagates.
   StoreScan for_each(const std::function<void(LoadedEpisode&&)>& visit) {
+    const std::vector<std::filesystem::path> dirs = episode_dirs();
     StoreScan scan;
-    for (const auto& dir : episode_dirs()) {
-      EpisodeLoad l = load(dir);
+    auto take = [&](EpisodeLoad&& l) {
       if (l.refusal) {
         scan.refusals.push_back(std::move(*l.refusal));
-        continue;
+        return;
       }
       ++scan.episodes_loaded;
       scan.steps_loaded += l.episode->steps.size();
       if (!options_.parse_steps) scan.steps_loaded += static_cast<std::size_t>(l.episode->manifest.step_count);
       visit(std::move(*l.episode));
+    };
+    unsigned nt = options_.threads;
+    if (nt == 0) nt = std::clamp(std::thread::hardware_concurrency(), 1u, 2u);
+    if (nt > dirs.size()) nt = static_cast<unsigned>(dirs.size());
+    if (nt <= 1) {
+      detail::LoadScratch scratch;
+      for (const auto& dir : dirs) take(load(dir, scratch));
+      return scan;
     }
+
+    // Loaders claim episode indices in order and park results in a ring of `window` slots;
+    // index i may only be claimed once i - window has been visited, which bounds memory.
+    const std::size_t window = 2 * static_cast<std::size_t>(nt) + 2;
+    std::vector<std::optional<EpisodeLoad>> slots(window);
+    std::mutex m;
+    std::condition_variable ready, space;
+    std::size_t next_claim = 0, next_visit = 0;
+    bool stop = false;
+    auto loader = [&] {
+      detail::LoadScratch scratch;
+      for (;;) {
+        std::size_t i = 0;
+        {
+          std::unique_lock<std::mutex> lk(m);
+          space.wait(lk, [&] { return stop || next_claim >= dirs.size() || next_claim < next_visit + window; });
+          if (stop || next_claim >= dirs.size()) return;
+          i = next_claim++;
+        }
+        EpisodeLoad l = load(dirs[i], scratch);
+        {
+          std::lock_guard<std::mutex> lk(m);
+          slots[i % window] = std::move(l);
+        }
+        ready.notify_all();
+      }
+    };
+    std::vector<std::thread> pool;
+    auto shutdown = [&] {
+      {
+        std::lock_guard<std::mutex> lk(m);
+        stop = true;
+      }
+      space.notify_all();
+      for (auto& t : pool) t.join();
+      pool.clear();
+    };
+    try {
+      for (unsigned t = 0; t < nt; ++t) pool.emplace_back(loader);
+      for (std::size_t i = 0; i < dirs.size(); ++i) {
+        EpisodeLoad l;
+        {
+          std::unique_lock<std::mutex> lk(m);
+          ready.wait(lk, [&] { return slots[i % window].has_value(); });
+          l = std::move(*slots[i % window]);
+          slots[i % window].reset();
+          next_visit = i + 1;
+        }
+        space.notify_all();
+        take(std::move(l));
+      }
+    } catch (...) {
+      shutdown();
+      throw;
+    }
+    shutdown();
     return scan;
   }
 
@@ -288,7 +412,9 @@ class StoreReader {
   }
 
  private:
-  LoadedEpisode load_checked(const std::filesystem::path& dir, std::string& reason) {
+  // Each file is read once into the thread's buffer; its size and sha256 are checked on that
+  // buffer and raw_steps.jsonl is split and parsed from the same bytes.
+  LoadedEpisode load_checked(const std::filesystem::path& dir, detail::LoadScratch& scratch, std::string& reason) {
     LoadedEpisode ep;
     ep.dir = dir;
     const std::string dir_id = dir.filename().string();
@@ -339,7 +465,10 @@ class StoreReader {
         return ep;
       }
     }
-    std::string manifest_text, steps_text;
+    std::string manifest_text;
+    std::string steps_name;  // the file that is not episode.json / result.json
+    detail::ByteBuffer& bytes = scratch.file;
+    detail::ByteBuffer other;  // episode.json / result.json (small)
     for (auto it = cs->begin(); it != cs->end(); ++it) {
       const std::string& name = it.key();
       if (name.empty() || name.find('/') != std::string::npos || name == "." || name == ".." || name == kCompleteFile) {
@@ -356,18 +485,21 @@ class StoreReader {
         reason = "listed file '" + name + "' is missing";
         return ep;
       }
-      std::string bytes = detail::read_file(dir / name);
-      if (static_cast<std::int64_t>(bytes.size()) != entry[kSizeBytesKey].get<std::int64_t>()) {
-        reason = "size mismatch for '" + name + "': " + std::to_string(bytes.size()) + " bytes on disk, COMPLETE says " +
+      // A second steps-like file is still verified; the listing check below refuses the episode.
+      const bool is_steps = name != kEpisodeManifestFile && name != kInlineResultFile && steps_name.empty();
+      detail::ByteBuffer& buf = is_steps ? bytes : other;
+      detail::read_file_into(dir / name, buf);
+      if (static_cast<std::int64_t>(buf.size()) != entry[kSizeBytesKey].get<std::int64_t>()) {
+        reason = "size mismatch for '" + name + "': " + std::to_string(buf.size()) + " bytes on disk, COMPLETE says " +
                  std::to_string(entry[kSizeBytesKey].get<std::int64_t>());
         return ep;
       }
-      if (sha256_hex(bytes) != entry[keys::sha256].get<std::string>()) {
+      if (sha256_hex(buf.view()) != entry[keys::sha256].get_ref<const std::string&>()) {
         reason = "sha256 mismatch for '" + name + "'";
         return ep;
       }
-      if (name == kEpisodeManifestFile) manifest_text = std::move(bytes);
-      else if (name != kInlineResultFile) steps_text = std::move(bytes);  // the steps file (name from episode.json)
+      if (name == kEpisodeManifestFile) manifest_text.assign(buf.data(), buf.size());
+      else if (is_steps) steps_name = name;  // the steps file (name from episode.json, checked below)
     }
     if (!cs->contains(kEpisodeManifestFile)) {
       reason = "COMPLETE does not list episode.json";
@@ -389,9 +521,24 @@ class StoreReader {
                std::to_string(step_count) + ")";
       return ep;
     }
-    // Line count: every line ends with '\n'.
-    std::size_t lines = 0;
-    for (char c : steps_text) lines += (c == '\n');
+    // The steps buffer holds the steps file iff it was listed (checked above).
+    const std::string_view steps_text = steps_name.empty() ? std::string_view{} : bytes.view();
+
+    // Line count: every line ends with '\n' (memchr: the lines are ~6 KB).
+    std::vector<std::size_t>& ends = scratch.line_ends;
+    ends.clear();
+    {
+      const char* b = steps_text.data();
+      const char* e = b + steps_text.size();
+      for (const char* q = b; q < e;) {
+        const void* nl = std::memchr(q, '\n', static_cast<std::size_t>(e - q));
+        if (!nl) break;
+        const char* at = static_cast<const char*>(nl);
+        ends.push_back(static_cast<std::size_t>(at - b));
+        q = at + 1;
+      }
+    }
+    const std::size_t lines = ends.size();
     if (!steps_text.empty() && steps_text.back() != '\n') {
       reason = "raw_steps.jsonl does not end with a newline (truncated?)";
       return ep;
@@ -400,39 +547,67 @@ class StoreReader {
       reason = "raw_steps.jsonl has " + std::to_string(lines) + " lines, step_count is " + std::to_string(step_count);
       return ep;
     }
-    const std::filesystem::path steps_path = dir / ep.manifest.steps_file;
+    const bool parse = options_.parse_steps || options_.verify_blobs;
+    if (options_.parse_steps) ep.steps.reserve(lines);
+    if (options_.keep_lines) ep.step_lines.reserve(lines);
+    BlobsSeen seen;
     std::size_t start = 0;
     for (std::size_t row = 0; row < lines; ++row) {
-      const std::size_t end = steps_text.find('\n', start);
-      const std::string_view line(steps_text.data() + start, end - start);
-      if (options_.parse_steps || options_.verify_blobs) {
-        RawStep s = parse_raw_step_line(line, ErrorSite{steps_path.string(), "row " + std::to_string(row), ""});
+      const std::string_view line(steps_text.data() + start, ends[row] - start);
+      if (parse) {
+        RawStep& s = options_.parse_steps ? ep.steps.emplace_back() : scratch.step;
+        // Fast path for canonical lines; the general parser for anything else, whose
+        // format_error (file, row, field) becomes the refusal reason in load().
+        if (!try_parse_canonical_raw_step(line, s))
+          s = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
         if (s.episode_id != dir_id) {
           reason = "row " + std::to_string(row) + ": episode_id '" + s.episode_id + "' of another episode";
           return ep;
         }
         if (options_.verify_blobs) {
-          std::string why = verify_step_blobs(s);
+          std::string why = verify_step_blobs(s, seen);
           if (!why.empty()) {
             reason = "row " + std::to_string(row) + ": " + why;
             return ep;
           }
         }
-        if (options_.parse_steps) ep.steps.push_back(std::move(s));
       }
       if (options_.keep_lines) ep.step_lines.emplace_back(line);
-      start = end + 1;
+      start = ends[row] + 1;
     }
     ep.complete = std::move(complete);
     return ep;
   }
 
-  std::string verify_step_blobs(const RawStep& s) {
+  /// Hash of a blob digest for the per-episode seen-set: its first 16 hex characters already
+  /// spread uniformly (they are SHA-256 output).
+  struct ShaPrefixHash {
+    std::size_t operator()(const std::string& s) const noexcept {
+      return std::hash<std::string_view>{}(std::string_view(s).substr(0, 16));
+    }
+  };
+  /// (sha, nbytes) pairs already checked in this episode; a step reuses its episode's few blobs.
+  using BlobsSeen = std::unordered_map<std::string, std::int64_t, ShaPrefixHash>;
+
+  std::string verify_step_blobs(const RawStep& s, BlobsSeen& seen) {
     auto check = [&](const BlobRef& r) -> std::string {
-      if (verified_.count(r.sha256)) return {};
-      std::string why = blobs_.check(r);
-      if (why.empty()) verified_.insert(r.sha256);
-      return why;
+      if (auto it = seen.find(r.sha256); it != seen.end() && it->second == r.nbytes && detail::blob_path_matches(r.path, r.sha256))
+        return {};
+      // The reference's own form first (as BlobStore::check), then the store-wide cache of
+      // hashed blobs, then the file itself.
+      if (!is_lower_hex(r.sha256, 64)) return "blob reference has a malformed sha256 '" + r.sha256 + "'";
+      if (!detail::blob_path_matches(r.path, r.sha256)) return "blob path '" + r.path + "' does not match its sha256";
+      if (const auto size = verified_.find(r.sha256)) {
+        if (*size != r.nbytes)
+          return "blob " + (blobs_.dir() / r.path).string() + " has " + std::to_string(*size) + " bytes, reference says " +
+                 std::to_string(r.nbytes);
+      } else {
+        std::string why = blobs_.check(r);
+        if (!why.empty()) return why;
+        verified_.insert(r.sha256, r.nbytes);
+      }
+      seen.insert_or_assign(r.sha256, r.nbytes);
+      return {};
     };
     for (const auto& [k, r] : s.raw_observation_refs)
       if (auto w = check(r); !w.empty()) return "raw_observation_refs." + k + ": " + w;
@@ -445,7 +620,7 @@ class StoreReader {
   StoreLayout layout_;
   ReaderOptions options_;
   BlobStore blobs_;
-  std::set<std::string> verified_;
+  detail::VerifiedBlobs verified_;
 };
 
 }  // namespace failbank::records

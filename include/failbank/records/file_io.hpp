@@ -6,6 +6,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cerrno>
 #include <cstdint>
@@ -13,6 +14,7 @@
 #include <ctime>
 #include <filesystem>
 #include <functional>
+#include <memory>
 #include <string>
 #include <string_view>
 #include <thread>
@@ -50,6 +52,63 @@ inline std::string read_file(const fs::path& p) {
   }
   ::close(fd);
   return out;
+}
+
+/// A growable byte buffer whose growth does not zero-fill (std::string::resize would write every
+/// byte once more before read(2) overwrites it). Reused across files by the store reader, so a
+/// 1M-record pass does not map and fault in fresh pages for every episode.
+class ByteBuffer {
+ public:
+  char* data() noexcept { return data_.get(); }
+  const char* data() const noexcept { return data_.get(); }
+  std::size_t size() const noexcept { return size_; }
+  std::string_view view() const noexcept { return {data_.get(), size_}; }
+  void clear() noexcept { size_ = 0; }
+  /// Make room for `n` bytes in total, keeping the first size() bytes.
+  void reserve(std::size_t n) {
+    if (n <= cap_) return;
+    const std::size_t cap = std::max(n, cap_ + cap_ / 2);
+    std::unique_ptr<char[]> d(new char[cap]);
+    if (size_) std::memcpy(d.get(), data_.get(), size_);
+    data_ = std::move(d);
+    cap_ = cap;
+  }
+  void resize_uninitialized(std::size_t n) {
+    reserve(n);
+    size_ = n;
+  }
+  std::size_t capacity() const noexcept { return cap_; }
+
+ private:
+  std::unique_ptr<char[]> data_;
+  std::size_t size_ = 0;
+  std::size_t cap_ = 0;
+};
+
+/// Read a whole file into `out` (replacing its contents) with one read(2) per call in the common
+/// case: the size comes from fstat and the loop only continues if the file turns out longer.
+/// Throws io_error naming the path.
+inline void read_file_into(const fs::path& p, ByteBuffer& out) {
+  const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw_io(p, "cannot open for reading", errno);
+  struct stat st {};
+  std::size_t want = 1 << 16;
+  if (::fstat(fd, &st) == 0 && st.st_size >= 0) want = static_cast<std::size_t>(st.st_size) + 1;  // +1 sees EOF
+  out.clear();
+  out.reserve(want);
+  for (;;) {
+    if (out.size() == out.capacity()) out.reserve(out.capacity() * 2);
+    const ssize_t n = ::read(fd, out.data() + out.size(), out.capacity() - out.size());
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      const int e = errno;
+      ::close(fd);
+      throw_io(p, "read failed", e);
+    }
+    if (n == 0) break;
+    out.resize_uninitialized(out.size() + static_cast<std::size_t>(n));
+  }
+  ::close(fd);
 }
 
 inline void write_all(int fd, std::string_view bytes, const fs::path& p) {

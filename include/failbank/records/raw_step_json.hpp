@@ -15,6 +15,7 @@
 
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
+#include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/json_cursor.hpp"
 #include "failbank/records/schema.hpp"
 
@@ -365,9 +366,10 @@ inline RuntimeInfo read_runtime(JsonCursor& c) {
 
 }  // namespace detail
 
-/// Parse one raw_steps.jsonl line straight into a RawStep. Throws format_error naming
-/// `site.file`, `site.record` and the dotted field path.
-inline RawStep parse_raw_step_line(std::string_view line, const ErrorSite& site) {
+/// The general parser: any valid JSON text of a RawStep (any key order, whitespace, escapes,
+/// unknown keys skipped). Throws format_error naming `site.file`, `site.record` and the dotted
+/// field path. parse_raw_step_line below tries the canonical fast path first.
+inline RawStep parse_raw_step_line_general(std::string_view line, const ErrorSite& site) {
   using namespace detail;
   JsonCursor c(line, site);
   RawStep s;
@@ -425,6 +427,22 @@ inline RawStep parse_raw_step_line(std::string_view line, const ErrorSite& site)
     JsonCursor::Scope sc(c, keys::schema_version);
     c.fail("unknown schema '" + s.schema_version + "'");
   }
+  return s;
+}
+
+/// Parse one raw_steps.jsonl line into `out`: the canonical fast path (canonical_raw_step.hpp)
+/// for lines as our writer and the release write them, else the general parser, whose
+/// format_error names `site.file`, `site.record` and the field. Same result either way.
+inline void parse_raw_step_line_into(std::string_view line, const ErrorSite& site, RawStep& out) {
+  if (try_parse_canonical_raw_step(line, out)) return;
+  out = parse_raw_step_line_general(line, site);
+}
+
+/// Parse one raw_steps.jsonl line straight into a RawStep (fast path, then the general parser).
+/// Throws format_error naming `site.file`, `site.record` and the dotted field path.
+inline RawStep parse_raw_step_line(std::string_view line, const ErrorSite& site) {
+  RawStep s;
+  parse_raw_step_line_into(line, site, s);
   return s;
 }
 

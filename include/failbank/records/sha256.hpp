@@ -4,7 +4,9 @@
 #include <openssl/evp.h>
 
 #include <array>
+#include <charconv>
 #include <cstddef>
+#include <cstring>
 #include <cstdint>
 #include <cstdio>
 #include <memory>
@@ -15,11 +17,49 @@
 
 namespace failbank::records {
 
+namespace detail {
+
+/// The SHA-256 implementation, fetched once: in OpenSSL 3, EVP_sha256() makes every
+/// EVP_DigestInit_ex do an implicit provider fetch (a locked lookup), which dominates the cost of
+/// hashing the short keys of record_id. The fetched object lives until exit on purpose.
+inline const EVP_MD* sha256_md() {
+  static const EVP_MD* md = [] {
+    const EVP_MD* m = EVP_MD_fetch(nullptr, "SHA256", nullptr);
+    return m ? m : EVP_sha256();
+  }();
+  return md;
+}
+
+/// One-shot SHA-256 of `size` bytes into `out` (32 bytes), reusing one EVP context per thread.
+/// OpenSSL picks the SHA-NI / AVX2 code path at run time.
+inline void sha256_raw(const void* data, std::size_t size, unsigned char* out) {
+  struct Ctx {
+    EVP_MD_CTX* c = EVP_MD_CTX_new();
+    ~Ctx() { EVP_MD_CTX_free(c); }
+  };
+  thread_local Ctx ctx;
+  unsigned int len = 0;
+  if (!ctx.c || EVP_DigestInit_ex2(ctx.c, sha256_md(), nullptr) != 1 || (size != 0 && EVP_DigestUpdate(ctx.c, data, size) != 1) ||
+      EVP_DigestFinal_ex(ctx.c, out, &len) != 1 || len != 32)
+    throw error("sha256: OpenSSL EVP digest failed");
+}
+
+/// Lowercase hex of `n` digest bytes into `out` (2n characters).
+inline void to_hex(const unsigned char* d, std::size_t n, char* out) {
+  static constexpr char hex[] = "0123456789abcdef";
+  for (std::size_t i = 0; i < n; ++i) {
+    out[2 * i] = hex[d[i] >> 4];
+    out[2 * i + 1] = hex[d[i] & 0xF];
+  }
+}
+
+}  // namespace detail
+
 /// Incremental SHA-256 (one EVP context; feed bytes with update, read the hex digest once).
 class Sha256 {
  public:
   Sha256() : ctx_(EVP_MD_CTX_new()) {
-    if (!ctx_ || EVP_DigestInit_ex(ctx_.get(), EVP_sha256(), nullptr) != 1)
+    if (!ctx_ || EVP_DigestInit_ex(ctx_.get(), detail::sha256_md(), nullptr) != 1)
       throw error("Sha256: OpenSSL EVP_DigestInit_ex failed");
   }
 
@@ -38,13 +78,9 @@ class Sha256 {
 
   /// The 64-char lowercase hex digest.
   std::string hex_digest() {
-    static constexpr char hex[] = "0123456789abcdef";
     const auto d = digest();
     std::string out(64, '0');
-    for (std::size_t i = 0; i < 32; ++i) {
-      out[2 * i] = hex[d[i] >> 4];
-      out[2 * i + 1] = hex[d[i] & 0xF];
-    }
+    detail::to_hex(d.data(), 32, out.data());
     return out;
   }
 
@@ -55,20 +91,33 @@ class Sha256 {
   std::unique_ptr<EVP_MD_CTX, Free> ctx_;
 };
 
+/// SHA-256 of a whole buffer, lowercase hex (one-shot: no incremental context to set up).
 inline std::string sha256_hex(std::string_view bytes) {
-  Sha256 h;
-  h.update(bytes);
-  return h.hex_digest();
+  unsigned char d[32];
+  detail::sha256_raw(bytes.data(), bytes.size(), d);
+  std::string out(64, '0');
+  detail::to_hex(d, 32, out.data());
+  return out;
 }
 
 /// record_id = sha256("{episode_id}|{row}")[:24], row the 0-based line of raw_steps.jsonl (§3.4).
 inline std::string record_id(std::string_view episode_id, std::size_t row) {
-  std::string key;
-  key.reserve(episode_id.size() + 24);
-  key.append(episode_id);
-  key += '|';
-  key += std::to_string(row);
-  return sha256_hex(key).substr(0, 24);
+  char stack[96];
+  std::string heap;
+  char* key = stack;
+  const std::size_t n = episode_id.size() + 1 + 20;
+  if (n > sizeof(stack)) {
+    heap.resize(n);
+    key = heap.data();
+  }
+  std::memcpy(key, episode_id.data(), episode_id.size());
+  key[episode_id.size()] = '|';
+  const auto r = std::to_chars(key + episode_id.size() + 1, key + n, row);
+  unsigned char d[32];
+  detail::sha256_raw(key, static_cast<std::size_t>(r.ptr - key), d);
+  std::string out(24, '0');
+  detail::to_hex(d, 12, out.data());
+  return out;
 }
 
 /// episode_id = sha256("{label}|{pid}|{utc_now}")[:24] (§3.1): random per run in the release.
