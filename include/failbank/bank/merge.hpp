@@ -25,13 +25,16 @@
 #include <fcntl.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdint>
+#include <exception>
 #include <filesystem>
 #include <map>
 #include <set>
 #include <string>
 #include <string_view>
+#include <thread>
 #include <unordered_set>
 #include <vector>
 
@@ -76,6 +79,9 @@ struct MergeOptions {
   bool verify_blobs = true;            ///< hash every blob while unioning (refuse a misnamed one)
   bool replace_existing = true;        ///< the release wipes the output directory
   bool durable = false;                ///< fsync the written files before the final rename
+  /// Threads that parse and re-serialise lines (0 = hardware concurrency); the bank's bytes do
+  /// not depend on it.
+  unsigned threads = 0;
 };
 
 /// Counts over one split of the bank (or one round's contribution to it).
@@ -162,6 +168,70 @@ inline void for_each_line_hashed(const fs::path& p, records::Sha256& h, std::siz
   ::close(fd);
   if (!carry.empty()) visit(carry, ++line_no);
 }
+
+/// One line of a round parsed (fail-closed, admit::parse_derived_line) and re-serialised with
+/// its bank_round tag; `error` holds the parse error of a bad line, rethrown in file order.
+struct ParsedLine {
+  records::DerivedRecord record;
+  std::string line;
+  std::exception_ptr error;
+};
+
+/// A batch of lines of one source file, parsed and re-serialised on up to `threads` threads.
+class LineBatch {
+ public:
+  static constexpr std::size_t kLines = 2048;
+  void add(std::string_view line, std::size_t n) {
+    starts_.push_back(text_.size());
+    text_.append(line);
+    numbers_.push_back(n);
+  }
+  bool full() const { return numbers_.size() >= kLines; }
+  std::size_t size() const { return numbers_.size(); }
+  ParsedLine& parsed(std::size_t k) { return parsed_[k]; }
+  void clear() {
+    text_.clear();
+    starts_.clear();
+    numbers_.clear();
+  }
+  void process(const fs::path& src, const std::string& tag, unsigned threads) {
+    const std::size_t n = numbers_.size();
+    if (parsed_.size() < n) parsed_.resize(n);
+    auto run = [&](std::size_t lo, std::size_t hi) {
+      for (std::size_t k = lo; k < hi; ++k) {
+        ParsedLine& pl = parsed_[k];
+        pl.error = nullptr;
+        pl.line.clear();
+        try {
+          const std::size_t end = k + 1 < n ? starts_[k + 1] : text_.size();
+          pl.record = admit::parse_derived_line(std::string_view(text_).substr(starts_[k], end - starts_[k]), src, numbers_[k]);
+          pl.record.bank_round = tag;
+          admit::append_derived_json(pl.line, pl.record);
+        } catch (...) {
+          pl.error = std::current_exception();
+        }
+      }
+    };
+    const unsigned t = threads ? threads : std::max(1u, std::thread::hardware_concurrency());
+    if (t < 2 || n < 64) {
+      run(0, n);
+      return;
+    }
+    std::vector<std::thread> helpers;
+    const std::size_t per = (n + t - 1) / t;
+    for (unsigned w = 1; w < t; ++w) {
+      const std::size_t lo = std::min(n, per * w), hi = std::min(n, per * (w + 1));
+      helpers.emplace_back(run, lo, hi);
+    }
+    run(0, std::min(n, per));
+    for (auto& h : helpers) h.join();
+  }
+
+ private:
+  std::string text_;
+  std::vector<std::size_t> starts_, numbers_;
+  std::vector<ParsedLine> parsed_;
+};
 
 inline nlohmann::json counts_json(const SplitCounts& c) {
   nlohmann::json stages = nlohmann::json::object();
@@ -294,28 +364,37 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
   std::array<std::unordered_set<std::string>, 2> seen_split;
   for (std::size_t s = 0; s < kSplits.size(); ++s) {
     admit::AtomicLineWriter w(fold_out / kSplits[s]);
-    std::string scratch;
     auto& seen = opt.dedup == DedupScope::shared_across_splits ? seen_shared : seen_split[s];
+    detail::LineBatch batch;
     for (std::size_t i = 0; i < rounds.size(); ++i) {
       const fs::path src = bank_fold_dir(rounds[i].root, opt.fold) / kSplits[s];
       auto& split = rep.rounds[i].splits[s];
       if (!fs::is_regular_file(src)) continue;  // a round without validation contributes none
+      // Lines are parsed and re-serialised (with the bank_round tag) in batches on two threads;
+      // the first-wins dedup and the writes stay in file order.
+      auto drain = [&] {
+        batch.process(src, rounds[i].tag, opt.threads);
+        for (std::size_t k = 0; k < batch.size(); ++k) {
+          detail::ParsedLine& pl = batch.parsed(k);
+          if (pl.error) std::rethrow_exception(pl.error);
+          ++split.records_in;
+          if (!seen.insert(pl.record.record_id).second) {
+            ++split.duplicates;
+            continue;
+          }
+          split.added_counts.add(pl.record);
+          rep.splits[s].add(pl.record);
+          ++split.added;
+          w.line(pl.line);
+        }
+        batch.clear();
+      };
       records::Sha256 h;
       detail::for_each_line_hashed(src, h, split.size_bytes, [&](std::string_view line, std::size_t n) {
-        records::DerivedRecord d = admit::parse_derived_line(line, src, n);
-        ++split.records_in;
-        if (!seen.insert(d.record_id).second) {
-          ++split.duplicates;
-          return;
-        }
-        d.bank_round = rounds[i].tag;
-        split.added_counts.add(d);
-        rep.splits[s].add(d);
-        ++split.added;
-        scratch.clear();
-        admit::append_derived_json(scratch, d);
-        w.line(scratch);
+        batch.add(line, n);
+        if (batch.full()) drain();
       });
+      drain();
       split.sha256 = h.hex_digest();
     }
     w.commit(opt.durable);
