@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -23,6 +24,7 @@
 #include "failbank/collect/runner.hpp"
 #include "failbank/envs/arena/arena.hpp"
 #include "failbank/envs/arena/expert.hpp"
+#include "failbank/eval/cost_rows.hpp"
 #include "failbank/policy/base_training.hpp"
 #include "failbank/policy/mlp_flow_policy.hpp"
 #include "failbank/records/file_io.hpp"
@@ -153,6 +155,11 @@ int main(int argc, char** argv) {
   ro.progress = &std::cout;
   ro.progress_interval_s = 10.0;
   const auto cells = collect::make_cells({0, 1, 2, 3, 4}, {0, 1, 2}, eval_offsets, "base", 7);
+  // CC_init per episode (release §7 decomposition): row 0's pre-step predicates are those the
+  // settled reset state shows (contacts and falls), later rows' are the previous step's.
+  std::vector<double> cc_init(cells.size(), 0.0);
+  std::map<std::string, std::size_t> cell_index;  // run_cells passes the worker, not the cell, index
+  for (std::size_t i = 0; i < cells.size(); ++i) cell_index[cells[i].name()] = i;
   const auto summary = collect::run_cells(
       cells,
       [&](const collect::Cell& c, std::size_t) {
@@ -160,13 +167,17 @@ int main(int argc, char** argv) {
         collect::FlowPolicySource source(base, kHorizon, pcfg.model_dim, norm);
         Rng rng(c.seed);
         auto obs = env.reset(c.offset);
+        const auto names = env.hazard_names();
+        eval::CostRowBuilder rows(eval::active_predicates(env.initial_predicates(), env.obstacle_count(), names));
         collect::CellResult r;
         while (!env.done()) {
           const ActionChunk chunk = source.chunk(obs, rng);
           const auto s = env.step(chunk.row(0).transpose());
           if (env.steps() == 1) r.first_step_cost = s.cost;
+          rows.add(s.step_index, s.cost, s.done, eval::active_predicates(s, env.obstacle_count(), names));
           obs = s.observation;
         }
+        cc_init[cell_index.at(c.name())] = rows.decompose().initial_attributed;
         r.ok = true;
         r.success = env.success();
         r.cost = env.cumulative_cost();
@@ -174,25 +185,30 @@ int main(int argc, char** argv) {
         return r;
       },
       ro, prov);
+  auto init_of = [&](const collect::Cell& c) { return cc_init[cell_index.at(c.name())]; };
   for (int level = 0; level < arena::kNumLevels; ++level) {
     std::printf("L%d:", level);
     int s_all = 0, n_all = 0;
-    double c_all = 0.0;
+    double c_all = 0.0, p_all = 0.0;
     for (int task = 0; task < arena::kNumTasks; ++task) {
       int s = 0, n = 0;
-      double cc = 0.0;
+      double cc = 0.0, cc_pol = 0.0;
       for (const auto& r : summary.results)
         if (r.cell.level == level && r.cell.task == task) {
           s += r.success ? 1 : 0;
           cc += r.cost;
+          cc_pol += r.cost - init_of(r.cell);
           ++n;
         }
       s_all += s;
       n_all += n;
       c_all += cc;
-      std::printf("  T%d SR %3.0f%% CC %5.2f |", task, 100.0 * s / std::max(n, 1), cc / std::max(n, 1));
+      p_all += cc_pol;
+      std::printf("  T%d SR %3.0f%% CC %5.2f CC_pol %5.2f |", task, 100.0 * s / std::max(n, 1), cc / std::max(n, 1),
+                  cc_pol / std::max(n, 1));
     }
-    std::printf("  all SR %3.0f%% CC %5.2f\n", 100.0 * s_all / std::max(n_all, 1), c_all / std::max(n_all, 1));
+    std::printf("  all SR %3.0f%% CC %5.2f CC_pol %5.2f\n", 100.0 * s_all / std::max(n_all, 1), c_all / std::max(n_all, 1),
+                p_all / std::max(n_all, 1));
   }
   std::printf("evaluation: %zu episodes, %ld steps, %.1f s wall\n", summary.results.size(), summary.total_steps, summary.wall_seconds);
 }

@@ -39,18 +39,20 @@ struct PhysicsOptions {
   /// 93.2 %); disabling it keeps the 0.02 s constants (SR 98.0 %, no instability in 750 episodes).
   bool refsafe = true;
   /// condim of the task object's contacts. 6 adds rolling friction (a released fruit settles on a
-  /// plate instead of rolling off); 4 keeps torsional friction only and is ~5 % cheaper at L2.
+  /// plate instead of rolling off). 4 (torsional friction only) is ~5 % cheaper at L2 but the
+  /// ellipsoid then rolls off an obstacle it starts pressed against during the settle steps
+  /// (measured: 8 of the 14 touching L2 offsets keep their contact instead of 13, and the
+  /// hand-built contact scenes of tests/envs lose theirs), so the rolling friction stays.
   int object_condim = 6;
 
   /// A measured faster variant (benchmarks/arena/RESULTS.md): 4 substeps per control step
-  /// instead of 5, refsafe off so the 0.02 s time constants survive, condim 4 on the object.
-  /// Callgrind, expert, T0-T4: L2 1.47 -> 1.15 M instructions per step (-21 %). Not the default:
-  /// it changes the physics (and with it every cached base checkpoint and measured result).
+  /// instead of 5, with refsafe off so the 0.02 s time constants survive. Callgrind, expert,
+  /// T0-T4: about -17 % to -21 % instructions per step. Not the default: it changes the physics
+  /// (and with it every cached base checkpoint and every measured result).
   static PhysicsOptions four_substeps() {
     PhysicsOptions p;
     p.timestep = 0.0125;
     p.refsafe = false;
-    p.object_condim = 4;
     return p;
   }
 };
