@@ -119,6 +119,7 @@ class ActiveSetQp3 {
     const double u0 = problem.u.x(), u1 = problem.u.y(), u2 = problem.u.z();
     double first_raw = kInf;
     int first_p = 0;
+    bool all_unit = true;  // every usable row was taken as it is (‖g‖ = 1 to 1e-14): λ needs no rescaling
     auto scalar_row = [&](int j) {
       const std::size_t k = static_cast<std::size_t>(j);
       const Vec3& g = problem.normal[k];
@@ -137,6 +138,7 @@ class ActiveSetQp3 {
       // Unit normals (the distance-form barrier) skip the division: within 1e-14 the unit-Gram
       // formulas below stay exact to far better than the 1e-9 we promise.
       const double inv = std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
+      all_unit = all_unit && inv == 1.0;
       const double hx = g.x() * inv, hy = g.y() * inv, hz = g.z() * inv, hb = b * inv;
       gx_[k] = hx;
       gy_[k] = hy;
@@ -160,11 +162,14 @@ class ActiveSetQp3 {
       __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf);
       __m128i tag = _mm_set_epi64x(1, 0);
       for (; j + 1 < count; j += 2, tag = _mm_add_epi64(tag, _mm_load_si128(reinterpret_cast<const __m128i*>(kTwoI)))) {
+        // Rows j and j + 1 are six consecutive doubles x0 y0 z0 x1 y1 z1 (std::array of Vec3):
+        // three unaligned loads and three shuffles give the pairs (x0 x1), (y0 y1), (z0 z1).
+        static_assert(sizeof(Vec3) == 3 * sizeof(double), "rows must be packed");
         const double* g0 = problem.normal[static_cast<std::size_t>(j)].data();
-        const double* g1 = problem.normal[static_cast<std::size_t>(j + 1)].data();
-        __m128d x = _mm_loadh_pd(_mm_load_sd(g0), g1);
-        __m128d y = _mm_loadh_pd(_mm_load_sd(g0 + 1), g1 + 1);
-        __m128d z = _mm_loadh_pd(_mm_load_sd(g0 + 2), g1 + 2);
+        const __m128d xy0 = _mm_loadu_pd(g0), zx = _mm_loadu_pd(g0 + 2), yz1 = _mm_loadu_pd(g0 + 4);
+        __m128d x = _mm_shuffle_pd(xy0, zx, 2);
+        __m128d y = _mm_shuffle_pd(xy0, yz1, 1);
+        __m128d z = _mm_shuffle_pd(zx, yz1, 2);
         __m128d bb = _mm_loadu_pd(problem.rhs.data() + j);
         const __m128d nn = _mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x), _mm_mul_pd(y, y)), _mm_mul_pd(z, z));
         const __m128d abs_mask = _mm_load_pd(abs_mask_ptr());
@@ -176,6 +181,7 @@ class ActiveSetQp3 {
             continue;
           }
           // nn = ∞ (a huge or infinite g) must be refused like a NaN: (nn + |b|) − itself is NaN then.
+          all_unit = false;
           const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
           pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
           const __m128d inv =
@@ -230,7 +236,7 @@ class ActiveSetQp3 {
     for (int i = 0; i < w.k; ++i) {
       const int code = w.code[i];
       if (code >= 0) {
-        out.multiplier[idx(code)] = w.lambda[i] * inv_norm(problem.normal[idx(code)]);
+        out.multiplier[idx(code)] = all_unit ? w.lambda[i] : w.lambda[i] * inv_norm(problem.normal[idx(code)]);
         ++out.active_count;
       } else {
         const int axis = (-1 - code) / 2;
@@ -271,8 +277,9 @@ class ActiveSetQp3 {
   // s with its low kTagBits mantissa bits replaced by the row index in `tag`. +∞ (a padding or
   // unusable row) becomes NaN, which _mm_min_pd(tagged, running) ignores (it returns its second
   // operand when either is NaN).
+  alignas(16) static constexpr std::uint64_t kKeepBits[2] = {~kTagMask, ~kTagMask};
   static __m128d tagged(__m128d s, __m128i tag) noexcept {
-    const __m128d keep = _mm_castsi128_pd(_mm_set1_epi64x(static_cast<long long>(~kTagMask)));
+    const __m128d keep = _mm_load_pd(reinterpret_cast<const double*>(kKeepBits));
     return _mm_or_pd(_mm_and_pd(s, keep), _mm_castsi128_pd(tag));
   }
 #endif
@@ -281,13 +288,15 @@ class ActiveSetQp3 {
 
   // Working set: codes ≥ 0 are normalised CBF rows, −1 − (2·axis + side) are box rows
   // (side 0: v_axis ≥ −T, normal +e_axis; side 1: −v_axis ≥ −T, normal −e_axis).
+  // Only v, k, iters and the entries [0, k) are meaningful; run() sets them, so the arrays are
+  // left uninitialised (zeroing them cost ~20 stores per solve).
   struct Working {
-    Vec3 v = Vec3::Zero();
+    Vec3 v;
     int k = 0;
     int iters = 0;
-    int code[3] = {0, 0, 0};
-    Vec3 n[3] = {Vec3::Zero(), Vec3::Zero(), Vec3::Zero()};
-    double lambda[3] = {0.0, 0.0, 0.0};
+    int code[3];
+    Vec3 n[3];
+    double lambda[3];
     // On Run::infeasible: the Farkas certificate's bound. The failing row p and the working set
     // satisfy a_p = Σ r_i n_i with r_i ≤ 0, so y = (1, −r) ≥ 0 has Σ y_k a_k = 0 and every
     // relaxation δ < Σ y_k c_k / Σ_{k CBF} y_k is still infeasible: δ* ≥ cert_delta.
@@ -345,7 +354,7 @@ class ActiveSetQp3 {
       hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14;
       Working trial;
       if (run(u, hi, trial, false) != Run::optimal) {  // cannot happen with finite data; never NaN
-        w = Working{};
+        w.k = 0;
         w.v = c;
         delta_out = hi;
         return;
@@ -550,7 +559,7 @@ class ActiveSetQp3 {
         Vec3 z;
         double r[3];  // entries [0, k) are set
         switch (w.k) {
-          case 0: z = a; break;
+          case 0: z = a; break;  // zz = ‖a‖² = 1 below (rows are unit to 1e-14): no division
           case 1:
             r[0] = w.n[0].dot(a);
             z = a - r[0] * w.n[0];
@@ -580,7 +589,7 @@ class ActiveSetQp3 {
             break;
           }
         }
-        const double zz = z.dot(a);
+        const double zz = w.k == 0 ? 1.0 : z.dot(a);
         double t2 = kInf;
         int drop = -1;
         for (int i = 0; i < w.k; ++i) {
