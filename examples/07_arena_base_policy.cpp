@@ -6,9 +6,13 @@
 //                        [physics=default|four_substeps]
 // physics: arena::PhysicsOptions{} or the measured faster PhysicsOptions::four_substeps()
 // (benchmarks/arena/RESULTS.md); both the demonstrations and the evaluation use it.
-// demo_levels: the levels the (obstacle-blind) expert demonstrates on. With L0 only, the
-// obstacle slots of the features are constant in training, so the network's weights on them stay
-// at their random init and any obstacle at L1/L2 is out of distribution (measured: SR 0 %).
+// demo_levels: the levels the (obstacle-blind) expert demonstrates on (the issue says L0; the
+// default L0-L2 is a documented deviation). With L0 only, the obstacle slots of the features are
+// constant in training, so the network's weights on them stay at their random init and obstacles
+// at L1/L2 are out of distribution. Measured 2026-12-15 (seed 0, 3000 steps, 10 offsets):
+// demo_levels=0 gives L1 SR 72 % / CC_policy 9.70 (nonzero on every task), L2 SR 18 % / 20.48;
+// demo_levels=012 gives L1 82 % / 4.38, L2 80 % / 11.98 (an earlier version measured SR 0 % with L0
+// only; that no longer holds).
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>

@@ -54,7 +54,7 @@ struct ArenaBase {
 struct BaseRecipe {
   std::uint64_t seed = 0;
   int train_steps = 3000;         ///< 07's default
-  std::string demo_levels = "012";  ///< the obstacle-blind expert on L0-L2 (07: L0 alone gives SR 0 on L1)
+  std::string demo_levels = "012";  ///< the obstacle-blind expert on L0-L2 (07 with "0": L1 SR 72 %, L2 18 %, seed 0)
   Eigen::Index horizon = 4;       ///< chunk length (the env runs row 0)
   Eigen::Index width = 256;
   int depth = 3;
