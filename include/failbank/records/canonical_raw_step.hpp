@@ -42,8 +42,38 @@ namespace detail {
 /// 64-bit value sits on (or next to) a double rounding midpoint, where we give up. Returns false
 /// (p unspecified) when it gives up or the text is not a JSON number; the caller then uses
 /// std::from_chars. Tested bit-for-bit against std::from_chars on random and edge numbers.
+#if defined(__x86_64__) && (LDBL_MANT_DIG == 64)
+/// True iff long double arithmetic really carries 64 significand bits here: the x87 precision
+/// control is "extended" and the machine honours it (valgrind, for one, computes x87 in double
+/// precision, which would make the midpoint test below meaningless).
+inline bool x87_extended_precision() {
+  static const bool probed = [] {
+    volatile long double one = 1.0L;
+    volatile long double tiny = 0x1p-60L;
+    return one + tiny != one;
+  }();
+  unsigned short cw = 0;
+  __asm__("fnstcw %0" : "=m"(cw));
+  return probed && ((cw >> 8) & 3u) == 3u;
+}
+
+/// Eight ASCII digits at `p` (little endian load), as fast_float / simdjson test and convert them.
+inline bool eight_digits(const char* p, std::uint32_t& v) {
+  std::uint64_t w = 0;
+  std::memcpy(&w, p, 8);
+  if ((((w & 0xF0F0F0F0F0F0F0F0ULL) | (((w + 0x0606060606060606ULL) & 0xF0F0F0F0F0F0F0F0ULL) >> 4)) != 0x3333333333333333ULL))
+    return false;
+  w -= 0x3030303030303030ULL;
+  w = (w * 10) + (w >> 8);
+  w = (((w & 0x000000FF000000FFULL) * (100 + (1000000ULL << 32))) + (((w >> 16) & 0x000000FF000000FFULL) * (1 + (10000ULL << 32)))) >> 32;
+  v = static_cast<std::uint32_t>(w);
+  return true;
+}
+#endif
+
 inline bool decimal_to_double(const char*& p, const char* end, double& out) {
 #if defined(__x86_64__) && (LDBL_MANT_DIG == 64)
+  if (!x87_extended_precision()) return false;
   auto at = [&](char c) { return p < end && *p == c; };
   const bool neg = at('-');
   if (neg) ++p;
@@ -72,6 +102,19 @@ inline bool decimal_to_double(const char*& p, const char* end, double& out) {
   if (at('.')) {
     ++p;
     if (p >= end || *p < '0' || *p > '9') return false;
+    if (m == 0)
+      while (p < end && *p == '0') {  // 0.000123: leading zeros only move the exponent
+        --e10;
+        ++p;
+      }
+    // Eight digits per step while they fit in the 19 significant digits m may hold.
+    std::uint32_t eight = 0;
+    while (nd + 8 <= 19 && end - p >= 8 && eight_digits(p, eight)) {
+      m = m * 100000000u + eight;
+      if (m != 0) nd += 8;  // (m == 0 only if the eight were zeros after a zero integer part)
+      e10 -= 8;
+      p += 8;
+    }
     while (p < end && *p >= '0' && *p <= '9') {
       if (!take(static_cast<unsigned>(*p - '0'))) return false;
       --e10;

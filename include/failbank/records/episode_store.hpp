@@ -239,14 +239,14 @@ struct StoreScan {
   std::vector<Refusal> refusals;
 };
 
-namespace detail {
-
 /// Per-thread buffers of the reader, reused across episodes (a 300-step raw_steps.jsonl is ~2 MB).
-struct LoadScratch {
-  ByteBuffer file;
+struct ReaderScratch {
+  detail::ByteBuffer file;
   std::vector<std::size_t> line_ends;
   RawStep step;  ///< parse target when steps are verified but not kept
 };
+
+namespace detail {
 
 /// Digests of blobs already verified during a scan, shared by the loading threads. A blob is
 /// hashed once per store, not once per episode or step.
@@ -299,15 +299,16 @@ class StoreReader {
     return out;
   }
 
-  /// Load and verify one episode directory. Bad data never throws: it is a Refusal.
+  /// Load and verify one episode directory. Bad data never throws: it is a Refusal. Safe to call
+  /// from several threads at once (on one reader or several); each thread reuses its own file
+  /// buffer across calls.
   EpisodeLoad load(const std::filesystem::path& dir) {
-    detail::LoadScratch scratch;
+    thread_local ReaderScratch scratch;
     return load(dir, scratch);
   }
 
-  /// The same with caller-owned buffers (reuse one per thread when loading many episodes).
-  /// Safe to call from several threads at once on one reader.
-  EpisodeLoad load(const std::filesystem::path& dir, detail::LoadScratch& scratch) {
+  /// The same with caller-owned buffers.
+  EpisodeLoad load(const std::filesystem::path& dir, ReaderScratch& scratch) {
     EpisodeLoad out;
     try {
       std::string reason;
@@ -341,7 +342,7 @@ class StoreReader {
     if (nt == 0) nt = std::clamp(std::thread::hardware_concurrency(), 1u, 2u);
     if (nt > dirs.size()) nt = static_cast<unsigned>(dirs.size());
     if (nt <= 1) {
-      detail::LoadScratch scratch;
+      ReaderScratch scratch;
       for (const auto& dir : dirs) take(load(dir, scratch));
       return scan;
     }
@@ -355,7 +356,7 @@ class StoreReader {
     std::size_t next_claim = 0, next_visit = 0;
     bool stop = false;
     auto loader = [&] {
-      detail::LoadScratch scratch;
+      ReaderScratch scratch;
       for (;;) {
         std::size_t i = 0;
         {
@@ -414,7 +415,7 @@ class StoreReader {
  private:
   // Each file is read once into the thread's buffer; its size and sha256 are checked on that
   // buffer and raw_steps.jsonl is split and parsed from the same bytes.
-  LoadedEpisode load_checked(const std::filesystem::path& dir, detail::LoadScratch& scratch, std::string& reason) {
+  LoadedEpisode load_checked(const std::filesystem::path& dir, ReaderScratch& scratch, std::string& reason) {
     LoadedEpisode ep;
     ep.dir = dir;
     const std::string dir_id = dir.filename().string();
