@@ -129,3 +129,35 @@ TEST_CASE("Exact projection is unaffected by ties between duplicate rows", "[shi
     REQUIRE(kkt_failure(p, s, 1e-9).empty());
   }
 }
+
+// The row scans run four rows per instruction with AVX when the CPU has it (from m = 12 rows) and
+// two with SSE2 otherwise; the same operations in the same order and distinct row tags make the
+// two bit-identical. (On a CPU without AVX both solvers take the SSE2 path and this is trivial.)
+TEST_CASE("AVX and SSE2 row scans give bit-identical solutions", "[shield][qp]") {
+  constexpr int kMax = 32;
+  Rng rng(31337);
+  ActiveSetQp3<kMax> avx;
+  ActiveSetQp3<kMax> sse;
+  sse.allow_avx = false;
+  CbfQpProblem<kMax> p;
+  CbfQpSolution<kMax> a, b;
+  int infeasible = 0;
+  for (int trial = 0; trial < 4000; ++trial) {
+    const int m = 8 + static_cast<int>(rng.uniform_index(kMax - 7));
+    CbfQpInstanceOptions opt;
+    if (trial % 4 == 3) {
+      opt.scale_min = 0.05;
+      opt.scale_max = 40.0;
+    }
+    random_cbf_qp(rng, m, p, opt);
+    const QpStatus sa = avx.solve(p, a);
+    REQUIRE(sse.solve(p, b) == sa);
+    infeasible += sa == QpStatus::infeasible ? 1 : 0;
+    REQUIRE(a.v == b.v);
+    REQUIRE(a.violation == b.violation);
+    REQUIRE(a.iterations == b.iterations);
+    REQUIRE(a.active_count == b.active_count);
+    for (int j = 0; j < m; ++j) REQUIRE(a.multiplier[static_cast<std::size_t>(j)] == b.multiplier[static_cast<std::size_t>(j)]);
+  }
+  REQUIRE(infeasible >= 200);
+}

@@ -35,6 +35,15 @@
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
+// GCC/Clang on x86-64 built without -mavx: the scans also get an AVX version chosen at run time.
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__)) && defined(__SSE2__) && !defined(FAILBANK_QP3_AVX_DISPATCH)
+#define FAILBANK_QP3_AVX_DISPATCH 1
+#include <immintrin.h>
+#else
+#ifndef FAILBANK_QP3_AVX_DISPATCH
+#define FAILBANK_QP3_AVX_DISPATCH 0
+#endif
+#endif
 
 #include <Eigen/Geometry>
 
@@ -42,6 +51,19 @@
 #include "failbank/core/types.hpp"
 
 namespace failbank::shield {
+
+#if FAILBANK_QP3_AVX_DISPATCH
+namespace detail {
+/// Whether this CPU (and OS) runs AVX code; asked once.
+inline bool cpu_has_avx() noexcept {
+  static const bool has = [] {
+    __builtin_cpu_init();
+    return __builtin_cpu_supports("avx") != 0;
+  }();
+  return has;
+}
+}  // namespace detail
+#endif
 
 /// The CBF QP's data: nominal u, CBF rows g_jᵀv ≥ b_j, box bound T. Fixed capacity.
 template <int MaxConstraints = 32>
@@ -93,6 +115,11 @@ class ActiveSetQp3 {
   /// re-seating the working set at the new δ. Both give the same δ* and point; false reproduces
   /// the earlier path (the tests compare the two).
   bool certificate_pivot = true;
+
+  /// Let the row scans use AVX when the CPU has it (x86-64 GCC/Clang builds without -mavx pick
+  /// it at run time). The result is bit-identical either way; false keeps to SSE2 (the tests
+  /// compare the two).
+  bool allow_avx = true;
 
   /// Solves `problem` into `out`. Never throws, never writes NaN: non-finite data or a bad bound
   /// gives QpStatus::invalid_input with v = 0.
@@ -216,10 +243,11 @@ class ActiveSetQp3 {
     for (; j < count; ++j) scalar_row(j);
 
     if (!(poison == 0.0)) return invalid(out, count);
-    if (m_ % 2 == 1) {  // the padding row 0ᵀv ≥ −∞ never binds (its slack is +∞)
-      const std::size_t k = static_cast<std::size_t>(m_);
-      gx_[k] = gy_[k] = gz_[k] = 0.0;
-      b_[k] = -kInf;
+    // Padding rows 0ᵀv ≥ −∞ up to a multiple of the scan width never bind (their slack is +∞).
+    // (The arrays have kScanWidth − 1 spare rows, so this needs no loop bound.)
+    for (int k = m_; k < m_ + kScanWidth - 1; ++k) {
+      gx_[idx(k)] = gy_[idx(k)] = gz_[idx(k)] = 0.0;
+      b_[idx(k)] = -kInf;
     }
     Working w;
     double delta = 0.0;
@@ -256,7 +284,12 @@ class ActiveSetQp3 {
   static constexpr double kInf = std::numeric_limits<double>::infinity();
   static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-  static constexpr int kPadded = (MaxConstraints + 1) / 2 * 2;
+#if FAILBANK_QP3_AVX_DISPATCH
+  static constexpr int kScanWidth = 4;  // the AVX scan reads rows four at a time
+#else
+  static constexpr int kScanWidth = 2;
+#endif
+  static constexpr int kPadded = (MaxConstraints + kScanWidth - 1) / kScanWidth * kScanWidth;
   // Bits of a slack's mantissa that carry its row index in the scans (2^-(52-kTagBits) relative:
   // it only picks which violated row enters; the entering row's slack is recomputed exactly).
   static constexpr int kTagBits = std::bit_width(static_cast<unsigned>(kPadded - 1)) > 0
@@ -378,6 +411,37 @@ class ActiveSetQp3 {
   // a time. The row index rides in the low mantissa bits of each slack (see tagged()), so one minpd
   // keeps both the minimum and its row without compares or blends; the caller recomputes the
   // chosen row's exact slack. Rows are padded to an even count with a never-violated row.
+#if FAILBANK_QP3_AVX_DISPATCH
+  // The same scan four rows per instruction on CPUs with AVX (chosen at run time: the library is
+  // header-only and built for baseline x86-64). Same operations in the same order as the SSE2
+  // scan (no FMA), and the tags make every tagged slack distinct, so the chosen row and its value
+  // are bit-identical on either path. Below kAvxMinRows rows the call costs more than it saves.
+  static constexpr int kAvxMinRows = 12;
+  alignas(32) static constexpr std::array<std::uint64_t, kPadded> kRowTags = [] {
+    std::array<std::uint64_t, kPadded> t{};
+    for (int j = 0; j < kPadded; ++j) t[static_cast<std::size_t>(j)] = static_cast<std::uint64_t>(j);
+    return t;
+  }();
+  __attribute__((target("avx"), noinline)) void scan_rows_avx(double v0, double v1, double v2, double& raw, int& p) const noexcept {
+    const __m256d x = _mm256_set1_pd(v0), y = _mm256_set1_pd(v1), z = _mm256_set1_pd(v2);
+    const __m256d keep = _mm256_castsi256_pd(_mm256_set1_epi64x(static_cast<long long>(~kTagMask)));
+    __m256d mn = _mm256_set1_pd(kInf);
+    for (int j = 0; j < m_; j += 4) {
+      const __m256d sl = _mm256_sub_pd(
+          _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_load_pd(gx_ + j), x), _mm256_mul_pd(_mm256_load_pd(gy_ + j), y)),
+                        _mm256_mul_pd(_mm256_load_pd(gz_ + j), z)),
+          _mm256_load_pd(b_ + j));
+      const __m256d t = _mm256_or_pd(_mm256_and_pd(sl, keep),
+                                     _mm256_load_pd(reinterpret_cast<const double*>(kRowTags.data() + j)));
+      mn = _mm256_min_pd(t, mn);  // a NaN (tagged +∞ padding) is ignored: min returns mn
+    }
+    alignas(32) double m4[4];
+    _mm256_store_pd(m4, mn);
+    raw = std::min(std::min(m4[0], m4[1]), std::min(m4[2], m4[3]));
+    p = raw < kInf ? tag_of(raw) : 0;
+  }
+#endif
+
   void scan_rows(double v0, double v1, double v2, double& raw, int& p) const noexcept {
 #if defined(__SSE2__)
     const __m128d x = _mm_set1_pd(v0), y = _mm_set1_pd(v1), z = _mm_set1_pd(v2);
@@ -522,7 +586,14 @@ class ActiveSetQp3 {
       // Rows are padded to an even count with a never-violated row.
       double raw = first_raw;
       int p_raw = first_p;
-      if (!(raw == raw)) scan_rows(v0, v1, v2, raw, p_raw);
+      if (!(raw == raw)) {
+#if FAILBANK_QP3_AVX_DISPATCH
+        if (m_ >= kAvxMinRows && allow_avx && detail::cpu_has_avx())
+          scan_rows_avx(v0, v1, v2, raw, p_raw);
+        else
+#endif
+          scan_rows(v0, v1, v2, raw, p_raw);
+      }
       first_raw = kNaN;
       double worst = -kFeasTol;
       int p = 1 << 30;
@@ -644,10 +715,10 @@ class ActiveSetQp3 {
     }
   }
 
-  alignas(16) double gx_[kPadded];
-  alignas(16) double gy_[kPadded];
-  alignas(16) double gz_[kPadded];
-  alignas(16) double b_[kPadded];
+  alignas(32) double gx_[kPadded + kScanWidth];
+  alignas(32) double gy_[kPadded + kScanWidth];
+  alignas(32) double gz_[kPadded + kScanWidth];
+  alignas(32) double b_[kPadded + kScanWidth];
   int m_ = 0;
   double bound_ = 1.0;
 };
