@@ -104,12 +104,12 @@ EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const Aren
   arena::Arena env(key.task, key.level);
   auto source = collect::FlowPolicySource(pi, base.horizon(), base.model_dim(), base.normaliser);
   Rng rng(key.seed);
-  // Pre-step predicates of row 0: what the reset state already shows (a fallen obstacle).
+  // Pre-step predicates of row 0: what the state shows when the settle steps end (contacts already
+  // present and fallen obstacles), so the release's decomposition (§7) can attribute a persistent
+  // initial-state predicate to CC_init. collect::run_episode resets the same offset, so they hold.
   env.reset(key.offset);
   const auto names = env.hazard_names();
-  std::vector<std::string> initial;
-  for (std::size_t i = 0; i < env.obstacle_count(); ++i)
-    if (env.obstacle_fallen(i)) initial.push_back("fall " + names[i]);
+  const std::vector<std::string> initial = eval::active_predicates(env.initial_predicates(), env.obstacle_count(), names);
   eval::CostRowBuilder rows(initial);
   EvalEpisode out;
   out.key = key;
