@@ -4,7 +4,8 @@
 //   read+derive   + Stage 2a and the canonical lines (admit::detail::derive_episode_lines), discarded
 //   read+derive+admit  + Stage 2b on the train records, discarded
 //   whole pass    admit::run_pipeline: read -> derive -> admit -> write (derived folds + round)
-// The derive / admit / write costs are the differences of consecutive rows. CPU seconds are the
+// The derive / admit / write costs are the differences of consecutive rows (after a warm-up read,
+// so every row reads the store from the page cache). CPU seconds are the
 // load-independent figure on a shared machine; wall seconds are printed too.
 //
 //   bench_admit_pass [--episodes N] [--threads T] [--dir D] [--keep]
@@ -82,7 +83,7 @@ Phase run_phase(const std::string& name, const std::function<std::size_t()>& bod
 }
 
 void print(const Phase& p) {
-  std::printf("| %-18s | %s | %9zu | %7.2f | %7.2f (%6.2f user %6.2f sys) | %9.0f | %8.1f |\n", p.name.c_str(),
+  std::printf("| %-20s | %s | %9zu | %7.2f | %7.2f (%6.2f user %6.2f sys) | %9.0f | %8.1f |\n", p.name.c_str(),
               p.ok ? "ok  " : "FAIL", p.records, p.wall, p.cpu, p.user, p.sys,
               p.cpu > 0 ? static_cast<double>(p.records) / p.cpu : 0.0, static_cast<double>(p.rss_kb) / 1024.0);
   std::fflush(stdout);
@@ -161,6 +162,8 @@ int main(int argc, char** argv) {
   std::printf("| phase              | ok   |   records | wall s  | CPU s (user, sys)                  | records/CPU-s | peak RSS MiB |\n");
   std::printf("|---|---|---|---|---|---|---|\n");
   std::vector<Phase> ph;
+  // The first read pulls the store into the page cache; the differences below need warm reads.
+  print(run_phase("read (cache warm-up)", [&] { return partial_pass(store, threads, false, false); }));
   ph.push_back(run_phase("read", [&] { return partial_pass(store, threads, false, false); }));
   print(ph.back());
   ph.push_back(run_phase("read+derive", [&] { return partial_pass(store, threads, true, false); }));

@@ -106,4 +106,7 @@ static void BM_MergeTwoRounds(benchmark::State& st) {
   st.SetItemsProcessed(static_cast<std::int64_t>(st.iterations()) * static_cast<std::int64_t>(2 * (n + n / 10)));
   fs::remove_all(base);
 }
-BENCHMARK(BM_MergeTwoRounds)->Arg(20000)->Unit(benchmark::kMillisecond)->UseRealTime();
+BENCHMARK(BM_MergeTwoRounds)->Arg(20000)->Unit(benchmark::kMillisecond)->UseRealTime()->MeasureProcessCPUTime();
+// Two rounds the size of a 1M-step whole pass's admitted round (~272k train + 27k validation
+// records each): one merge per run (seconds each). CPU time is the whole process (both threads).
+BENCHMARK(BM_MergeTwoRounds)->Arg(272000)->Iterations(1)->Unit(benchmark::kSecond)->UseRealTime()->MeasureProcessCPUTime();

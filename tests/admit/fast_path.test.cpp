@@ -193,6 +193,18 @@ TEST_CASE("Direct derived record parser matches the tree parser", "[admit][fast]
     REQUIRE(d.bank_round == std::optional<std::string>("r2"));
     REQUIRE(d.offset == "17");
     REQUIRE(d.teacher.recovery == 1.0);
+    // Parsing into a reused record (the merge's path) gives the same records, also across a
+    // line with other key orders and a bank_round and back.
+    records::DerivedRecord reused;
+    for (const auto& l : lines) {
+      parse_derived_record_into(l, site, reused);
+      REQUIRE(reused == tree(l));
+    }
+    parse_derived_record_into(spaced, site, reused);
+    REQUIRE(reused == d);
+    parse_derived_record_into(lines[3], site, reused);
+    REQUIRE(reused == tree(lines[3]));
+    REQUIRE_FALSE(reused.bank_round.has_value());
   }
   // Corrupted lines: both parsers accept (with equal records) or both refuse with a format_error.
   failbank::Rng rng(5);

@@ -142,6 +142,11 @@ inline records::DerivedRecord parse_derived_line(std::string_view line, const fs
   return parse_derived_record_line(line, ErrorSite{path.string(), "line " + std::to_string(n), ""});
 }
 
+/// The same into a reused record (see parse_derived_record_into).
+inline void parse_derived_line_into(std::string_view line, const fs::path& path, std::size_t n, records::DerivedRecord& d) {
+  parse_derived_record_into(line, ErrorSite{path.string(), "line " + std::to_string(n), ""}, d);
+}
+
 /// Visit every derived record of a JSONL file.
 inline void for_each_derived(const fs::path& path, const std::function<void(records::DerivedRecord&&)>& visit) {
   for_each_line(path, [&](std::string_view line, std::size_t n) { visit(parse_derived_line(line, path, n)); });

@@ -117,15 +117,30 @@ inline void blob(JsonCursor& c, records::BlobRef& b) {
   seen.check(c, {K::kind, K::sha256, K::path, K::dtype, K::shape, K::nbytes});
 }
 
+/// Reads into `m`, reusing its nodes and strings while the keys arrive in the map's own order
+/// (every record of a file has the same observation keys, so re-parsing into the previous
+/// record's map allocates nothing); any other order falls back to insert-or-assign, which keeps
+/// the tree's semantics (the last of a repeated key wins).
 inline void blobs(JsonCursor& c, records::BlobRefMap& m) {
-  m.clear();
   if (c.peek() != '{') c.fail("expected an object of blob references");
+  auto next = m.begin();
+  bool in_order = true;
   c.object([&](std::string_view k) {
     JsonCursor::Scope s(c, k);
+    if (in_order && next != m.end() && next->first == k) {
+      blob(c, next->second);
+      ++next;
+      return;
+    }
+    if (in_order) {
+      m.erase(next, m.end());
+      in_order = false;
+    }
     records::BlobRef b;
     blob(c, b);
     m.insert_or_assign(std::string(k), std::move(b));
   });
+  if (in_order) m.erase(next, m.end());
 }
 
 inline void formal(JsonCursor& c, records::FormalProjection& p) {
@@ -221,12 +236,14 @@ inline void teacher(JsonCursor& c, records::TeacherScore& t) {
 
 }  // namespace detail
 
-/// Parse one derived-record line (see the header comment). `site.file` / `site.record` name the
+/// Parse one derived-record line into `d` (see the header comment), reusing its strings and
+/// blob maps (a reader of many lines passes the same record each time). Every field is
+/// overwritten; on a refusal `d` is left partly written. `site.file` / `site.record` name the
 /// file and line.
-inline records::DerivedRecord parse_derived_record_line(std::string_view line, const ErrorSite& site) {
+inline void parse_derived_record_into(std::string_view line, const ErrorSite& site, records::DerivedRecord& d) {
   using namespace detail;
   namespace K = records::keys;
-  records::DerivedRecord d;
+  d.bank_round.reset();  // optional: absent means "before the merge"
   JsonCursor c(line, site);
   Seen seen;
   if (c.peek() != '{') c.fail("expected a JSON object");
@@ -317,6 +334,12 @@ inline records::DerivedRecord parse_derived_record_line(std::string_view line, c
     JsonCursor::Scope sc(c, K::schema_version);
     c.fail("unknown schema '" + d.schema_version + "'");
   }
+}
+
+/// Parse one derived-record line into a new record.
+inline records::DerivedRecord parse_derived_record_line(std::string_view line, const ErrorSite& site) {
+  records::DerivedRecord d;
+  parse_derived_record_into(line, site, d);
   return d;
 }
 

@@ -204,7 +204,8 @@ class LineBatch {
         pl.line.clear();
         try {
           const std::size_t end = k + 1 < n ? starts_[k + 1] : text_.size();
-          pl.record = admit::parse_derived_line(std::string_view(text_).substr(starts_[k], end - starts_[k]), src, numbers_[k]);
+          admit::parse_derived_line_into(std::string_view(text_).substr(starts_[k], end - starts_[k]), src, numbers_[k],
+                                         pl.record);
           pl.record.bank_round = tag;
           admit::append_derived_json(pl.line, pl.record);
         } catch (...) {
