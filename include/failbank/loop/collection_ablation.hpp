@@ -383,7 +383,14 @@ inline ModeRun run_collection_mode(const ArenaBase& base, const CollectionAblati
   lc.fingerprint["task"] = lo.task;
   lc.fingerprint["level"] = lo.level;
   lc.fingerprint["seed"] = lo.seed;
-  auto stages = make_arena_stages(base, lo, o.store);
+  // The release's merge asserts (each round adds a train record; the bank has a triggered S1
+  // record) are sanity checks of a real collection; here an empty or S1-less bank is an outcome
+  // of the ablation (steering can make every episode fail before any admissible correction) to
+  // be reported, not a reason to stop. They change no record, so both modes drop them alike.
+  StoreStageOptions store = o.store;
+  store.merge.require_round_train = false;
+  store.merge.require_triggered_s1 = false;
+  auto stages = make_arena_stages(base, lo, store);
   const LoopResult lr = run_loop(stages, lc, observer);
   ModeRun r;
   r.mode = mode;
