@@ -24,7 +24,8 @@ int main(int argc, char** argv) {
   std::filesystem::path dir = std::filesystem::temp_directory_path() / "failbank-bench-store";
   int repeat = 3;
   bool keep = false;
-  bool no_write = false;  // read an existing store (kept by an earlier --keep run)
+  bool no_write = false;
+  unsigned threads = 0;  // ReaderOptions::threads (0 = min(2, hardware threads))  // read an existing store (kept by an earlier --keep run)
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -41,8 +42,9 @@ int main(int argc, char** argv) {
     else if (a == "--repeat") repeat = std::stoi(next());
     else if (a == "--keep") keep = true;
     else if (a == "--no-write") no_write = true;
+    else if (a == "--threads") threads = static_cast<unsigned>(std::stoul(next()));
     else {
-      std::fprintf(stderr, "usage: %s [--episodes N] [--steps S] [--dir PATH] [--durable] [--repeat R] [--keep]\n", argv[0]);
+      std::fprintf(stderr, "usage: %s [--episodes N] [--steps S] [--dir PATH] [--durable] [--repeat R] [--keep] [--no-write] [--threads T]\n", argv[0]);
       return 2;
     }
   }
@@ -62,7 +64,7 @@ int main(int argc, char** argv) {
 
   auto read_phase = [&](bool parse) {
     return [&, parse] {
-      records::StoreReader reader(dir, records::ReaderOptions{parse, parse, false});
+      records::StoreReader reader(dir, records::ReaderOptions{parse, parse, false, threads});
       std::size_t steps = 0;
       const auto scan = reader.for_each([&](records::LoadedEpisode&& e) { steps += static_cast<std::size_t>(e.manifest.step_count); });
       if (!scan.refusals.empty()) throw error("refused: " + scan.refusals.front().message());

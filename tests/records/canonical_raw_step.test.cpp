@@ -168,7 +168,10 @@ TEST_CASE("decimal to double conversion is bit identical to from_chars", "[recor
                         "9223372036854775808", "4503599627370496.5", "4503599627370497.5", "2.2250738585072014e-308",
                         "1.7976931348623157e+308", "5e-324", "123456789012345678e-17"})
     check(t);
-  CHECK(fast > total / 2);  // the fast conversion handles most numbers, from_chars the rest
+  // The fast conversion handles most numbers, from_chars the rest (all of them where long double
+  // is not the x87 extended format, or under valgrind, which computes x87 in double precision).
+  if (detail::fast_decimal_available()) CHECK(fast > total / 2);
+  else CHECK(fast == 0);
 }
 
 TEST_CASE("canonical fast path declines edited lines and the general parser decides", "[records][rawjson][canonical]") {

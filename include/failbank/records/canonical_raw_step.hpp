@@ -71,6 +71,15 @@ inline bool eight_digits(const char* p, std::uint32_t& v) {
 }
 #endif
 
+/// Whether decimal_to_double can convert at all here (else every number goes to from_chars).
+inline bool fast_decimal_available() {
+#if defined(__x86_64__) && (LDBL_MANT_DIG == 64)
+  return x87_extended_precision();
+#else
+  return false;
+#endif
+}
+
 inline bool decimal_to_double(const char*& p, const char* end, double& out) {
 #if defined(__x86_64__) && (LDBL_MANT_DIG == 64)
   if (!x87_extended_precision()) return false;
