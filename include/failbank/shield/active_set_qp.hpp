@@ -23,6 +23,14 @@
 // dual simplex on the LP  min δ  with bases of at most 4 rows (δ is exact up to a 1e-12 relative
 // nudge used only when rounding returns the same bound twice). least_violation() (certificate
 // restarts, then bisection) is only a fallback for rounding trouble.
+// After a certificate the failing row is pivoted into the working set (pivot_in) rather than the
+// working set re-seated; about 2/3 of the infeasible m = 16 benchmark instances then end after one
+// more scan.
+//
+// Cost (benchmarks/shield/qp_results.txt): the scans for the most violated row dominate. Each row's
+// slack carries the row index in its low mantissa bits, so a running minpd yields the minimum and
+// its row at once; the scans read SoA rows two at a time (SSE2) or, on CPUs with AVX, four at a time
+// (chosen at run time, bit-identical results); unit normals are stored without multiplies.
 // A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if b_j ≤ 0 it always holds and is dropped,
 // otherwise the status is infeasible and the violation is at least b_j.
 #include <algorithm>
