@@ -10,7 +10,9 @@
 // The on-disk passes are single iterations (each one is seconds long); their counters are
 // records/s, wall seconds and the process's peak resident set size during that pass (VmHWM,
 // reset through /proc/self/clear_refs before each pass). All rates are wall-clock (UseRealTime /
-// manual time): on a shared machine compare them with the CPU column.
+// manual time): on a shared machine compare them with the CPU column, which is the whole
+// process's CPU time (all worker threads) for the on-disk passes. bench_admit_pass
+// (admit_pass.cpp) gives the same pass phase by phase.
 #include <benchmark/benchmark.h>
 
 #include <chrono>
@@ -180,7 +182,7 @@ void BM_DeriveStore(benchmark::State& state) {
     report_pass(state, s.records, dt);
   }
 }
-BENCHMARK(BM_DeriveStore)->Iterations(1)->UseManualTime()->Unit(benchmark::kSecond);
+BENCHMARK(BM_DeriveStore)->Iterations(1)->UseManualTime()->MeasureProcessCPUTime()->Unit(benchmark::kSecond);
 
 /// Stage 2b on disk: read the derived train fold, gate it, write it, read it back and self-check.
 void BM_AdmitStore(benchmark::State& state) {
@@ -198,7 +200,7 @@ void BM_AdmitStore(benchmark::State& state) {
     state.counters["kept"] = static_cast<double>(s.stats.kept);
   }
 }
-BENCHMARK(BM_AdmitStore)->Iterations(1)->UseManualTime()->Unit(benchmark::kSecond);
+BENCHMARK(BM_AdmitStore)->Iterations(1)->UseManualTime()->MeasureProcessCPUTime()->Unit(benchmark::kSecond);
 
 /// The whole pass in one streaming sweep: read -> derive -> split -> admit -> write (derived folds
 /// and the admitted round).
@@ -219,7 +221,7 @@ void BM_WholePass(benchmark::State& state) {
     state.counters["kept"] = static_cast<double>(p.admit.at(0).kept);
   }
 }
-BENCHMARK(BM_WholePass)->Iterations(1)->UseManualTime()->Unit(benchmark::kSecond);
+BENCHMARK(BM_WholePass)->Iterations(1)->UseManualTime()->MeasureProcessCPUTime()->Unit(benchmark::kSecond);
 
 /// Reading and verifying alone (records' fail-closed reader), the floor under the whole pass.
 void BM_ReadVerifyStore(benchmark::State& state) {
@@ -236,7 +238,7 @@ void BM_ReadVerifyStore(benchmark::State& state) {
     benchmark::DoNotOptimize(scan.episodes_loaded);
   }
 }
-BENCHMARK(BM_ReadVerifyStore)->Iterations(1)->UseManualTime()->Unit(benchmark::kSecond);
+BENCHMARK(BM_ReadVerifyStore)->Iterations(1)->UseManualTime()->MeasureProcessCPUTime()->Unit(benchmark::kSecond);
 
 }  // namespace
 
