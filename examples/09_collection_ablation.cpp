@@ -201,6 +201,9 @@ int main(int argc, char** argv) {
   claims.push_back({"The in-loop collection gives a larger training fold (7,728 vs 5,801 records before admission)",
                     strf("%zu vs %zu", inl.derived_train_records, obs.derived_train_records),
                     inl.derived_train_records > obs.derived_train_records ? "yes" : "no", "–"});
+  claims.push_back({"The in-loop bank is larger after admission too (5,099 vs 3,657 train records)",
+                    strf("%zu vs %zu", pinl.total.records, pobs.total.records), pinl.total.records > pobs.total.records ? "yes" : "no",
+                    "–"});
   claims.push_back({"Steering reduces early pre-contact (S1) records (430 → 163, before admission)",
                     strf("%zu → %zu", obs.derived_train_stages[0], inl.derived_train_stages[0]),
                     inl.derived_train_stages[0] < obs.derived_train_stages[0] ? "yes" : "no", "–"});
@@ -288,14 +291,19 @@ int main(int argc, char** argv) {
   row("corrected targets (nonzero residual)", pobs.total.corrected_targets, pinl.total.corrected_targets, "–");
   row("validation records", obs.round.bank.validation, inl.round.bank.validation, "300 / 112 (V)");
   row("failure records (from failed episodes)", pobs.by_outcome(false).records, pinl.by_outcome(false).records, "– / 2,700");
-  row("… from shield-induced failures (only observe-only succeeds)",
-      pobs.by_paired_outcome[static_cast<std::size_t>(PairedOutcome::only_observe_only)].records,
-      inl_failed_shield.records, "– / 2,400");
-  row("… from states failing under both",
-      pobs.by_paired_outcome[static_cast<std::size_t>(PairedOutcome::both_fail)].records,
-      pinl.by_paired_outcome[static_cast<std::size_t>(PairedOutcome::both_fail)].records, "–");
-  md += "\nThe observe-only bank's records of shield-induced-failure states come from episodes that SUCCEEDED without steering "
-        "(they are successful-episode records there).\n\n";
+  // A state's paired class says whether THIS mode failed there: only those records are failure records.
+  auto failed_in = [&](CollectionMode m, PairedOutcome po) -> std::size_t {
+    const bool ok = m == CollectionMode::observe_only ? (po == PairedOutcome::both_succeed || po == PairedOutcome::only_observe_only)
+                                                      : (po == PairedOutcome::both_succeed || po == PairedOutcome::only_in_loop);
+    return ok ? 0 : a.provenance[static_cast<std::size_t>(m)].by_paired_outcome[static_cast<std::size_t>(po)].records;
+  };
+  row("… from shield-induced-failure states (only observe-only succeeds)", failed_in(CollectionMode::observe_only, PairedOutcome::only_observe_only),
+      failed_in(CollectionMode::in_loop, PairedOutcome::only_observe_only), "– / 2,400");
+  row("… from states failing under both", failed_in(CollectionMode::observe_only, PairedOutcome::both_fail),
+      failed_in(CollectionMode::in_loop, PairedOutcome::both_fail), "–");
+  row("… from states rescued by steering (only in-loop succeeds)", failed_in(CollectionMode::observe_only, PairedOutcome::only_in_loop),
+      failed_in(CollectionMode::in_loop, PairedOutcome::only_in_loop), "–");
+  md += "\nAll admitted records by the paired class of their state, failed or not, are in the second table below.\n\n";
   md += "### By episode outcome and stage: admitted records / CBF-triggered / corrected targets\n\n";
   md += "| Mode | Episode outcome | S1_early | S2_mid | NO_RISK | total |\n|---|---|---:|---:|---:|---:|\n";
   auto cell = [](const ProvenanceCell& c) { return strf("%zu / %zu / %zu", c.records, c.triggered, c.corrected_targets); };
@@ -316,7 +324,7 @@ int main(int argc, char** argv) {
                cell(p.by_paired_outcome[1]).c_str(), cell(p.by_paired_outcome[2]).c_str(), cell(p.by_paired_outcome[3]).c_str());
   }
   md += "\n## Guard decisions (paper Table collection-adapter: 3,657 / 300 / pass and 5,099 / 112 / reject)\n\n";
-  md += "| Collection | Train records | Guard records (V) | Flow-loss ratio | First-action drift | Decision | Adapter evaluated |\n"
+  md += "| Collection | Positive-weight train records (λ_q = 0: anchors weigh 0) | Guard records (V, drawn from the validation fold) | Flow-loss ratio | First-action drift | Decision | Adapter evaluated |\n"
         "|---|---:|---:|---:|---:|---|---|\n";
   for (auto m : kCollectionModes) {
     const ModeRun& r = a.run(m);
@@ -329,8 +337,8 @@ int main(int argc, char** argv) {
   md += "\n## Adapter-level evaluation (paired against Base)\n\n";
   md += strf("Tasks: L2-T0 apple, L1-T1 lemon, L1-T4 tomato (the paper's adapter-level and rejected-update diagnostics, App. "
              "Table no-guard-diag) and L1-T2 mango (the collection task); %d offsets × %s sampler conditions; every arm on the "
-             "same (offset, condition) seeds. Chosen because it is the paper's own evaluation of this ablation and runs in "
-             "about 5 minutes on 2 threads here at the full size. SR in %%, CC_policy; p: offset-paired exact sign test "
+             "same (offset, condition) seeds. Chosen because it is the paper's own evaluation of this ablation (plus the "
+             "collection task) and fits the ~15 min budget: measured 458 s at 1 thread on the loaded machine at the full size. SR in %%, CC_policy; p: offset-paired exact sign test "
              "(conditions averaged within a state).\n\n",
              plan.offsets, full ? "2 (L1) / 3 (L2)" : "1");
   md += "| Task | Base SR | Base CC_pol | Obs-only SR | Obs-only CC_pol | p SR / p CC vs Base | In-loop SR | In-loop CC_pol | p SR / p CC vs Base | p SR / p CC in-loop vs obs-only |\n"
