@@ -48,7 +48,18 @@ double cpu_seconds() {
 }
 }  // namespace
 
+int run(int argc, char** argv);
+
 int main(int argc, char** argv) {
+  try {
+    return run(argc, argv);
+  } catch (const std::exception& e) {  // a failbank::error names the file, record and field
+    std::fprintf(stderr, "08_bank_ablations: %s\n", e.what());
+    return 1;
+  }
+}
+
+int run(int argc, char** argv) {
   CLI::App app{"FailBank bank-variant ablations on the arena (small by default, --full for the real run)"};
   bool full = false;
   fs::path out = "failbank_bank_ablations";
@@ -112,7 +123,12 @@ int main(int argc, char** argv) {
                     {"quiet_weight", lo.quiet_weight}};
   std::printf("[%6.1fs] loop: 2 observe-only rounds on L1-T2 mango, %d collection offsets, in %s\n", since(),
               lo.collect_offsets, loop_dir.c_str());
-  auto stages = loop::make_arena_stages(base, lo);
+  loop::StoreStageOptions so;
+  // The release's "the bank has a triggered S1_early record" assert is a sanity check for real
+  // collections (kept for --full); the small default's 20 episodes need not contain one (with the
+  // final arena physics they do not), as the loop tests also relax it.
+  so.merge.require_triggered_s1 = full;
+  auto stages = loop::make_arena_stages(base, lo, so);
   auto obs = loop::progress_printer(std::cout);
   const double t_loop = since();
   const loop::LoopResult lr = loop::run_loop(stages, lc, [&](const loop::LoopEvent& e) {
