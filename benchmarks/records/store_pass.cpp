@@ -25,7 +25,7 @@ int main(int argc, char** argv) {
   int repeat = 3;
   bool keep = false;
   bool no_write = false;
-  unsigned threads = 0;  // ReaderOptions::threads (0 = min(2, hardware threads))  // read an existing store (kept by an earlier --keep run)
+  unsigned threads = 0;  // ReaderOptions::threads (0 = the calling thread)  // read an existing store (kept by an earlier --keep run)
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {

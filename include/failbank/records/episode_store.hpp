@@ -220,8 +220,9 @@ struct ReaderOptions {
   bool verify_blobs = false;
   /// Keep the verified raw lines (for tools that copy or re-hash).
   bool keep_lines = false;
-  /// Threads that load and verify episodes in for_each / load_all: 0 = min(2, hardware threads),
-  /// 1 = everything in the calling thread. The visitor always runs in the calling thread, one
+  /// Threads that load and verify episodes in for_each / load_all: 0 and 1 = everything in the
+  /// calling thread (measured fastest on the 2-core machine: 1.06 s vs 1.33-1.99 s CPU and 1.55 s
+  /// vs 2.0-3.0 s wall for 60k records, benchmarks/records/RESULTS.md), N > 1 = N loader threads. The visitor always runs in the calling thread, one
   /// episode at a time, in episode_dirs() order, so results do not depend on this number.
   unsigned threads = 0;
 };
@@ -339,7 +340,7 @@ class StoreReader {
       visit(std::move(*l.episode));
     };
     unsigned nt = options_.threads;
-    if (nt == 0) nt = std::clamp(std::thread::hardware_concurrency(), 1u, 2u);
+    if (nt == 0) nt = 1;
     if (nt > dirs.size()) nt = static_cast<unsigned>(dirs.size());
     if (nt <= 1) {
       ReaderScratch scratch;
