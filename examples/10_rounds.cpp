@@ -105,6 +105,9 @@ int main(int argc, char** argv) {
   o.loop.progress = &std::cout;
   o.rounds = rounds > 0 ? rounds : (full ? 5 : 3);
   o.out_dir = out;
+  // The release's "bank has a triggered S1_early record" assert (a sanity check of a real
+  // collection; it changes no record): the reduced default's 19 train offsets need not contain one.
+  if (!full) o.store.merge.require_triggered_s1 = false;
   o.fingerprint = {{"base_sha256", base.checkpoint_sha256}, {"recipe", "paper"}, {"quiet_weight", o.loop.quiet_weight}};
   std::printf("[%6.1fs] loop: %d rounds on L1-T2 mango, %d collection offsets per round (offset 0 held out)\n", since(),
               o.rounds, o.loop.collect_offsets);
