@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <string>
 
 #include "failbank/core/rng.hpp"
@@ -160,4 +161,82 @@ TEST_CASE("AVX and SSE2 row scans give bit-identical solutions", "[shield][qp]")
     for (int j = 0; j < m; ++j) REQUIRE(a.multiplier[static_cast<std::size_t>(j)] == b.multiplier[static_cast<std::size_t>(j)]);
   }
   REQUIRE(infeasible >= 200);
+}
+
+// From m = 12 rows the normalisation pass also runs four rows per instruction with AVX; a group
+// with a degenerate or non-finite row goes pair by pair as the SSE2 pass takes it. Rows of every
+// kind (unit, scaled, within the unit tolerance, zero with b ≤ 0 and b > 0, tiny, duplicated,
+// NaN) at random positions, so groups of four mix them in every way: the solutions must be
+// bit-identical with and without AVX. (Trivial on a CPU without AVX.)
+TEST_CASE("AVX and SSE2 normalisation give bit-identical solutions on mixed rows", "[shield][qp]") {
+  constexpr int kMax = 32;
+  Rng rng(271828);
+  ActiveSetQp3<kMax> avx;
+  ActiveSetQp3<kMax> sse;
+  sse.allow_avx = false;
+  CbfQpProblem<kMax> p;
+  CbfQpSolution<kMax> a, b;
+  int infeasible = 0, invalid = 0, optimal = 0, degenerate_rows = 0, scaled_rows = 0;
+  for (int trial = 0; trial < 4000; ++trial) {
+    const int m = 12 + static_cast<int>(rng.uniform_index(kMax - 11));
+    random_cbf_qp(rng, m, p);
+    // Per instance a share of rows is altered (0: all unit, the benchmark's case; up to 1/2).
+    const double share = static_cast<double>(trial % 5) / 8.0;
+    for (int j = 0; j < m; ++j) {
+      if (!(rng.uniform01() < share)) continue;
+      const std::size_t k = static_cast<std::size_t>(j);
+      Vec3& g = p.normal[k];
+      double& rhs = p.rhs[k];
+      switch (rng.uniform_index(7)) {
+        case 0: {
+          const double s = rng.uniform(0.05, 40.0);
+          g *= s;
+          rhs *= s;
+          ++scaled_rows;
+          break;
+        }
+        case 1: g *= 1.0 + 2e-15; break;  // ‖g‖² within 1e-14 of 1: taken as unit
+        case 2:
+          g.setZero();
+          rhs = -0.1;  // always holds: dropped
+          ++degenerate_rows;
+          break;
+        case 3:
+          g.setZero();
+          rhs = rng.uniform(0.0, 0.2);  // cannot be met: violation at least rhs
+          ++degenerate_rows;
+          break;
+        case 4:
+          g *= 1e-13;  // ‖g‖² = 1e-26: degenerate
+          rhs *= 1e-13;
+          ++degenerate_rows;
+          break;
+        case 5:
+          if (j > 0) {
+            g = p.normal[k - 1];  // ties between rows in one group or across groups
+            rhs = p.rhs[k - 1];
+          }
+          break;
+        default:
+          if (trial % 50 == 7) rhs = std::numeric_limits<double>::quiet_NaN();
+          break;
+      }
+    }
+    const QpStatus sa = avx.solve(p, a);
+    REQUIRE(sse.solve(p, b) == sa);
+    infeasible += sa == QpStatus::infeasible ? 1 : 0;
+    invalid += sa == QpStatus::invalid_input ? 1 : 0;
+    optimal += sa == QpStatus::optimal ? 1 : 0;
+    REQUIRE(a.v == b.v);
+    REQUIRE(a.violation == b.violation);
+    REQUIRE(a.iterations == b.iterations);
+    REQUIRE(a.active_count == b.active_count);
+    REQUIRE(a.box_multiplier == b.box_multiplier);
+    for (int j = 0; j < m; ++j) REQUIRE(a.multiplier[static_cast<std::size_t>(j)] == b.multiplier[static_cast<std::size_t>(j)]);
+  }
+  REQUIRE(optimal >= 500);
+  REQUIRE(infeasible >= 500);
+  REQUIRE(invalid >= 10);
+  REQUIRE(degenerate_rows >= 2000);
+  REQUIRE(scaled_rows >= 1000);
 }

@@ -30,7 +30,8 @@
 // Cost (benchmarks/shield/qp_results.txt): the scans for the most violated row dominate. Each row's
 // slack carries the row index in its low mantissa bits, so a running minpd yields the minimum and
 // its row at once; the scans read SoA rows two at a time (SSE2) or, on CPUs with AVX, four at a time
-// (chosen at run time, bit-identical results); unit normals are stored without multiplies.
+// (chosen at run time, bit-identical results); unit normals are stored without multiplies. From
+// m = 12 the normalisation pass also runs four rows at a time with AVX (same dispatch and option).
 // A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if b_j ≤ 0 it always holds and is dropped,
 // otherwise the status is infeasible and the violation is at least b_j.
 #include <algorithm>
@@ -146,109 +147,22 @@ class ActiveSetQp3 {
     for (int j = 0; j < count; ++j) out.multiplier[static_cast<std::size_t>(j)] = 0.0;
     bound_ = problem.bound;
     m_ = count;
-    double unfixable = 0.0;
-    double poison = 0.0;
     // Normalisation fused with the first violation scan (at v = u, δ = 0): every row is touched
     // once here, so the first most-violated row costs no second pass over the data. Rows keep
     // their index (slot j is row j): an unusable row becomes the never-binding 0ᵀv ≥ −∞.
-    const double u0 = problem.u.x(), u1 = problem.u.y(), u2 = problem.u.z();
-    double first_raw = kInf;
-    int first_p = 0;
-    bool all_unit = true;  // every usable row was taken as it is (‖g‖ = 1 to 1e-14): λ needs no rescaling
-    auto scalar_row = [&](int j) {
-      const std::size_t k = static_cast<std::size_t>(j);
-      const Vec3& g = problem.normal[k];
-      const double b = problem.rhs[k];
-      const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
-      // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for any NaN/Inf (nn overflows to Inf
-      // or is NaN): one check after the loop instead of four per row.
-      const double probe = nn + std::abs(b);
-      poison += probe - probe;
-      if (!(nn > 1e-24)) {
-        if (b > 0.0) unfixable = std::max(unfixable, b);
-        gx_[k] = gy_[k] = gz_[k] = 0.0;
-        b_[k] = -kInf;
-        return;
-      }
-      // Unit normals (the distance-form barrier) skip the division: within 1e-14 the unit-Gram
-      // formulas below stay exact to far better than the 1e-9 we promise.
-      const double inv = std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
-      all_unit = all_unit && inv == 1.0;
-      const double hx = g.x() * inv, hy = g.y() * inv, hz = g.z() * inv, hb = b * inv;
-      gx_[k] = hx;
-      gy_[k] = hy;
-      gz_[k] = hz;
-      b_[k] = hb;
-      const double sl = hx * u0 + hy * u1 + hz * u2 - hb;
-      if (sl < first_raw) {
-        first_raw = sl;
-        first_p = j;
-      }
-    };
-    int j = 0;
-#if defined(__SSE2__)
-    {
-      // Two rows per step (the rows arrive as an array of Vec3; they leave as the SoA gx_/gy_/gz_/b_
-      // the scans read). Unit normals (the distance-form barrier, the benchmark) are stored as they
-      // are; other pairs are divided by their norms; a pair with a degenerate or non-finite normal
-      // takes the scalar path. The constants are read from memory (folded into the instructions):
-      // as set1 registers they were re-materialised on every pass.
-      const __m128d x0 = _mm_set1_pd(u0), x1 = _mm_set1_pd(u1), x2 = _mm_set1_pd(u2);
-      __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf);
-      __m128i tag = _mm_set_epi64x(1, 0);
-      for (; j + 1 < count; j += 2, tag = _mm_add_epi64(tag, _mm_load_si128(reinterpret_cast<const __m128i*>(kTwoI)))) {
-        // Rows j and j + 1 are six consecutive doubles x0 y0 z0 x1 y1 z1 (std::array of Vec3):
-        // three unaligned loads and three shuffles give the pairs (x0 x1), (y0 y1), (z0 z1).
-        static_assert(sizeof(Vec3) == 3 * sizeof(double), "rows must be packed");
-        const double* g0 = problem.normal[static_cast<std::size_t>(j)].data();
-        const __m128d xy0 = _mm_loadu_pd(g0), zx = _mm_loadu_pd(g0 + 2), yz1 = _mm_loadu_pd(g0 + 4);
-        __m128d x = _mm_shuffle_pd(xy0, zx, 2);
-        __m128d y = _mm_shuffle_pd(xy0, yz1, 1);
-        __m128d z = _mm_shuffle_pd(zx, yz1, 2);
-        __m128d bb = _mm_loadu_pd(problem.rhs.data() + j);
-        const __m128d nn = _mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x), _mm_mul_pd(y, y)), _mm_mul_pd(z, z));
-        const __m128d abs_mask = _mm_load_pd(abs_mask_ptr());
-        const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, _mm_load_pd(kOne)), abs_mask), _mm_load_pd(kUnitTol));
-        if (_mm_movemask_pd(is_unit) != 3) {
-          if (_mm_movemask_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny))) != 3) {
-            scalar_row(j);
-            scalar_row(j + 1);
-            continue;
-          }
-          // nn = ∞ (a huge or infinite g) must be refused like a NaN: (nn + |b|) − itself is NaN then.
-          all_unit = false;
-          const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
-          pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
-          const __m128d inv =
-              _mm_or_pd(_mm_and_pd(is_unit, _mm_load_pd(kOne)), _mm_andnot_pd(is_unit, _mm_div_pd(_mm_load_pd(kOne), _mm_sqrt_pd(nn))));
-          x = _mm_mul_pd(x, inv);
-          y = _mm_mul_pd(y, inv);
-          z = _mm_mul_pd(z, inv);
-          bb = _mm_mul_pd(bb, inv);
-        }
-        _mm_store_pd(gx_ + j, x);
-        _mm_store_pd(gy_ + j, y);
-        _mm_store_pd(gz_ + j, z);
-        _mm_store_pd(b_ + j, bb);
-        const __m128d sl = _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x0), _mm_mul_pd(y, x1)), _mm_mul_pd(z, x2)), bb);
-        // g is finite here (a unit norm, or the probe above), u is finite: sl − sl is 0 unless b
-        // is NaN/Inf. One check after the loop.
-        pois = _mm_add_pd(pois, _mm_sub_pd(sl, sl));
-        mn = _mm_min_pd(tagged(sl, tag), mn);
-      }
-      alignas(16) double m2[2], p2[2];
-      _mm_store_pd(m2, mn);
-      _mm_store_pd(p2, pois);
-      poison += p2[0] + p2[1];
-      for (int lane = 0; lane < 2; ++lane) {
-        if (m2[lane] < first_raw) {
-          first_raw = m2[lane];
-          first_p = tag_of(m2[lane]);
-        }
-      }
-    }
+    Norm st;
+#if FAILBANK_QP3_AVX_DISPATCH
+    // Same dispatch as the scans (below kAvxMinRows rows the call costs more than it saves).
+    if (count >= kAvxMinRows && allow_avx && detail::cpu_has_avx())
+      st = normalise_avx(problem);  // by value: st's address must not escape the SSE2 path
+    else
 #endif
-    for (; j < count; ++j) scalar_row(j);
+      normalise(problem, st);
+    const double poison = st.poison;
+    const double unfixable = st.unfixable;
+    const bool all_unit = st.all_unit;
+    const double first_raw = st.first_raw;
+    const int first_p = st.first_p;
 
     if (!(poison == 0.0)) return invalid(out, count);
     // Padding rows 0ᵀv ≥ −∞ up to a multiple of the scan width never bind (their slack is +∞).
@@ -322,6 +236,202 @@ class ActiveSetQp3 {
   static __m128d tagged(__m128d s, __m128i tag) noexcept {
     const __m128d keep = _mm_load_pd(reinterpret_cast<const double*>(kKeepBits));
     return _mm_or_pd(_mm_and_pd(s, keep), _mm_castsi128_pd(tag));
+  }
+#endif
+
+  // The normalisation pass's results: the most violated row at v = u (a tagged slack from the
+  // paired rows, an exact one from rows taken one at a time), whether every usable row was unit,
+  // the violation forced by unusable rows, and the NaN/Inf poison (0 for finite data).
+  struct Norm {
+    double first_raw = kInf;
+    int first_p = 0;
+    bool all_unit = true;  // every usable row was taken as it is (‖g‖ = 1 to 1e-14): λ needs no rescaling
+    double unfixable = 0.0;
+    double poison = 0.0;
+  };
+
+  // One row on its own (degenerate or non-finite pairs, the odd last row).
+  __attribute__((always_inline)) inline void normalise_row(const Problem& problem, int j, Norm& st) noexcept {
+    const std::size_t k = static_cast<std::size_t>(j);
+    const Vec3& g = problem.normal[k];
+    const double b = problem.rhs[k];
+    const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
+    // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for any NaN/Inf (nn overflows to Inf
+    // or is NaN): one check after the loop instead of four per row.
+    const double probe = nn + std::abs(b);
+    st.poison += probe - probe;
+    if (!(nn > 1e-24)) {
+      if (b > 0.0) st.unfixable = std::max(st.unfixable, b);
+      gx_[k] = gy_[k] = gz_[k] = 0.0;
+      b_[k] = -kInf;
+      return;
+    }
+    // Unit normals (the distance-form barrier) skip the division: within 1e-14 the unit-Gram
+    // formulas below stay exact to far better than the 1e-9 we promise.
+    const double inv = std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
+    st.all_unit = st.all_unit && inv == 1.0;
+    const double hx = g.x() * inv, hy = g.y() * inv, hz = g.z() * inv, hb = b * inv;
+    gx_[k] = hx;
+    gy_[k] = hy;
+    gz_[k] = hz;
+    b_[k] = hb;
+    const double sl = hx * problem.u.x() + hy * problem.u.y() + hz * problem.u.z() - hb;
+    if (sl < st.first_raw) {
+      st.first_raw = sl;
+      st.first_p = j;
+    }
+  }
+
+#if defined(__SSE2__)
+  // Rows j and j + 1 (the arrays of Vec3 leave as the SoA gx_/gy_/gz_/b_ the scans read). Unit
+  // normals (the distance-form barrier, the benchmark) are stored as they are; other pairs are
+  // divided by their norms; a pair with a degenerate or non-finite normal goes row by row. The
+  // constants are read from memory (folded into the instructions): as set1 registers they were
+  // re-materialised on every pass. x0/x1/x2: u broadcast; tag: the rows' indices (tagged()).
+  __attribute__((always_inline)) inline void normalise_pair(const Problem& problem, int j, __m128d x0, __m128d x1, __m128d x2,
+                                                            __m128i tag, __m128d& mn, __m128d& pois, Norm& st) noexcept {
+    // Rows j and j + 1 are six consecutive doubles x0 y0 z0 x1 y1 z1 (std::array of Vec3):
+    // three unaligned loads and three shuffles give the pairs (x0 x1), (y0 y1), (z0 z1).
+    static_assert(sizeof(Vec3) == 3 * sizeof(double), "rows must be packed");
+    const double* g0 = problem.normal[static_cast<std::size_t>(j)].data();
+    const __m128d xy0 = _mm_loadu_pd(g0), zx = _mm_loadu_pd(g0 + 2), yz1 = _mm_loadu_pd(g0 + 4);
+    __m128d x = _mm_shuffle_pd(xy0, zx, 2);
+    __m128d y = _mm_shuffle_pd(xy0, yz1, 1);
+    __m128d z = _mm_shuffle_pd(zx, yz1, 2);
+    __m128d bb = _mm_loadu_pd(problem.rhs.data() + j);
+    const __m128d nn = _mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x), _mm_mul_pd(y, y)), _mm_mul_pd(z, z));
+    const __m128d abs_mask = _mm_load_pd(abs_mask_ptr());
+    const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, _mm_load_pd(kOne)), abs_mask), _mm_load_pd(kUnitTol));
+    if (_mm_movemask_pd(is_unit) != 3) {
+      if (_mm_movemask_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny))) != 3) {
+        normalise_row(problem, j, st);
+        normalise_row(problem, j + 1, st);
+        return;
+      }
+      // nn = ∞ (a huge or infinite g) must be refused like a NaN: (nn + |b|) − itself is NaN then.
+      st.all_unit = false;
+      const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
+      pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
+      const __m128d inv =
+          _mm_or_pd(_mm_and_pd(is_unit, _mm_load_pd(kOne)), _mm_andnot_pd(is_unit, _mm_div_pd(_mm_load_pd(kOne), _mm_sqrt_pd(nn))));
+      x = _mm_mul_pd(x, inv);
+      y = _mm_mul_pd(y, inv);
+      z = _mm_mul_pd(z, inv);
+      bb = _mm_mul_pd(bb, inv);
+    }
+    _mm_store_pd(gx_ + j, x);
+    _mm_store_pd(gy_ + j, y);
+    _mm_store_pd(gz_ + j, z);
+    _mm_store_pd(b_ + j, bb);
+    const __m128d sl = _mm_sub_pd(_mm_add_pd(_mm_add_pd(_mm_mul_pd(x, x0), _mm_mul_pd(y, x1)), _mm_mul_pd(z, x2)), bb);
+    // g is finite here (a unit norm, or the probe above), u is finite: sl − sl is 0 unless b
+    // is NaN/Inf. One check after the loop.
+    pois = _mm_add_pd(pois, _mm_sub_pd(sl, sl));
+    mn = _mm_min_pd(tagged(sl, tag), mn);
+  }
+#endif
+
+  // The normalisation pass, two rows at a time (SSE2). The paired rows' tagged minimum joins
+  // first_raw before the odd last row does (strict <: ties keep the earlier candidate); the AVX
+  // pass keeps this order so both choose the same row with the same value.
+  __attribute__((always_inline)) inline void normalise(const Problem& problem, Norm& st) noexcept {
+    const int count = problem.count;
+    int j = 0;
+#if defined(__SSE2__)
+    {
+      const __m128d x0 = _mm_set1_pd(problem.u.x()), x1 = _mm_set1_pd(problem.u.y()), x2 = _mm_set1_pd(problem.u.z());
+      __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf);
+      __m128i tag = _mm_set_epi64x(1, 0);
+      for (; j + 1 < count; j += 2, tag = _mm_add_epi64(tag, _mm_load_si128(reinterpret_cast<const __m128i*>(kTwoI))))
+        normalise_pair(problem, j, x0, x1, x2, tag, mn, pois, st);
+      alignas(16) double m2[2], p2[2];
+      _mm_store_pd(m2, mn);
+      _mm_store_pd(p2, pois);
+      st.poison += p2[0] + p2[1];
+      for (int lane = 0; lane < 2; ++lane) {
+        if (m2[lane] < st.first_raw) {
+          st.first_raw = m2[lane];
+          st.first_p = tag_of(m2[lane]);
+        }
+      }
+    }
+#endif
+    for (; j < count; ++j) normalise_row(problem, j, st);
+  }
+
+#if FAILBANK_QP3_AVX_DISPATCH
+  // The same pass four rows per instruction (AVX, chosen at run time from kAvxMinRows rows like
+  // the scans). Bit-identical to normalise(): the same operations per row in the same order (no
+  // FMA; a pair the SSE2 pass takes as it is gets multiplied by exactly 1.0 here), a group with a
+  // degenerate or non-finite row goes pair by pair exactly as normalise() takes it, and the
+  // tagged minima are all distinct, so their minimum does not depend on how rows are grouped.
+  __attribute__((target("avx"), noinline)) Norm normalise_avx(const Problem& problem) noexcept {
+    Norm st;
+    const int count = problem.count;
+    const double u0 = problem.u.x(), u1 = problem.u.y(), u2 = problem.u.z();
+    const __m256d x0 = _mm256_set1_pd(u0), x1 = _mm256_set1_pd(u1), x2 = _mm256_set1_pd(u2);
+    const __m128d p0 = _mm_set1_pd(u0), p1 = _mm_set1_pd(u1), p2 = _mm_set1_pd(u2);
+    const __m256d one = _mm256_set1_pd(1.0), unit_tol = _mm256_set1_pd(1e-14), tiny = _mm256_set1_pd(1e-24);
+    const __m256d abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
+    const __m256d keep = _mm256_castsi256_pd(_mm256_set1_epi64x(static_cast<long long>(~kTagMask)));
+    __m256d pois4 = _mm256_setzero_pd(), mn4 = _mm256_set1_pd(kInf);
+    __m128d pois = _mm_setzero_pd(), mn = _mm_set1_pd(kInf);
+    auto pair_tag = [](int k) { return _mm_load_si128(reinterpret_cast<const __m128i*>(kRowTags.data() + k)); };
+    int j = 0;
+    for (; j + 3 < count; j += 4) {
+      // Rows j..j+3 are twelve doubles; 128-bit halves x0y0|x2y2, z0x1|z2x3, y1z1|y3z3 and three
+      // in-lane shuffles give (x0 x1 x2 x3), (y0 ..), (z0 ..).
+      const double* g0 = problem.normal[static_cast<std::size_t>(j)].data();
+      const __m256d xy = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(g0)), _mm_loadu_pd(g0 + 6), 1);
+      const __m256d zx = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(g0 + 2)), _mm_loadu_pd(g0 + 8), 1);
+      const __m256d yz = _mm256_insertf128_pd(_mm256_castpd128_pd256(_mm_loadu_pd(g0 + 4)), _mm_loadu_pd(g0 + 10), 1);
+      __m256d x = _mm256_shuffle_pd(xy, zx, 0b1010);
+      __m256d y = _mm256_shuffle_pd(xy, yz, 0b0101);
+      __m256d z = _mm256_shuffle_pd(zx, yz, 0b1010);
+      __m256d bb = _mm256_loadu_pd(problem.rhs.data() + j);
+      const __m256d nn = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z));
+      const __m256d is_unit = _mm256_cmp_pd(_mm256_and_pd(_mm256_sub_pd(nn, one), abs_mask), unit_tol, _CMP_LE_OS);
+      if (_mm256_movemask_pd(is_unit) != 15) {
+        if (_mm256_movemask_pd(_mm256_cmp_pd(nn, tiny, _CMP_GT_OS)) != 15) {
+          normalise_pair(problem, j, p0, p1, p2, pair_tag(j), mn, pois, st);
+          normalise_pair(problem, j + 2, p0, p1, p2, pair_tag(j + 2), mn, pois, st);
+          continue;
+        }
+        st.all_unit = false;
+        const __m256d probe = _mm256_add_pd(nn, _mm256_and_pd(bb, abs_mask));
+        pois4 = _mm256_add_pd(pois4, _mm256_sub_pd(probe, probe));
+        const __m256d inv = _mm256_blendv_pd(_mm256_div_pd(one, _mm256_sqrt_pd(nn)), one, is_unit);
+        x = _mm256_mul_pd(x, inv);
+        y = _mm256_mul_pd(y, inv);
+        z = _mm256_mul_pd(z, inv);
+        bb = _mm256_mul_pd(bb, inv);
+      }
+      _mm256_store_pd(gx_ + j, x);
+      _mm256_store_pd(gy_ + j, y);
+      _mm256_store_pd(gz_ + j, z);
+      _mm256_store_pd(b_ + j, bb);
+      const __m256d sl =
+          _mm256_sub_pd(_mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x0), _mm256_mul_pd(y, x1)), _mm256_mul_pd(z, x2)), bb);
+      pois4 = _mm256_add_pd(pois4, _mm256_sub_pd(sl, sl));
+      const __m256d t = _mm256_or_pd(_mm256_and_pd(sl, keep),
+                                     _mm256_load_pd(reinterpret_cast<const double*>(kRowTags.data() + j)));
+      mn4 = _mm256_min_pd(t, mn4);  // a tagged +∞ is NaN and ignored, as in normalise_pair()
+    }
+    for (; j + 1 < count; j += 2) normalise_pair(problem, j, p0, p1, p2, pair_tag(j), mn, pois, st);
+    alignas(32) double m4[4], q4[4];
+    alignas(16) double m2[2], q2[2];
+    _mm256_store_pd(m4, mn4);
+    _mm256_store_pd(q4, pois4);
+    _mm_store_pd(m2, mn);
+    _mm_store_pd(q2, pois);
+    st.poison += (q4[0] + q4[1]) + (q4[2] + q4[3]) + (q2[0] + q2[1]);
+    const double t = std::min(std::min(std::min(m4[0], m4[1]), std::min(m4[2], m4[3])), std::min(m2[0], m2[1]));
+    if (t < st.first_raw) {
+      st.first_raw = t;
+      st.first_p = tag_of(t);
+    }
+    for (; j < count; ++j) normalise_row(problem, j, st);
+    return st;
   }
 #endif
 
