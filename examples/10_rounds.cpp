@@ -65,6 +65,9 @@ int main(int argc, char** argv) {
   int threads = 2;
   std::uint64_t seed = 0;
   int collect_offsets = -1, eval_offsets = -1, rounds = -1, base_steps = -1;
+  // λ_q of the round-curve family: 0.2 (paper App. E.4 table, "Round-curve family & 800 steps,
+  // λ_q = 0.2"); the main update uses 0 (00_demo).
+  double quiet_weight = 0.2;
   app.add_flag("--full", full, "the paper-sized run: 5 rounds x 50 offsets, evaluation 50 offsets x 2 conditions");
   app.add_option("--out", out, "results directory (re-running with the same one resumes; more --rounds continues)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (shared with 00_demo; trained there if missing)");
@@ -75,6 +78,8 @@ int main(int argc, char** argv) {
   app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task");
   app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
   app.add_flag("!--no-figures", figures, "do not render the figures");
+  app.add_option("--quiet-weight", quiet_weight, "λ_q, the quiet-anchor weight (paper's round-curve family: 0.2; main update: 0)")
+      ->check(CLI::NonNegativeNumber);
   CLI11_PARSE(app, argc, argv);
   std::string command;
   for (int i = 0; i < argc; ++i) command += (i ? " " : "") + std::string(argv[i]);
@@ -102,6 +107,7 @@ int main(int argc, char** argv) {
   o.loop.collect_offsets = collect_offsets > 0 ? collect_offsets : (full ? 50 : 20);
   o.loop.threads = threads;
   o.loop.seed = seed;
+  o.loop.quiet_weight = quiet_weight;
   o.loop.progress = &std::cout;
   o.rounds = rounds > 0 ? rounds : (full ? 5 : 3);
   o.out_dir = out;
