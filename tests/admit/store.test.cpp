@@ -155,6 +155,12 @@ TEST_CASE("Controls change only the field under test", "[admit][controls]") {
   REQUIRE(moved == counts.corrected_targets);
   REQUIRE(sham_bank(bank, rng_again, 0.2).records == sham.records);  // same seed, same bits
   REQUIRE_FALSE(sham_bank(bank, other, 0.2).records == sham.records);
+  // Draws follow content order, not file order: the reversed bank gets the same SHAM targets.
+  const std::vector<failbank::records::DerivedRecord> reversed(bank.rbegin(), bank.rend());
+  failbank::Rng rng_reversed(17);
+  const auto sham_reversed = sham_bank(reversed, rng_reversed, 0.2);
+  for (std::size_t i = 0; i < bank.size(); ++i)
+    REQUIRE(sham_reversed.records[bank.size() - 1 - i].teacher_target == sham.records[i].teacher_target);
 
   const auto pos = sftpos_bank(bank, 0.2);
   REQUIRE(pos.records.size() + pos.changed == bank.size());

@@ -8,7 +8,10 @@
 //   SFTPOS          only records of successful episodes;
 //   correction-only the bank unchanged, trained with quiet weight λ_q = 0 (quiet anchors carry
 //                   no weight; they still sit in the bank and fill batches).
+#include <algorithm>
 #include <cmath>
+#include <functional>
+#include <tuple>
 #include <span>
 #include <string_view>
 #include <vector>
@@ -64,17 +67,29 @@ inline Vec3 random_direction(Rng& rng) {
   }
 }
 
-/// Draws happen in bank order, one direction per corrected target: same seed, same bank.
+/// One direction per corrected target, drawn in content order (bank round, offset, step, infer
+/// call, record id) rather than file order: a bank's file order follows its episode ids, which
+/// carry a pid and a timestamp, so drawing in file order gave different SHAM banks from the same
+/// seed and the same records. Same seed, same records → same bank, whatever their order.
 inline ControlBank sham_bank(std::span<const records::DerivedRecord> bank, Rng& rng, double quiet_weight,
                              const Thresholds& th = {}) {
   ControlBank out{Control::sham, {bank.begin(), bank.end()}, quiet_weight, 0};
-  for (auto& d : out.records)
-    if (is_corrected_target(d, th)) {
-      const Vec3 base = clipped_nominal_translation(d.nominal_action, th.max_translation);
-      const double magnitude = (d.teacher_target.head<3>() - base).norm();
-      d.teacher_target.head<3>() = base + magnitude * random_direction(rng);
-      ++out.changed;
-    }
+  std::vector<std::size_t> order;
+  for (std::size_t i = 0; i < out.records.size(); ++i)
+    if (is_corrected_target(out.records[i], th)) order.push_back(i);
+  auto key = [&](std::size_t i) {
+    const records::DerivedRecord& d = out.records[i];
+    return std::make_tuple(d.bank_round.value_or(""), d.offset.size(), std::cref(d.offset), d.step_index,
+                           d.infer_call_index, std::cref(d.record_id));
+  };
+  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return key(a) < key(b); });
+  for (std::size_t i : order) {
+    records::DerivedRecord& d = out.records[i];
+    const Vec3 base = clipped_nominal_translation(d.nominal_action, th.max_translation);
+    const double magnitude = (d.teacher_target.head<3>() - base).norm();
+    d.teacher_target.head<3>() = base + magnitude * random_direction(rng);
+    ++out.changed;
+  }
   return out;
 }
 
