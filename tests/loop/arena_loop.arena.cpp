@@ -1,6 +1,8 @@
 // The loop on the REAL arena stages (collect with π_{k−1} → derive → admit → accumulate →
 // guarded LoRA update from the base → guard re-check), on a tiny configuration: a tiny base
 // (width 128, depth 2, 1500 training steps), 10 collection offsets, 20 update steps.
+#include <unistd.h>
+
 #include <catch2/catch.hpp>
 
 #include <cstdlib>
@@ -21,7 +23,9 @@ namespace fs = std::filesystem;
 namespace {
 fs::path test_dir(const std::string& name) {
   const char* env = std::getenv("FAILBANK_TEST_TMP");
-  fs::path d = fs::absolute(fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop_arena" / name);
+  // Per process: ctest runs each test case as its own process, in parallel, and the fixtures
+  // (tiny base, tiny bank) are rebuilt in every one of them; a shared directory raced.
+  fs::path d = fs::absolute(fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop_arena" / std::to_string(::getpid()) / name);
   fs::remove_all(d);
   return d;
 }

@@ -3,6 +3,8 @@
 // of 20 steps. Checks that the arms differ exactly as they must (SFT0 / SHAM / SFTPOS /
 // correction-only / + quiet anchors against FailBank), that every arm's guard decision is recorded
 // and resumable, and that the evaluation pairs the arms.
+#include <unistd.h>
+
 #include <catch2/catch.hpp>
 
 #include <cmath>
@@ -24,7 +26,9 @@ namespace fs = std::filesystem;
 namespace {
 fs::path test_dir(const std::string& name) {
   const char* env = std::getenv("FAILBANK_TEST_TMP");
-  fs::path d = fs::absolute(fs::path(env ? env : "/tmp/failbank_test_tmp") / "bank_ablations" / name);
+  // Per process: ctest runs each test case as its own process, in parallel, and the fixtures
+  // (tiny base, tiny bank) are rebuilt in every one of them; a shared directory raced.
+  fs::path d = fs::absolute(fs::path(env ? env : "/tmp/failbank_test_tmp") / "bank_ablations" / std::to_string(::getpid()) / name);
   fs::remove_all(d);
   return d;
 }
