@@ -5,6 +5,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <set>
 #include <thread>
 #include <vector>
@@ -17,6 +18,18 @@
 
 using namespace failbank::records;
 namespace fs = std::filesystem;
+
+namespace {
+// Episode directories in progress (<root>/.partial/<shard>/<id>). Listed with error codes: the
+// writer renames them away while we look.
+std::set<fs::path> partial_episodes(const fs::path& root) {
+  std::set<fs::path> out;
+  std::error_code ec;
+  for (fs::directory_iterator s(root / ".partial", ec), end; !ec && s != end; s.increment(ec))
+    for (fs::directory_iterator e(s->path(), ec), end2; !ec && e != end2; e.increment(ec)) out.insert(e->path());
+  return out;
+}
+}  // namespace
 
 TEST_CASE("a writer killed with SIGKILL mid write leaves only complete episodes", "[records][store][crash]") {
   const auto root = failbank::test::fresh_dir("crash");
@@ -44,7 +57,16 @@ TEST_CASE("a writer killed with SIGKILL mid write leaves only complete episodes"
       }
       ::_exit(0);
     }
+    // Kill at a random moment, but only while an episode is in progress: a kill that lands between
+    // two episodes tests nothing (on a loaded machine that happened in all 4 rounds about once in
+    // 12 runs, and the check that the kills interrupted episodes failed).
+    const auto stale = partial_episodes(root);
     ::usleep(delay);
+    for (int poll = 0; poll < 20000; ++poll) {  // <= ~20 s
+      const auto now = partial_episodes(root);
+      if (std::any_of(now.begin(), now.end(), [&](const fs::path& p) { return !stale.count(p); })) break;
+      ::usleep(1000);
+    }
     ::kill(pid, SIGKILL);
     int status = 0;
     ::waitpid(pid, &status, 0);
