@@ -10,11 +10,7 @@
 // few minutes on 2 cores. --full: the whole protocol (two rounds on 50 offsets, all five
 // tasks of L1 and L2, 50 offsets, 2 sampler conditions on L1 and 3 on L2, all arms).
 // Resumable: re-running with the same --out picks the loop up where it stopped.
-#include <sys/resource.h>
-
-#include <chrono>
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -27,17 +23,11 @@
 #include "failbank/loop/arena_eval.hpp"
 #include "failbank/loop/arena_stages.hpp"
 #include "failbank/loop/loop.hpp"
+#include "support.hpp"
 
 using namespace failbank;
+using namespace failbank::examples::support;
 namespace fs = std::filesystem;
-
-namespace {
-double peak_rss_mib() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  return static_cast<double>(ru.ru_maxrss) / 1024.0;
-}
-}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"FailBank on the arena: the loop and the paper's evaluation (reduced by default)"};
@@ -58,23 +48,13 @@ int main(int argc, char** argv) {
   app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
   CLI11_PARSE(app, argc, argv);
 
-  const auto t_start = std::chrono::steady_clock::now();
-  auto since = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
-  fs::create_directories(out);
-  out = fs::absolute(out);
-  cache = fs::absolute(cache);
+  const Stopwatch since;
+  absolute_dirs(out, cache);
   nlohmann::json timing = nlohmann::json::object();
 
   // 1. Base.
-  loop::BaseRecipe br;
-  br.seed = seed;
-  br.train_steps = base_steps > 0 ? base_steps : 3000;
-  const fs::path base_dir = cache / ("base_seed" + std::to_string(seed) + "_steps" + std::to_string(br.train_steps));
-  std::printf("[%6.1fs] base: %s %s\n", since(), base_dir.c_str(),
-              fs::exists(base_dir / "base.safetensors") ? "(cached)" : "(training, a few minutes)");
-  std::fflush(stdout);
   bool trained = false;
-  const loop::ArenaBase base = loop::load_or_train_arena_base(base_dir, br, &trained);
+  const loop::ArenaBase base = load_base(cache, seed, base_steps, since, &trained);
   timing["base_seconds"] = since();
   std::printf("[%6.1fs] base ready: sha256 %.16s...%s\n", since(), base.checkpoint_sha256.c_str(), trained ? " (trained now)" : "");
 
@@ -152,13 +132,7 @@ int main(int argc, char** argv) {
   std::cout << "\n" << md << "\n" << std::flush;  // before the figures subprocess writes to the same stdout
 
   // 4. Figures.
-  const fs::path script = fs::path(__FILE__).parent_path().parent_path() / "scripts" / "figures.py";
-  if (fs::exists("/usr/bin/python3") && fs::exists(script)) {
-    const std::string cmd = "/usr/bin/python3 " + script.string() + " " + results.string();
-    if (std::system(cmd.c_str()) != 0) std::printf("warning: figures were not rendered (is python3-matplotlib installed?)\n");
-  } else {
-    std::printf("warning: /usr/bin/python3 or %s missing; no figures\n", script.c_str());
-  }
+  render_figures("figures.py", results);
   std::printf("[%6.1fs] done: results in %s (report.md, summary.json, cells/, figures) | peak RSS %.0f MiB\n", since(),
               results.c_str(), peak_rss_mib());
   return 0;

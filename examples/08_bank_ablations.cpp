@@ -14,9 +14,6 @@
 // Default: a small configuration (20 collection offsets, 5 evaluation offsets, one sampler
 // condition) that finishes in a few minutes; --full: 50 collection offsets (the main protocol's
 // bank) and 50 evaluation offsets per task (one sampler condition; --conditions for more).
-#include <sys/resource.h>
-
-#include <chrono>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
@@ -30,23 +27,11 @@
 #include "failbank/loop/arena_stages.hpp"
 #include "failbank/loop/bank_ablations.hpp"
 #include "failbank/loop/loop.hpp"
+#include "support.hpp"
 
 using namespace failbank;
+using namespace failbank::examples::support;
 namespace fs = std::filesystem;
-
-namespace {
-double peak_rss_mib() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  return static_cast<double>(ru.ru_maxrss) / 1024.0;
-}
-double cpu_seconds() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  auto s = [](const timeval& t) { return static_cast<double>(t.tv_sec) + 1e-6 * static_cast<double>(t.tv_usec); };
-  return s(ru.ru_utime) + s(ru.ru_stime);
-}
-}  // namespace
 
 int run(int argc, char** argv);
 
@@ -84,26 +69,15 @@ int run(int argc, char** argv) {
   app.add_option("--variants", variant_names, "subset of failbank quiet_anchors correction_only sft0 sham sftpos");
   CLI11_PARSE(app, argc, argv);
 
-  std::string command;
-  for (int i = 0; i < argc; ++i) command += (i ? " " : "") + std::string(argv[i]);
-  const auto t_start = std::chrono::steady_clock::now();
-  auto since = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
-  fs::create_directories(out);
-  out = fs::absolute(out);
-  cache = fs::absolute(cache);
+  const std::string command = command_line(argc, argv);
+  const Stopwatch since;
+  absolute_dirs(out, cache);
   if (loop_dir.empty()) loop_dir = out / "loop";
   loop_dir = fs::absolute(loop_dir);
   nlohmann::json timing = nlohmann::json::object();
 
   // 1. Base (the same cache layout as 00_demo).
-  loop::BaseRecipe br;
-  br.seed = seed;
-  br.train_steps = base_steps > 0 ? base_steps : 3000;
-  const fs::path base_dir = cache / ("base_seed" + std::to_string(seed) + "_steps" + std::to_string(br.train_steps));
-  std::printf("[%6.1fs] base: %s %s\n", since(), base_dir.c_str(),
-              fs::exists(base_dir / "base.safetensors") ? "(cached)" : "(training, a few minutes)");
-  std::fflush(stdout);
-  const loop::ArenaBase base = loop::load_or_train_arena_base(base_dir, br);
+  const loop::ArenaBase base = load_base(cache, seed, base_steps, since);
   timing["base_s"] = since();
 
   // 2. The main protocol's bank: two observe-only rounds on L1-T2 (00_demo's loop and fingerprint).

@@ -15,12 +15,7 @@
 //      per-cell JSON), figures from scripts/ablation_figures.py.
 // Default: 20 collection offsets, evaluation 10 offsets × 1 sampler condition (a few minutes).
 // --full: 50 collection offsets, evaluation 50 offsets × 2 conditions (L1) / 3 (L2).
-#include <sys/resource.h>
-
-#include <chrono>
-#include <cstdarg>
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
 #include <iostream>
 #include <string>
@@ -32,39 +27,12 @@
 #include "failbank/loop/arena_base.hpp"
 #include "failbank/loop/collection_ablation.hpp"
 #include "failbank/loop/policy_comparison.hpp"
+#include "support.hpp"
 
 using namespace failbank;
 using namespace failbank::loop;
+using namespace failbank::examples::support;
 namespace fs = std::filesystem;
-
-namespace {
-double peak_rss_mib() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  return static_cast<double>(ru.ru_maxrss) / 1024.0;
-}
-double cpu_seconds() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  return static_cast<double>(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) +
-         1e-6 * static_cast<double>(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
-}
-
-__attribute__((format(printf, 1, 2))) std::string strf(const char* f, ...) {
-  char buf[1024];
-  va_list ap;
-  va_start(ap, f);
-  std::vsnprintf(buf, sizeof buf, f, ap);
-  va_end(ap);
-  return buf;
-}
-std::string pstr(double p) { return eval::detail::format_p(p); }
-std::string opt3(const std::optional<double>& v, const char* f = "%.4f") { return v ? strf(f, *v) : std::string("–"); }
-
-struct Claim {
-  std::string paper, arena, verdict, p;
-};
-}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"Shield-in-loop vs observe-only collection on the arena (paper §5.3 Stage 1 ablation)"};
@@ -84,25 +52,14 @@ int main(int argc, char** argv) {
   app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
   app.add_flag("!--no-figures", figures, "do not render the figures");
   CLI11_PARSE(app, argc, argv);
-  std::string command;
-  for (int i = 0; i < argc; ++i) command += (i ? " " : "") + std::string(argv[i]);
+  const std::string command = command_line(argc, argv);
 
-  const auto t_start = std::chrono::steady_clock::now();
-  auto since = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
-  fs::create_directories(out);
-  out = fs::absolute(out);
-  cache = fs::absolute(cache);
+  const Stopwatch since;
+  absolute_dirs(out, cache);
   nlohmann::json timing = nlohmann::json::object();
 
   // 1. Base (the demo's recipe and cache layout).
-  BaseRecipe br;
-  br.seed = seed;
-  br.train_steps = base_steps > 0 ? base_steps : 3000;
-  const fs::path base_dir = cache / ("base_seed" + std::to_string(seed) + "_steps" + std::to_string(br.train_steps));
-  std::printf("[%6.1fs] base: %s %s\n", since(), base_dir.c_str(),
-              fs::exists(base_dir / "base.safetensors") ? "(cached)" : "(training, a few minutes)");
-  std::fflush(stdout);
-  const ArenaBase base = load_or_train_arena_base(base_dir, br);
+  const ArenaBase base = load_base(cache, seed, base_steps, since);
   timing["base_seconds"] = since();
 
   // 2-3. Both collections, their banks and guards.
@@ -132,7 +89,7 @@ int main(int argc, char** argv) {
     std::printf("  %-12s bank %llu train records (%llu triggered), guard %s (flow ratio %s, drift %s)%s\n",
                 collection_mode_name(m), static_cast<unsigned long long>(r.round.bank.records),
                 static_cast<unsigned long long>(r.round.bank.corrections), r.guard.accepted ? "ACCEPT" : "REJECT",
-                opt3(r.guard.flow_ratio).c_str(), opt3(r.guard.drift).c_str(),
+                opt(r.guard.flow_ratio).c_str(), opt(r.guard.drift).c_str(),
                 r.diagnostic ? " -> evaluated as a guard-disabled diagnostic refit" : "");
   }
 
@@ -208,12 +165,12 @@ int main(int argc, char** argv) {
                     strf("%zu → %zu", obs.derived_train_stages[0], inl.derived_train_stages[0]),
                     inl.derived_train_stages[0] < obs.derived_train_stages[0] ? "yes" : "no", "–"});
   claims.push_back({"The observe-only bank passes the guard (flow ratio 0.972)",
-                    strf("%s (flow ratio %s, drift %s)", obs.guard.accepted ? "accept" : "reject", opt3(obs.guard.flow_ratio).c_str(),
-                         opt3(obs.guard.drift).c_str()),
+                    strf("%s (flow ratio %s, drift %s)", obs.guard.accepted ? "accept" : "reject", opt(obs.guard.flow_ratio).c_str(),
+                         opt(obs.guard.drift).c_str()),
                     obs.guard.accepted ? "yes" : "no", "–"});
   claims.push_back({"The in-loop bank is rejected by the guard (flow ratio 1.137 > 1.10)",
-                    strf("%s (flow ratio %s, drift %s)", inl.guard.accepted ? "accept" : "reject", opt3(inl.guard.flow_ratio).c_str(),
-                         opt3(inl.guard.drift).c_str()),
+                    strf("%s (flow ratio %s, drift %s)", inl.guard.accepted ? "accept" : "reject", opt(inl.guard.flow_ratio).c_str(),
+                         opt(inl.guard.drift).c_str()),
                     inl.guard.accepted ? "no" : "yes", "–"});
   auto task_claim = [&](const std::string& key, const std::string& task, const std::string& paper, bool want_higher) {
     if (!vs.count(key)) return;
@@ -229,8 +186,7 @@ int main(int argc, char** argv) {
   task_claim("observe_only_vs_base", "L2-T0", "The observe-only adapter raises L2 apple SR (8.0 → 34.0)", true);
   task_claim("in_loop_vs_observe_only", "L2-T0", "The in-loop adapter is worse than the observe-only one on L2 apple (18.0 vs 34.0 SR)", false);
 
-  nlohmann::json claims_j = nlohmann::json::array();
-  for (const auto& c : claims) claims_j.push_back({{"paper", c.paper}, {"arena", c.arena}, {"reproduces", c.verdict}, {"p", c.p}});
+  const nlohmann::json claims_j = claims_json(claims);
   timing["total_seconds"] = since();
   timing["cpu_seconds"] = cpu_seconds();
   timing["peak_rss_mib"] = peak_rss_mib();
@@ -330,8 +286,8 @@ int main(int argc, char** argv) {
     const ModeRun& r = a.run(m);
     md += strf("| %s | %s | %s | %s | %s | %s | %s |\n", collection_mode_name(m),
                r.guard.train_records ? std::to_string(*r.guard.train_records).c_str() : "–",
-               r.guard.heldout_records ? std::to_string(*r.guard.heldout_records).c_str() : "–", opt3(r.guard.flow_ratio).c_str(),
-               opt3(r.guard.drift).c_str(), r.guard.accepted ? "accept" : "reject",
+               r.guard.heldout_records ? std::to_string(*r.guard.heldout_records).c_str() : "–", opt(r.guard.flow_ratio).c_str(),
+               opt(r.guard.drift).c_str(), r.guard.accepted ? "accept" : "reject",
                r.adapter == kBasePolicyRef ? "none" : (r.diagnostic ? "guard-disabled refit (diagnostic, not deployable)" : "accepted adapter"));
   }
   md += "\n## Adapter-level evaluation (paired against Base)\n\n";
@@ -389,13 +345,7 @@ int main(int argc, char** argv) {
   std::cout << "\n" << md << "\n" << std::flush;
 
   if (figures) {
-    const fs::path script = fs::path(__FILE__).parent_path().parent_path() / "scripts" / "ablation_figures.py";
-    if (fs::exists("/usr/bin/python3") && fs::exists(script)) {
-      const std::string cmd = "/usr/bin/python3 " + script.string() + " " + out.string();
-      if (std::system(cmd.c_str()) != 0) std::printf("warning: figures were not rendered (is python3-matplotlib installed?)\n");
-    } else {
-      std::printf("warning: /usr/bin/python3 or %s missing; no figures\n", script.c_str());
-    }
+    render_figures("ablation_figures.py", out);
   }
   std::printf("[%6.1fs] done: %s | peak RSS %.0f MiB\n", since(), (out / "collection_ablation_report.md").c_str(), peak_rss_mib());
   return 0;

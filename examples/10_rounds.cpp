@@ -11,12 +11,7 @@
 //      round-curve figure from scripts/ablation_figures.py.
 // Default: 3 rounds × 20 collection offsets, evaluation 10 offsets × 1 condition (a few minutes).
 // --full: 5 rounds × 50 offsets, evaluation 50 offsets × 2 sampler conditions.
-#include <sys/resource.h>
-
-#include <chrono>
-#include <cstdarg>
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
 #include <iostream>
 #include <string>
@@ -28,34 +23,12 @@
 #include "failbank/loop/arena_base.hpp"
 #include "failbank/loop/policy_comparison.hpp"
 #include "failbank/loop/rounds_ablation.hpp"
+#include "support.hpp"
 
 using namespace failbank;
 using namespace failbank::loop;
+using namespace failbank::examples::support;
 namespace fs = std::filesystem;
-
-namespace {
-double peak_rss_mib() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  return static_cast<double>(ru.ru_maxrss) / 1024.0;
-}
-double cpu_seconds() {
-  rusage ru{};
-  getrusage(RUSAGE_SELF, &ru);
-  return static_cast<double>(ru.ru_utime.tv_sec + ru.ru_stime.tv_sec) +
-         1e-6 * static_cast<double>(ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
-}
-__attribute__((format(printf, 1, 2))) std::string strf(const char* f, ...) {
-  char buf[1024];
-  va_list ap;
-  va_start(ap, f);
-  std::vsnprintf(buf, sizeof buf, f, ap);
-  va_end(ap);
-  return buf;
-}
-std::string pstr(double p) { return eval::detail::format_p(p); }
-std::string opt4(const std::optional<double>& v) { return v ? strf("%.4f", *v) : std::string("–"); }
-}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"Accumulated self-evolution rounds on the arena (paper §5.4, Fig. rounds)"};
@@ -81,24 +54,13 @@ int main(int argc, char** argv) {
   app.add_option("--quiet-weight", quiet_weight, "λ_q, the quiet-anchor weight (paper's round-curve family: 0.2; main update: 0)")
       ->check(CLI::NonNegativeNumber);
   CLI11_PARSE(app, argc, argv);
-  std::string command;
-  for (int i = 0; i < argc; ++i) command += (i ? " " : "") + std::string(argv[i]);
+  const std::string command = command_line(argc, argv);
 
-  const auto t_start = std::chrono::steady_clock::now();
-  auto since = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count(); };
-  fs::create_directories(out);
-  out = fs::absolute(out);
-  cache = fs::absolute(cache);
+  const Stopwatch since;
+  absolute_dirs(out, cache);
   nlohmann::json timing = nlohmann::json::object();
 
-  BaseRecipe br;
-  br.seed = seed;
-  br.train_steps = base_steps > 0 ? base_steps : 3000;
-  const fs::path base_dir = cache / ("base_seed" + std::to_string(seed) + "_steps" + std::to_string(br.train_steps));
-  std::printf("[%6.1fs] base: %s %s\n", since(), base_dir.c_str(),
-              fs::exists(base_dir / "base.safetensors") ? "(cached)" : "(training, a few minutes)");
-  std::fflush(stdout);
-  const ArenaBase base = load_or_train_arena_base(base_dir, br);
+  const ArenaBase base = load_base(cache, seed, base_steps, since);
   timing["base_seconds"] = since();
 
   RoundsAblationOptions o;
@@ -127,7 +89,7 @@ int main(int argc, char** argv) {
   for (const auto& r : rows)
     std::printf("  R%d: bank %llu train records (+%llu), guard %s (flow ratio %s, drift %s)\n", r.round,
                 static_cast<unsigned long long>(r.bank.records), static_cast<unsigned long long>(r.bank.added),
-                r.guard.accepted ? "ACCEPT" : "REJECT", opt4(r.guard.flow_ratio).c_str(), opt4(r.guard.drift).c_str());
+                r.guard.accepted ? "ACCEPT" : "REJECT", opt(r.guard.flow_ratio).c_str(), opt(r.guard.drift).c_str());
 
   // The round curve.
   ComparisonPlan plan;
@@ -157,9 +119,6 @@ int main(int argc, char** argv) {
   eval::write_report(out / "eval", cmp.cells, ro);
 
   // Claims.
-  struct Claim {
-    std::string paper, arena, verdict, p;
-  };
   std::vector<Claim> claims;
   bool grows = true;
   for (std::size_t k = 1; k < rows.size(); ++k) grows = grows && rows[k].bank.records > rows[k - 1].bank.records;
@@ -170,7 +129,7 @@ int main(int argc, char** argv) {
   std::string ratios;
   for (const auto& r : rows) {
     accepted += r.guard.accepted ? 1 : 0;
-    ratios += (ratios.empty() ? "" : ", ") + opt4(r.guard.flow_ratio);
+    ratios += (ratios.empty() ? "" : ", ") + opt(r.guard.flow_ratio);
   }
   claims.push_back({"All five adapters pass the guard (flow ratio 0.965–1.036, drift 0.005–0.009)",
                     strf("%zu of %zu accepted; flow ratios %s", accepted, rows.size(), ratios.c_str()),
@@ -215,10 +174,10 @@ int main(int argc, char** argv) {
   timing["total_seconds"] = since();
   timing["cpu_seconds"] = cpu_seconds();
   timing["peak_rss_mib"] = peak_rss_mib();
-  nlohmann::json rows_j = nlohmann::json::array(), curve_j = nlohmann::json::array(), claims_j = nlohmann::json::array();
+  nlohmann::json rows_j = nlohmann::json::array(), curve_j = nlohmann::json::array();
+  const nlohmann::json claims_j = claims_json(claims);
   for (const auto& r : rows) rows_j.push_back(to_json(r));
   for (const auto& p : curve) curve_j.push_back(to_json(p));
-  for (const auto& c : claims) claims_j.push_back({{"paper", c.paper}, {"arena", c.arena}, {"reproduces", c.verdict}, {"p", c.p}});
   nlohmann::json base_j = nlohmann::json::object();
   for (const auto& [lv, tk] : plan.tasks) {
     const auto bs = eval::summarize(find_cell(cmp.cells, task_label(lv, tk), "base").episodes);
@@ -257,7 +216,7 @@ int main(int argc, char** argv) {
                r.episodes ? 100.0 * static_cast<double>(r.successes) / static_cast<double>(r.episodes) : 0.0,
                static_cast<unsigned long long>(r.admitted), static_cast<unsigned long long>(r.bank.records),
                static_cast<unsigned long long>(r.bank.corrections), static_cast<unsigned long long>(r.bank.anchors),
-               static_cast<unsigned long long>(r.bank.validation), opt4(r.guard.flow_ratio).c_str(), opt4(r.guard.drift).c_str(),
+               static_cast<unsigned long long>(r.bank.validation), opt(r.guard.flow_ratio).c_str(), opt(r.guard.drift).c_str(),
                r.guard.accepted ? "accept" : "reject");
   }
   md += "\n(Paper: 3,657 / 6,535 / 15,707 / 19,051 / 22,732 records; all five accepted, flow ratio 0.965–1.036, drift 0.005–0.009.)\n\n";
@@ -294,13 +253,7 @@ int main(int argc, char** argv) {
   std::cout << "\n" << md << "\n" << std::flush;
 
   if (figures) {
-    const fs::path script = fs::path(__FILE__).parent_path().parent_path() / "scripts" / "ablation_figures.py";
-    if (fs::exists("/usr/bin/python3") && fs::exists(script)) {
-      const std::string cmd = "/usr/bin/python3 " + script.string() + " " + out.string();
-      if (std::system(cmd.c_str()) != 0) std::printf("warning: figures were not rendered (is python3-matplotlib installed?)\n");
-    } else {
-      std::printf("warning: /usr/bin/python3 or %s missing; no figures\n", script.c_str());
-    }
+    render_figures("ablation_figures.py", out);
   }
   std::printf("[%6.1fs] done: %s | peak RSS %.0f MiB\n", since(), (out / "rounds_report.md").c_str(), peak_rss_mib());
   return 0;
