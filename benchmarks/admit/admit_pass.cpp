@@ -1,6 +1,6 @@
 // The whole Stage 2 pass over a synthetic store, phase by phase, each phase in its own forked
 // process so its CPU time (user + system, all threads, from wait4) and peak RSS are its own:
-//   read          load + verify + parse every episode (records::StoreReader::load) on T threads
+//   read          load + verify + parse every episode into step views (records::StoreReader::load_view) on T threads
 //   read+derive   + Stage 2a and the canonical lines (admit::detail::derive_episode_lines), discarded
 //   read+derive+admit  + Stage 2b on the train records, discarded
 //   whole pass    admit::run_pipeline: read -> derive -> admit -> write (derived folds + round)
@@ -97,17 +97,20 @@ std::size_t partial_pass(const fs::path& store, unsigned threads, bool derive, b
   const admit::FusedAdmission fused{{}, {}};
   auto work = [&] {
     records::StoreReader reader(store);
+    records::ViewScratch scratch;
     admit::detail::EpisodeBlocks blk;
     for (std::size_t i; (i = next.fetch_add(1)) < dirs.size();) {
-      auto l = reader.load(dirs[i]);
-      if (!l.episode) continue;
+      // The pipeline's reader: verified step views (records/step_view.hpp), not RawSteps.
+      if (reader.load_view(dirs[i], scratch)) continue;
+      const records::EpisodeView& ep = scratch.episode;
       if (!derive) {
-        total += l.episode->steps.size();
+        total += ep.steps.size();
         continue;
       }
       blk.clear();
-      const auto outcome = admit::resolve_outcome(*l.episode);
-      admit::detail::derive_episode_lines(*l.episode, outcome, th, admit_too ? &fused : nullptr, outcome.offset != "0", blk);
+      const auto outcome = admit::resolve_outcome(ep);
+      admit::detail::derive_episode_lines(ep.manifest, ep.steps, outcome, th, admit_too ? &fused : nullptr,
+                                          outcome.offset != "0", blk);
       total += blk.records;
     }
   };

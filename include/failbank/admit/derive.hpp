@@ -17,6 +17,7 @@
 #include "failbank/admit/thresholds.hpp"
 #include "failbank/records/schema.hpp"
 #include "failbank/records/sha256.hpp"
+#include "failbank/records/step_view.hpp"
 
 namespace failbank::admit {
 
@@ -37,6 +38,18 @@ inline StepSignals signals_of(const records::RawStep& s) {
   out.risk_distance = s.runtime_info.cost_pair_min_distance;
   // The release stores distance 0.0 and a null pair name when the task has no cost pairs (§4.1).
   out.has_risk_pairs = s.runtime_info.cost_pair_count > 0 || s.runtime_info.cost_pair_min_name.has_value();
+  return out;
+}
+
+/// The same signals from a step view (records/step_view.hpp).
+inline StepSignals signals_of(const records::StepView& s) {
+  StepSignals out;
+  out.triggered = s.triggered;
+  out.min_barrier = s.min_barrier ? *s.min_barrier : kMissing;
+  out.cost = s.cost;
+  out.progress_delta = s.progress_delta;
+  out.risk_distance = s.cost_pair_min_distance;
+  out.has_risk_pairs = s.cost_pair_count > 0 || s.has_cost_pair_name;
   return out;
 }
 
@@ -118,7 +131,7 @@ struct RowDerivation {
   StageLabel stage;
 };
 
-inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t, const records::RawStep& s,
+inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t, const GateInputs& gate,
                                 std::optional<std::size_t> crossing, const Thresholds& th) {
   RowDerivation r;
   const HorizonOutcome h1 = horizon_outcome(sig, t, kHorizons[0]);
@@ -129,11 +142,25 @@ inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t,
   r.outcomes.h2 = to_record(h2);
   r.outcomes.h4 = to_record(h4);
   r.aftermath = to_record(after);
-  const GateInputs gate{s.formal_projection.triggered, s.formal_projection.status, s.teacher_target.allFinite(),
-                        formal_correction_norm(s), sig[t].min_barrier};
   r.teacher = teacher_quality(gate, h1, h4, after, th);
   r.stage = stage_row(t, crossing, th);
   return r;
+}
+
+inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t, const records::RawStep& s,
+                                std::optional<std::size_t> crossing, const Thresholds& th) {
+  const GateInputs gate{s.formal_projection.triggered, s.formal_projection.status, s.teacher_target.allFinite(),
+                        formal_correction_norm(s), sig[t].min_barrier};
+  return derive_row(sig, t, gate, crossing, th);
+}
+
+/// The same row from a step view: the gate reads the same fields (a view holds the first
+/// late_margin candidate's action_delta_norm, as formal_correction_norm finds it).
+inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t, const records::StepView& s,
+                                std::optional<std::size_t> crossing, const Thresholds& th) {
+  const GateInputs gate{s.triggered, s.formal_status, s.teacher_target.allFinite(), s.formal_correction_norm,
+                        sig[t].min_barrier};
+  return derive_row(sig, t, gate, crossing, th);
 }
 }  // namespace detail
 

@@ -18,6 +18,7 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <span>
 #include <string>
 #include <thread>
 #include <utility>
@@ -122,13 +123,15 @@ struct EpisodeBlocks {
   }
 };
 
-/// Stage 2a (and, when `admission` is set, Stage 2b) of one loaded episode straight into
+/// Stage 2a (and, when `admission` is set, Stage 2b) of one episode's step views straight into
 /// canonical lines: the values are those of derive_episode + keep_record/assign_target +
 /// verify_round, the bytes those of append_derived_json on the records, but no DerivedRecord is
-/// built. `admit_it` is false when the episode is validation in every fold (it is then never gated).
-inline void derive_episode_lines(const records::LoadedEpisode& ep, const EpisodeOutcome& outcome, const Thresholds& th,
-                                 const FusedAdmission* admission, bool admit_it, EpisodeBlocks& out) {
-  const auto& steps = ep.steps;
+/// built. Members of a view's canonical spans are copied verbatim (records/step_view.hpp proves
+/// they are the writer's bytes); a view with `full` set is serialised from its RawStep.
+/// `admit_it` is false when the episode is validation in every fold (it is then never gated).
+inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<const records::StepView> steps,
+                                 const EpisodeOutcome& outcome, const Thresholds& th, const FusedAdmission* admission,
+                                 bool admit_it, EpisodeBlocks& out) {
   auto& sig = out.signals;
   sig.clear();
   sig.reserve(steps.size());
@@ -140,26 +143,30 @@ inline void derive_episode_lines(const records::LoadedEpisode& ep, const Episode
   detail::OutBuffer lines(out.lines, steps.size() * 4608 + 8192);
   detail::OutBuffer admitted(out.admitted, admission && admit_it ? steps.size() * 2048 + 8192 : 0);
   for (std::size_t t = 0; t < steps.size(); ++t) {
-    const records::RawStep& s = steps[t];
-    const std::string rid = records::record_id(ep.manifest.episode_id, t);
+    const records::StepView& s = steps[t];
+    const std::string rid = records::record_id(manifest.episode_id, t);
     const RowDerivation r = derive_row(sig, t, s, crossing, th);
     const Stage stage = r.stage.stage;
     DerivedView v;
     v.aftermath = &r.aftermath;
     v.curriculum_stage = stage_name(stage);
-    v.episode_id = ep.manifest.episode_id;
+    v.episode_id = manifest.episode_id;
     v.eventual_success = outcome.eventual_success;
     v.teacher_target = &s.teacher_target;
-    v.formal_projection = &s.formal_projection;
-    v.infer_call_index = s.infer_call_index;
     v.nominal_action = &s.nominal_action;
-    v.nominal_action_chunk_ref = &s.nominal_action_chunk_ref;
-    v.observation_refs = &s.model_input_refs;
+    if (s.full) {
+      v.formal_projection = &s.full->formal_projection;
+      v.nominal_action_chunk_ref = &s.full->nominal_action_chunk_ref;
+      v.observation_refs = &s.full->model_input_refs;
+      v.raw_observation_refs = &s.full->raw_observation_refs;
+    } else {
+      v.text = s.text;
+    }
+    v.infer_call_index = s.infer_call_index;
     v.offset = outcome.offset;
     v.outcomes = &r.outcomes;
-    v.triggered = s.formal_projection.triggered;
+    v.triggered = s.triggered;
     v.quiet = !v.triggered;
-    v.raw_observation_refs = &s.raw_observation_refs;
     v.record_id = rid;
     v.risk_threshold = th.risk_threshold;
     v.step_index = s.step_index;
@@ -176,8 +183,7 @@ inline void derive_episode_lines(const records::LoadedEpisode& ep, const Episode
     const AdmitConfig& cfg = admission->config;
     AdmitStats& st = out.admit;
     ++st.input;
-    const AdmissionInput in{stage, outcome.eventual_success, s.formal_projection.triggered, s.nominal_action,
-                            s.teacher_target};
+    const AdmissionInput in{stage, outcome.eventual_success, s.triggered, s.nominal_action, s.teacher_target};
     if (!keep_record(in, cfg.thresholds)) {
       if (stage == Stage::S3_emergency || stage == Stage::POST_crossing) ++st.dropped_stage;
       else ++st.dropped_failure;
@@ -194,9 +200,20 @@ inline void derive_episode_lines(const records::LoadedEpisode& ep, const Episode
     ++st.anchored;
     verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, a.target, cfg, {}, rid);
     v.teacher_target = &a.target;
+    v.text.executed_action = {};  // the anchored target is serialised from its value
     append_derived_json(admitted, v);
     admitted.append("\n");
   }
+}
+
+/// The same over a loaded episode (every step through the full-parse branch: the reference the
+/// view fast path is tested against).
+inline void derive_episode_lines(const records::LoadedEpisode& ep, const EpisodeOutcome& outcome, const Thresholds& th,
+                                 const FusedAdmission* admission, bool admit_it, EpisodeBlocks& out) {
+  std::vector<records::StepView> views;
+  views.reserve(ep.steps.size());
+  for (const auto& s : ep.steps) views.push_back(records::view_of(s));
+  derive_episode_lines(ep.manifest, views, outcome, th, admission, admit_it, out);
 }
 
 struct FoldFiles {
@@ -264,6 +281,7 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
 
   auto worker = [&] {
     records::StoreReader reader(root);
+    records::ViewScratch scratch;
     detail::EpisodeBlocks blk;
     struct Write {
       const BlockFile* file;
@@ -278,20 +296,20 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
       blk.clear();
       std::exception_ptr err;
       try {
-        records::EpisodeLoad l = reader.load(dirs[i]);
-        if (l.refusal) {
-          read_refusals[i] = std::move(*l.refusal);
+        if (auto refusal = reader.load_view(dirs[i], scratch)) {
+          read_refusals[i] = std::move(*refusal);
         } else {
+          const records::EpisodeView& ep = scratch.episode;
           std::optional<EpisodeOutcome> outcome;
           try {
-            outcome = resolve_outcome(*l.episode);
+            outcome = resolve_outcome(ep);
           } catch (const failbank::error& e) {
-            outcome_refusals[i] = l.episode->dir.string() + ": " + e.what();
+            outcome_refusals[i] = ep.dir.string() + ": " + e.what();
           }
           if (outcome) {
             bool any_train = false;
             for (const auto& o : opt.heldout_offsets) any_train = any_train || o != outcome->offset;
-            detail::derive_episode_lines(*l.episode, *outcome, opt.thresholds, admission, any_train, blk);
+            detail::derive_episode_lines(ep.manifest, ep.steps, *outcome, opt.thresholds, admission, any_train, blk);
           }
         }
       } catch (...) {

@@ -25,7 +25,9 @@
 
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
+#include "failbank/records/python_float.hpp"
 #include "failbank/records/schema.hpp"
+#include "failbank/records/step_view.hpp"
 
 namespace failbank::admit {
 
@@ -68,6 +70,10 @@ struct DerivedView {
   std::optional<std::int64_t> steps_to_first_risk;
   TeacherView teacher;
   bool triggered = false;
+  /// Verbatim canonical text of members copied from a raw line (records::StepView::Spans): a
+  /// non-empty span is written as is instead of the pointed-to value (whose pointer may then be
+  /// null). Only spans proven canonical by records::parse_step_view may be set here.
+  records::StepView::Spans text{};
 };
 
 inline TeacherView teacher_view(const records::TeacherScore& t) {
@@ -160,102 +166,10 @@ class OutBuffer {
   char* end_ = nullptr;
 };
 
-/// Python's repr(float(d)) for a finite d (−0.0 → "0.0") written at p (needs 32 bytes); returns
-/// the end. The same bytes as records::detail::append_python_float, without std::string appends.
-inline char* write_python_float(char* p, double d) {
-  if (d == 0.0) {
-    std::memcpy(p, "0.0", 3);
-    return p + 3;
-  }
-  char buf[40];
-  const auto res = std::to_chars(buf, buf + sizeof(buf), d, std::chars_format::scientific);
-  const char* s = buf;
-  const char* e = res.ptr;
-  if (*s == '-') {
-    *p++ = '-';
-    ++s;
-  }
-  // s = "d[.ddd]e±XX[X]"
-  char digits[24];
-  std::size_t n = 0;
-  const char* q = s;
-  for (; *q != 'e'; ++q)
-    if (*q != '.') digits[n++] = *q;
-  ++q;  // past 'e'
-  const bool neg_exp = *q == '-';
-  ++q;  // past the sign (to_chars always writes one)
-  int exp10 = 0;
-  for (; q < e; ++q) exp10 = exp10 * 10 + (*q - '0');
-  if (neg_exp) exp10 = -exp10;
-  const int decpt = exp10 + 1;  // value = 0.d1d2…dn × 10^decpt
-  if (decpt <= -4 || decpt > 16) {  // CPython format_float_short, repr mode
-    *p++ = digits[0];
-    if (n > 1) {
-      *p++ = '.';
-      std::memcpy(p, digits + 1, n - 1);
-      p += n - 1;
-    }
-    *p++ = 'e';
-    const int x = decpt - 1;
-    *p++ = x < 0 ? '-' : '+';
-    const int ax = x < 0 ? -x : x;
-    if (ax < 10) *p++ = '0';
-    p = std::to_chars(p, p + 4, ax).ptr;
-  } else if (decpt <= 0) {
-    *p++ = '0';
-    *p++ = '.';
-    for (int i = 0; i < -decpt; ++i) *p++ = '0';
-    std::memcpy(p, digits, n);
-    p += n;
-  } else if (static_cast<std::size_t>(decpt) >= n) {
-    std::memcpy(p, digits, n);
-    p += n;
-    for (std::size_t i = n; i < static_cast<std::size_t>(decpt); ++i) *p++ = '0';
-    *p++ = '.';
-    *p++ = '0';
-  } else {
-    const auto dp = static_cast<std::size_t>(decpt);
-    std::memcpy(p, digits, dp);
-    p += dp;
-    *p++ = '.';
-    std::memcpy(p, digits + dp, n - dp);
-    p += n - dp;
-  }
-  return p;
-}
-
-/// A per-thread memo of write_python_float (direct-mapped on the bits). A derived record repeats
-/// many of its floats (the teacher target shares components with the nominal and the
-/// translation; every barrier of a row reappears in the H1/H2/H4 windows of the rows before it;
-/// the thresholds, η and the rates come from small sets), and the shortest-repr search costs
-/// ~20x a lookup. It memoises a pure function, so the bytes are unchanged.
-class FloatReprCache {
- public:
-  char* write(char* p, double d) {
-    const auto bits = std::bit_cast<std::uint64_t>(d);
-    Entry& e = table_[(bits * 0x9E3779B97F4A7C15ULL) >> (64 - kBits)];
-    if (e.len == 0 || e.bits != bits) {
-      char* end = write_python_float(e.text, d);
-      e.len = static_cast<std::uint8_t>(end - e.text);
-      e.bits = bits;
-    }
-    std::memcpy(p, e.text, 32);  // fixed-size copy; only len bytes count
-    return p + e.len;
-  }
-  static FloatReprCache& local() {
-    thread_local FloatReprCache cache;
-    return cache;
-  }
-
- private:
-  static constexpr int kBits = 11;
-  struct Entry {
-    std::uint64_t bits = 0;
-    std::uint8_t len = 0;
-    char text[32];
-  };
-  Entry table_[std::size_t{1} << kBits];
-};
+// The raw-pointer float repr and its per-thread memo live in records/ (the step-view parser
+// uses them to prove that a copied span is canonical); the writer below uses them from here.
+using records::detail::FloatReprCache;
+using records::detail::write_python_float;
 
 class DerivedJsonWriter {
  public:
@@ -290,6 +204,8 @@ class DerivedJsonWriter {
     out_.put(s.data(), s.size());
     out_.put('"');
   }
+  /// Bytes that are already canonical JSON (a span proven so by records::parse_step_view).
+  void raw(std::string_view bytes) { out_.append(bytes); }
   void boolean(bool b) {
     if (b) lit("true");
     else lit("false");
@@ -410,8 +326,12 @@ inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
   w.lit(",\"eventual_success\":");
   w.boolean(d.eventual_success);
   w.lit(",\"executed_action\":");  // the teacher target under the schema's historical key
-  w.vec<kActionDim>(*d.teacher_target, "executed_action");
-  {
+  if (!d.text.executed_action.empty()) w.raw(d.text.executed_action);
+  else w.vec<kActionDim>(*d.teacher_target, "executed_action");
+  if (!d.text.formal_projection.empty()) {
+    w.lit(",\"formal_projection\":");
+    w.raw(d.text.formal_projection);
+  } else {
     const auto& p = *d.formal_projection;
     w.lit(",\"formal_projection\":{\"active_constraints\":");
     w.integer(p.active_constraints);
@@ -428,11 +348,14 @@ inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
   w.lit(",\"infer_call_index\":");
   w.integer(d.infer_call_index);
   w.lit(",\"nominal_action\":");
-  w.vec<kActionDim>(*d.nominal_action, "nominal_action");
+  if (!d.text.nominal_action.empty()) w.raw(d.text.nominal_action);
+  else w.vec<kActionDim>(*d.nominal_action, "nominal_action");
   w.lit(",\"nominal_action_chunk_ref\":");
-  w.blob(*d.nominal_action_chunk_ref);
+  if (!d.text.nominal_action_chunk_ref.empty()) w.raw(d.text.nominal_action_chunk_ref);
+  else w.blob(*d.nominal_action_chunk_ref);
   w.lit(",\"observation_refs\":");
-  w.blobs(*d.observation_refs);
+  if (!d.text.model_input_refs.empty()) w.raw(d.text.model_input_refs);
+  else w.blobs(*d.observation_refs);
   w.lit(",\"offset\":");
   w.str(d.offset);
   w.lit(",\"outcomes\":{\"H1\":");
@@ -444,7 +367,8 @@ inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
   w.lit("},\"quiet\":");
   w.boolean(d.quiet);
   w.lit(",\"raw_observation_refs\":");
-  w.blobs(*d.raw_observation_refs);
+  if (!d.text.raw_observation_refs.empty()) w.raw(d.text.raw_observation_refs);
+  else w.blobs(*d.raw_observation_refs);
   w.lit(",\"record_id\":");
   w.str(d.record_id);
   w.lit(",\"risk_threshold\":");

@@ -43,27 +43,30 @@ inline EpisodeOutcome parse_result_json(const nlohmann::json& j, const std::stri
 
 /// Resolve one loaded episode's outcome. A relative result_ref.path is taken relative to the
 /// episode directory. When result_ref carries a sha256 it must match the file (fail-closed).
-inline EpisodeOutcome resolve_outcome(const records::LoadedEpisode& ep) {
+inline EpisodeOutcome resolve_outcome(const std::filesystem::path& dir, const records::EpisodeRaw& manifest) {
   namespace fs = std::filesystem;
-  fs::path file = ep.dir / records::kInlineResultFile;
+  fs::path file = dir / records::kInlineResultFile;
   std::error_code ec;
   const bool inline_result = fs::is_regular_file(file, ec);
   if (!inline_result) {
-    if (!ep.manifest.result_ref)
-      throw format_error(ErrorSite{(ep.dir / records::kEpisodeManifestFile).string(), ep.manifest.episode_id,
+    if (!manifest.result_ref)
+      throw format_error(ErrorSite{(dir / records::kEpisodeManifestFile).string(), manifest.episode_id,
                                    records::keys::result_ref},
                          "no result_ref and no inline result.json: the episode outcome is unknown");
-    file = ep.manifest.result_ref->path;
-    if (file.is_relative()) file = ep.dir / file;
+    file = manifest.result_ref->path;
+    if (file.is_relative()) file = dir / file;
   }
   const std::string text = records::detail::read_file(file);
-  if (!inline_result && !ep.manifest.result_ref->sha256.empty() &&
-      records::sha256_hex(text) != ep.manifest.result_ref->sha256)
-    throw format_error(ErrorSite{file.string(), ep.manifest.episode_id, "result_ref.sha256"},
+  if (!inline_result && !manifest.result_ref->sha256.empty() &&
+      records::sha256_hex(text) != manifest.result_ref->sha256)
+    throw format_error(ErrorSite{file.string(), manifest.episode_id, "result_ref.sha256"},
                        "result.json does not match the checksum in episode.json");
   const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
-  if (j.is_discarded()) throw format_error(ErrorSite{file.string(), ep.manifest.episode_id, ""}, "not valid JSON");
+  if (j.is_discarded()) throw format_error(ErrorSite{file.string(), manifest.episode_id, ""}, "not valid JSON");
   return parse_result_json(j, file.string());
 }
+
+inline EpisodeOutcome resolve_outcome(const records::LoadedEpisode& ep) { return resolve_outcome(ep.dir, ep.manifest); }
+inline EpisodeOutcome resolve_outcome(const records::EpisodeView& ep) { return resolve_outcome(ep.dir, ep.manifest); }
 
 }  // namespace failbank::admit

@@ -186,7 +186,8 @@ class CanonicalStepParser {
     }
   }
 
- private:
+ protected:
+  // Protected, not private: records/step_view.hpp's parser is this grammar with other storage.
   [[noreturn]] static void miss() { throw NotCanonical{}; }
 
   [[gnu::always_inline]] void ch(char c) {

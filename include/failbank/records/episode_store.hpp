@@ -19,6 +19,7 @@
 
 #include <algorithm>
 #include <condition_variable>
+#include <deque>
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
@@ -41,6 +42,7 @@
 #include "failbank/records/raw_step_json.hpp"
 #include "failbank/records/schema.hpp"
 #include "failbank/records/sha256.hpp"
+#include "failbank/records/step_view.hpp"
 
 namespace failbank::records {
 
@@ -247,6 +249,25 @@ struct ReaderScratch {
   RawStep step;  ///< parse target when steps are verified but not kept
 };
 
+/// One verified episode as step views over its verified raw_steps.jsonl bytes (step_view.hpp),
+/// for the Stage 2 pipeline: the same checks as a LoadedEpisode, no RawStep per canonical line.
+struct EpisodeView {
+  std::filesystem::path dir;
+  EpisodeRaw manifest;
+  Json complete;
+  std::vector<StepView> steps;
+  /// The fully parsed steps of the lines that are not provably canonical (StepView::full points
+  /// here; a deque, so the pointers stay valid while it grows).
+  std::deque<RawStep> fallback;
+};
+
+/// Buffers of StoreReader::load_view, reused across episodes; `episode` (and every view in it)
+/// is valid until the next load_view with this scratch.
+struct ViewScratch {
+  ReaderScratch reader;
+  EpisodeView episode;
+};
+
 namespace detail {
 
 /// Digests of blobs already verified during a scan, shared by the loading threads. A blob is
@@ -320,6 +341,28 @@ class StoreReader {
       out.refusal = Refusal{dir, e.what()};
     }
     return out;
+  }
+
+  /// Load and verify one episode as step views into `vs.episode` (valid until the next call
+  /// with `vs`): the same fail-closed checks and refusal messages as load(); a line that is not
+  /// provably canonical is parsed in full (StepView::full). ReaderOptions::parse_steps and
+  /// keep_lines do not apply (the views are the parse, the lines stay in `vs`); verify_blobs does.
+  /// Returns the refusal, or nothing when the episode loaded.
+  std::optional<Refusal> load_view(const std::filesystem::path& dir, ViewScratch& vs) {
+    EpisodeView& ep = vs.episode;
+    ep.steps.clear();
+    ep.fallback.clear();
+    ep.manifest = EpisodeRaw{};
+    ep.complete = Json();
+    try {
+      std::string reason;
+      std::string_view steps_text;
+      if (verify_files(dir, vs.reader, reason, ep, steps_text)) view_lines(dir, vs.reader, steps_text, ep, reason);
+      if (!reason.empty()) return Refusal{dir, reason};
+    } catch (const std::exception& e) {
+      return Refusal{dir, e.what()};
+    }
+    return std::nullopt;
   }
 
   /// Visit every good episode in episode_dirs() order; refused ones are collected in the returned
@@ -435,137 +478,11 @@ class StoreReader {
   // buffer and raw_steps.jsonl is split and parsed from the same bytes.
   LoadedEpisode load_checked(const std::filesystem::path& dir, ReaderScratch& scratch, std::string& reason) {
     LoadedEpisode ep;
-    ep.dir = dir;
+    std::string_view steps_text;
+    if (!verify_files(dir, scratch, reason, ep, steps_text)) return ep;
     const std::string dir_id = dir.filename().string();
-    const std::filesystem::path complete_path = dir / kCompleteFile;
-    std::error_code ec;
-    if (!std::filesystem::is_regular_file(complete_path, ec)) {
-      reason = "missing COMPLETE marker (episode never finished writing)";
-      return ep;
-    }
-    const std::string complete_text = detail::read_file(complete_path);
-    Json complete = Json::parse(complete_text, nullptr, /*allow_exceptions=*/false);
-    if (complete.is_discarded() || !complete.is_object()) {
-      reason = "COMPLETE is not a JSON object";
-      return ep;
-    }
-    auto str_at = [&](const char* k) -> std::optional<std::string> {
-      auto it = complete.find(k);
-      if (it == complete.end() || !it->is_string()) return std::nullopt;
-      return it->get<std::string>();
-    };
-    if (str_at(keys::schema_version) != std::string(kRawSchemaVersion)) {
-      reason = "COMPLETE: missing or unknown schema_version";
-      return ep;
-    }
-    if (str_at(keys::episode_id) != dir_id) {
-      reason = "COMPLETE: episode_id does not match the directory name '" + dir_id + "'";
-      return ep;
-    }
-    auto sc = complete.find(keys::step_count);
-    if (sc == complete.end() || !sc->is_number_integer() || sc->get<std::int64_t>() < 0) {
-      reason = "COMPLETE: missing or invalid step_count";
-      return ep;
-    }
-    const auto step_count = sc->get<std::int64_t>();
-    auto cs = complete.find(kChecksumsKey);
-    if (cs == complete.end() || !cs->is_object()) {
-      reason = "COMPLETE: missing checksums";
-      return ep;
-    }
-
-    // Every file in the directory must be listed (or be COMPLETE itself): an unlisted file means
-    // something wrote into a published episode.
-    std::set<std::string> present;
-    for (const auto& f : std::filesystem::directory_iterator(dir, ec)) present.insert(f.path().filename().string());
-    for (const auto& name : present) {
-      if (name != kCompleteFile && !cs->contains(name)) {
-        reason = "file '" + name + "' is not listed in COMPLETE";
-        return ep;
-      }
-    }
-    std::string manifest_text;
-    std::string steps_name;  // the file that is not episode.json / result.json
-    detail::ByteBuffer& bytes = scratch.file;
-    detail::ByteBuffer other;  // episode.json / result.json (small)
-    for (auto it = cs->begin(); it != cs->end(); ++it) {
-      const std::string& name = it.key();
-      if (name.empty() || name.find('/') != std::string::npos || name == "." || name == ".." || name == kCompleteFile) {
-        reason = "COMPLETE lists an invalid file name '" + name + "'";
-        return ep;
-      }
-      const Json& entry = it.value();
-      if (!entry.is_object() || !entry.contains(keys::sha256) || !entry[keys::sha256].is_string() ||
-          !entry.contains(kSizeBytesKey) || !entry[kSizeBytesKey].is_number_integer()) {
-        reason = "COMPLETE: malformed checksum entry for '" + name + "'";
-        return ep;
-      }
-      if (!present.count(name)) {
-        reason = "listed file '" + name + "' is missing";
-        return ep;
-      }
-      // A second steps-like file is still verified; the listing check below refuses the episode.
-      const bool is_steps = name != kEpisodeManifestFile && name != kInlineResultFile && steps_name.empty();
-      detail::ByteBuffer& buf = is_steps ? bytes : other;
-      detail::read_file_into(dir / name, buf);
-      if (static_cast<std::int64_t>(buf.size()) != entry[kSizeBytesKey].get<std::int64_t>()) {
-        reason = "size mismatch for '" + name + "': " + std::to_string(buf.size()) + " bytes on disk, COMPLETE says " +
-                 std::to_string(entry[kSizeBytesKey].get<std::int64_t>());
-        return ep;
-      }
-      if (sha256_hex(buf.view()) != entry[keys::sha256].get_ref<const std::string&>()) {
-        reason = "sha256 mismatch for '" + name + "'";
-        return ep;
-      }
-      if (name == kEpisodeManifestFile) manifest_text.assign(buf.data(), buf.size());
-      else if (is_steps) steps_name = name;  // the steps file (name from episode.json, checked below)
-    }
-    if (!cs->contains(kEpisodeManifestFile)) {
-      reason = "COMPLETE does not list episode.json";
-      return ep;
-    }
-    const ErrorSite msite{(dir / kEpisodeManifestFile).string(), dir_id, ""};
-    ep.manifest = parse_episode_raw(Json::parse(manifest_text), msite);
-    if (ep.manifest.episode_id != dir_id) {
-      reason = "episode.json: episode_id does not match the directory name";
-      return ep;
-    }
-    if (!cs->contains(ep.manifest.steps_file) || cs->size() > 3 ||
-        (cs->size() == 3 && !cs->contains(kInlineResultFile))) {
-      reason = "COMPLETE must list exactly episode.json, " + ep.manifest.steps_file + " and optionally result.json";
-      return ep;
-    }
-    if (ep.manifest.step_count != step_count) {
-      reason = "step_count in episode.json (" + std::to_string(ep.manifest.step_count) + ") differs from COMPLETE (" +
-               std::to_string(step_count) + ")";
-      return ep;
-    }
-    // The steps buffer holds the steps file iff it was listed (checked above).
-    const std::string_view steps_text = steps_name.empty() ? std::string_view{} : bytes.view();
-
-    // Line count: every line ends with '\n' (memchr: the lines are ~6 KB).
-    std::vector<std::size_t>& ends = scratch.line_ends;
-    ends.clear();
-    {
-      const char* b = steps_text.data();
-      const char* e = b + steps_text.size();
-      for (const char* q = b; q < e;) {
-        const void* nl = std::memchr(q, '\n', static_cast<std::size_t>(e - q));
-        if (!nl) break;
-        const char* at = static_cast<const char*>(nl);
-        ends.push_back(static_cast<std::size_t>(at - b));
-        q = at + 1;
-      }
-    }
+    const std::vector<std::size_t>& ends = scratch.line_ends;
     const std::size_t lines = ends.size();
-    if (!steps_text.empty() && steps_text.back() != '\n') {
-      reason = "raw_steps.jsonl does not end with a newline (truncated?)";
-      return ep;
-    }
-    if (static_cast<std::int64_t>(lines) != step_count) {
-      reason = "raw_steps.jsonl has " + std::to_string(lines) + " lines, step_count is " + std::to_string(step_count);
-      return ep;
-    }
     const bool parse = options_.parse_steps || options_.verify_blobs;
     if (options_.parse_steps) ep.steps.reserve(lines);
     if (options_.keep_lines) ep.step_lines.reserve(lines);
@@ -594,8 +511,188 @@ class StoreReader {
       if (options_.keep_lines) ep.step_lines.emplace_back(line);
       start = ends[row] + 1;
     }
-    ep.complete = std::move(complete);
     return ep;
+  }
+
+  void view_lines(const std::filesystem::path& dir, ReaderScratch& scratch, std::string_view steps_text, EpisodeView& ep,
+                  std::string& reason) {
+    const std::string dir_id = dir.filename().string();
+    const std::vector<std::size_t>& ends = scratch.line_ends;
+    const std::size_t lines = ends.size();
+    ep.steps.reserve(lines);
+    BlobsSeen seen;
+    std::size_t start = 0;
+    for (std::size_t row = 0; row < lines; ++row) {
+      const std::string_view line(steps_text.data() + start, ends[row] - start);
+      start = ends[row] + 1;
+      StepView& v = ep.steps.emplace_back();
+      if (!parse_step_view(line, v)) {
+        RawStep& s = ep.fallback.emplace_back();
+        if (!try_parse_canonical_raw_step(line, s))
+          s = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
+        v = view_of(s);
+      }
+      if (v.episode_id != dir_id) {
+        reason = "row " + std::to_string(row) + ": episode_id '" + std::string(v.episode_id) + "' of another episode";
+        return;
+      }
+      if (options_.verify_blobs) {
+        const RawStep* s = v.full;
+        if (!s) {
+          if (!try_parse_canonical_raw_step(line, scratch.step))
+            scratch.step = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
+          s = &scratch.step;
+        }
+        std::string why = verify_step_blobs(*s, seen);
+        if (!why.empty()) {
+          reason = "row " + std::to_string(row) + ": " + why;
+          return;
+        }
+      }
+    }
+  }
+
+  /// Everything the reader checks before the lines are parsed: COMPLETE, the listing, sizes and
+  /// sha256 of every file, episode.json, the trailing newline and the line count. On success
+  /// `ep` has dir, manifest and complete, `steps_text` is the verified raw_steps.jsonl (in
+  /// scratch.file) and scratch.line_ends its line ends; otherwise `reason` says why.
+  template <class Episode>
+  bool verify_files(const std::filesystem::path& dir, ReaderScratch& scratch, std::string& reason, Episode& ep,
+                    std::string_view& steps_text_out) {
+    ep.dir = dir;
+    const std::string dir_id = dir.filename().string();
+    const std::filesystem::path complete_path = dir / kCompleteFile;
+    std::error_code ec;
+    if (!std::filesystem::is_regular_file(complete_path, ec)) {
+      reason = "missing COMPLETE marker (episode never finished writing)";
+      return false;
+    }
+    const std::string complete_text = detail::read_file(complete_path);
+    Json complete = Json::parse(complete_text, nullptr, /*allow_exceptions=*/false);
+    if (complete.is_discarded() || !complete.is_object()) {
+      reason = "COMPLETE is not a JSON object";
+      return false;
+    }
+    auto str_at = [&](const char* k) -> std::optional<std::string> {
+      auto it = complete.find(k);
+      if (it == complete.end() || !it->is_string()) return std::nullopt;
+      return it->get<std::string>();
+    };
+    if (str_at(keys::schema_version) != std::string(kRawSchemaVersion)) {
+      reason = "COMPLETE: missing or unknown schema_version";
+      return false;
+    }
+    if (str_at(keys::episode_id) != dir_id) {
+      reason = "COMPLETE: episode_id does not match the directory name '" + dir_id + "'";
+      return false;
+    }
+    auto sc = complete.find(keys::step_count);
+    if (sc == complete.end() || !sc->is_number_integer() || sc->get<std::int64_t>() < 0) {
+      reason = "COMPLETE: missing or invalid step_count";
+      return false;
+    }
+    const auto step_count = sc->get<std::int64_t>();
+    auto cs = complete.find(kChecksumsKey);
+    if (cs == complete.end() || !cs->is_object()) {
+      reason = "COMPLETE: missing checksums";
+      return false;
+    }
+
+    // Every file in the directory must be listed (or be COMPLETE itself): an unlisted file means
+    // something wrote into a published episode.
+    std::set<std::string> present;
+    for (const auto& f : std::filesystem::directory_iterator(dir, ec)) present.insert(f.path().filename().string());
+    for (const auto& name : present) {
+      if (name != kCompleteFile && !cs->contains(name)) {
+        reason = "file '" + name + "' is not listed in COMPLETE";
+        return false;
+      }
+    }
+    std::string manifest_text;
+    std::string steps_name;  // the file that is not episode.json / result.json
+    detail::ByteBuffer& bytes = scratch.file;
+    detail::ByteBuffer other;  // episode.json / result.json (small)
+    for (auto it = cs->begin(); it != cs->end(); ++it) {
+      const std::string& name = it.key();
+      if (name.empty() || name.find('/') != std::string::npos || name == "." || name == ".." || name == kCompleteFile) {
+        reason = "COMPLETE lists an invalid file name '" + name + "'";
+        return false;
+      }
+      const Json& entry = it.value();
+      if (!entry.is_object() || !entry.contains(keys::sha256) || !entry[keys::sha256].is_string() ||
+          !entry.contains(kSizeBytesKey) || !entry[kSizeBytesKey].is_number_integer()) {
+        reason = "COMPLETE: malformed checksum entry for '" + name + "'";
+        return false;
+      }
+      if (!present.count(name)) {
+        reason = "listed file '" + name + "' is missing";
+        return false;
+      }
+      // A second steps-like file is still verified; the listing check below refuses the episode.
+      const bool is_steps = name != kEpisodeManifestFile && name != kInlineResultFile && steps_name.empty();
+      detail::ByteBuffer& buf = is_steps ? bytes : other;
+      detail::read_file_into(dir / name, buf);
+      if (static_cast<std::int64_t>(buf.size()) != entry[kSizeBytesKey].get<std::int64_t>()) {
+        reason = "size mismatch for '" + name + "': " + std::to_string(buf.size()) + " bytes on disk, COMPLETE says " +
+                 std::to_string(entry[kSizeBytesKey].get<std::int64_t>());
+        return false;
+      }
+      if (sha256_hex(buf.view()) != entry[keys::sha256].get_ref<const std::string&>()) {
+        reason = "sha256 mismatch for '" + name + "'";
+        return false;
+      }
+      if (name == kEpisodeManifestFile) manifest_text.assign(buf.data(), buf.size());
+      else if (is_steps) steps_name = name;  // the steps file (name from episode.json, checked below)
+    }
+    if (!cs->contains(kEpisodeManifestFile)) {
+      reason = "COMPLETE does not list episode.json";
+      return false;
+    }
+    const ErrorSite msite{(dir / kEpisodeManifestFile).string(), dir_id, ""};
+    ep.manifest = parse_episode_raw(Json::parse(manifest_text), msite);
+    if (ep.manifest.episode_id != dir_id) {
+      reason = "episode.json: episode_id does not match the directory name";
+      return false;
+    }
+    if (!cs->contains(ep.manifest.steps_file) || cs->size() > 3 ||
+        (cs->size() == 3 && !cs->contains(kInlineResultFile))) {
+      reason = "COMPLETE must list exactly episode.json, " + ep.manifest.steps_file + " and optionally result.json";
+      return false;
+    }
+    if (ep.manifest.step_count != step_count) {
+      reason = "step_count in episode.json (" + std::to_string(ep.manifest.step_count) + ") differs from COMPLETE (" +
+               std::to_string(step_count) + ")";
+      return false;
+    }
+    // The steps buffer holds the steps file iff it was listed (checked above).
+    const std::string_view steps_text = steps_name.empty() ? std::string_view{} : bytes.view();
+
+    // Line count: every line ends with '\n' (memchr: the lines are ~6 KB).
+    std::vector<std::size_t>& ends = scratch.line_ends;
+    ends.clear();
+    {
+      const char* b = steps_text.data();
+      const char* e = b + steps_text.size();
+      for (const char* q = b; q < e;) {
+        const void* nl = std::memchr(q, '\n', static_cast<std::size_t>(e - q));
+        if (!nl) break;
+        const char* at = static_cast<const char*>(nl);
+        ends.push_back(static_cast<std::size_t>(at - b));
+        q = at + 1;
+      }
+    }
+    const std::size_t lines = ends.size();
+    if (!steps_text.empty() && steps_text.back() != '\n') {
+      reason = "raw_steps.jsonl does not end with a newline (truncated?)";
+      return false;
+    }
+    if (static_cast<std::int64_t>(lines) != step_count) {
+      reason = "raw_steps.jsonl has " + std::to_string(lines) + " lines, step_count is " + std::to_string(step_count);
+      return false;
+    }
+    steps_text_out = steps_text;
+    ep.complete = std::move(complete);
+    return true;
   }
 
   /// Hash of a blob digest for the per-episode seen-set: its first 16 hex characters already
