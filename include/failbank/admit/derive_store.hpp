@@ -235,10 +235,10 @@ inline void add_stats(AdmitStats& to, const AdmitStats& from) {
 /// release does); optionally gate the train folds in the same pass. Refused episodes (reader
 /// refusal or unknown outcome) are listed, not fatal.
 ///
-/// Episodes are read, derived, gated and serialised on `opt.threads` workers; each finished
-/// episode gets its file offsets in store order and is written with pwrite, so the files hold
-/// the records in store order (episode directories sorted, rows in order) and the bytes do not
-/// depend on the thread count. An exception (a non-finite value, a failed self-check, a write
+/// Episodes are read (as step views), derived, gated and serialised on `opt.threads` workers,
+/// a bounded ring of episodes ahead of the calling thread, which writes them in store order; so
+/// the files hold the records in store order (episode directories sorted, rows in order) and the
+/// bytes do not depend on the thread count. An exception (a non-finite value, a failed self-check, a write
 /// error) is the one of the first such episode in store order, and no output file is published.
 inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& opt, fs::path out_root,
                                     const FusedAdmission* admission) {
@@ -272,29 +272,42 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   std::vector<std::string> outcome_refusals(n);
   std::vector<std::optional<records::Refusal>> read_refusals(n);
 
+  // Workers claim episodes in order and compute each into a slot of a ring; this (the calling)
+  // thread takes the slots in store order, adds them to the summary and writes them. Writing
+  // from one thread keeps the workers off the fold files' inode locks (two threads writing the
+  // same file at once serialise in the kernel, and the loser spins), and a worker never waits for
+  // another worker's episode, only for a free slot.
+  unsigned threads = opt.threads ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
+  threads = static_cast<unsigned>(std::min<std::size_t>(threads, std::max<std::size_t>(n, 1)));
+  struct Slot {
+    detail::EpisodeBlocks blk;
+    std::exception_ptr err;
+    bool ready = false;  // guarded by mu
+  };
+  const std::size_t window = 2 * static_cast<std::size_t>(threads) + 2;
+  std::vector<Slot> slots(window);
   std::mutex mu;
-  std::condition_variable cv;
-  std::size_t published = 0;  // episodes [0, published) have their offsets; guarded by mu
-  std::atomic<std::size_t> next{0};
-  std::atomic<bool> stop{false};
-  std::vector<std::pair<std::size_t, std::exception_ptr>> errors;  // guarded by mu
+  std::condition_variable cv_ready, cv_space;
+  std::size_t next_claim = 0, next_write = 0;  // guarded by mu
+  bool stop = false;                           // guarded by mu
+  std::vector<std::pair<std::size_t, std::exception_ptr>> errors;
 
   auto worker = [&] {
     records::StoreReader reader(root);
     records::ViewScratch scratch;
-    detail::EpisodeBlocks blk;
-    struct Write {
-      const BlockFile* file;
-      std::uint64_t at;
-      const std::string* bytes;
-    };
-    std::vector<Write> writes;
     for (;;) {
-      if (stop.load()) return;
-      const std::size_t i = next.fetch_add(1);
-      if (i >= n) return;
+      std::size_t i = 0;
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        // Slot i % window is free once episode i - window is written.
+        cv_space.wait(lock, [&] { return stop || next_claim >= n || next_claim < next_write + window; });
+        if (stop || next_claim >= n) return;
+        i = next_claim++;
+      }
+      Slot& slot = slots[i % window];
+      detail::EpisodeBlocks& blk = slot.blk;
       blk.clear();
-      std::exception_ptr err;
+      slot.err = nullptr;
       try {
         if (auto refusal = reader.load_view(dirs[i], scratch)) {
           read_refusals[i] = std::move(*refusal);
@@ -313,59 +326,66 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
           }
         }
       } catch (...) {
-        err = std::current_exception();
+        slot.err = std::current_exception();
       }
-      writes.clear();
       {
-        std::unique_lock<std::mutex> lock(mu);
-        cv.wait(lock, [&] { return published == i; });
-        if (err) {
-          errors.emplace_back(i, err);
-          stop.store(true);
-        } else if (blk.derived && !stop.load()) {
-          ++summary.episodes;
-          summary.records += blk.records;
-          for (std::size_t f = 0; f < nf; ++f) {
-            FoldSummary& fsum = summary.folds[f];
-            detail::FoldFiles& ff = files[f];
-            if (blk.offset == opt.heldout_offsets[f]) {
-              fsum.validation_records += blk.records;
-              writes.push_back({ff.validation.get(), ff.validation->reserve(blk.lines.size()), &blk.lines});
-              if (admission)
-                writes.push_back({ff.round_validation.get(), ff.round_validation->reserve(blk.lines.size()), &blk.lines});
-              continue;
-            }
-            fsum.train_records += blk.records;
-            fsum.train_triggered += blk.triggered;
-            for (std::size_t k = 0; k < kStages.size(); ++k) fsum.stage_counts_train[k] += blk.stage_counts[k];
-            writes.push_back({ff.train.get(), ff.train->reserve(blk.lines.size()), &blk.lines});
-            if (admission) {
-              detail::add_stats(result.admit[f], blk.admit);
-              writes.push_back({ff.round_train.get(), ff.round_train->reserve(blk.admitted.size()), &blk.admitted});
-            }
-          }
-        }
-        published = i + 1;
-      }
-      cv.notify_all();
-      try {
-        for (const Write& w : writes)
-          if (!w.bytes->empty()) w.file->write_at(w.at, *w.bytes);
-      } catch (...) {
         std::lock_guard<std::mutex> lock(mu);
-        errors.emplace_back(i, std::current_exception());
-        stop.store(true);
+        slot.ready = true;
       }
+      cv_ready.notify_one();
     }
   };
-  unsigned threads = opt.threads ? opt.threads : std::max(1u, std::thread::hardware_concurrency());
-  threads = static_cast<unsigned>(std::min<std::size_t>(threads, std::max<std::size_t>(n, 1)));
-  {
-    std::vector<std::thread> pool;
-    for (unsigned k = 1; k < threads; ++k) pool.emplace_back(worker);
-    worker();
-    for (auto& t : pool) t.join();
+
+  std::vector<std::thread> pool;
+  for (unsigned k = 0; k < threads; ++k) pool.emplace_back(worker);
+  auto append = [](BlockFile& f, const std::string& bytes) {
+    if (!bytes.empty()) f.write_at(f.reserve(bytes.size()), bytes);
+  };
+  for (std::size_t i = 0; i < n; ++i) {
+    Slot& slot = slots[i % window];
+    {
+      std::unique_lock<std::mutex> lock(mu);
+      cv_ready.wait(lock, [&] { return slot.ready; });
+    }
+    try {
+      if (slot.err) std::rethrow_exception(slot.err);
+      const detail::EpisodeBlocks& blk = slot.blk;
+      if (blk.derived) {
+        ++summary.episodes;
+        summary.records += blk.records;
+        for (std::size_t f = 0; f < nf; ++f) {
+          FoldSummary& fsum = summary.folds[f];
+          detail::FoldFiles& ff = files[f];
+          if (blk.offset == opt.heldout_offsets[f]) {
+            fsum.validation_records += blk.records;
+            append(*ff.validation, blk.lines);
+            if (admission) append(*ff.round_validation, blk.lines);
+            continue;
+          }
+          fsum.train_records += blk.records;
+          fsum.train_triggered += blk.triggered;
+          for (std::size_t k = 0; k < kStages.size(); ++k) fsum.stage_counts_train[k] += blk.stage_counts[k];
+          append(*ff.train, blk.lines);
+          if (admission) {
+            detail::add_stats(result.admit[f], blk.admit);
+            append(*ff.round_train, blk.admitted);
+          }
+        }
+      }
+    } catch (...) {
+      // The first failing episode in store order; no output file is published.
+      errors.emplace_back(i, std::current_exception());
+    }
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      slot.ready = false;
+      next_write = i + 1;
+      if (!errors.empty()) stop = true;
+    }
+    cv_space.notify_all();
+    if (!errors.empty()) break;
   }
+  for (auto& t : pool) t.join();
   if (!errors.empty()) {
     std::sort(errors.begin(), errors.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
     std::rethrow_exception(errors.front().second);
