@@ -19,6 +19,7 @@
 #include "failbank/admit/admission.hpp"
 #include "failbank/admit/round.hpp"
 #include "failbank/core/rng.hpp"
+#include "failbank/records/content_order.hpp"
 #include "failbank/records/schema.hpp"
 
 namespace failbank::admit {
@@ -77,11 +78,7 @@ inline ControlBank sham_bank(std::span<const records::DerivedRecord> bank, Rng& 
   std::vector<std::size_t> order;
   for (std::size_t i = 0; i < out.records.size(); ++i)
     if (is_corrected_target(out.records[i], th)) order.push_back(i);
-  auto key = [&](std::size_t i) {
-    const records::DerivedRecord& d = out.records[i];
-    return std::make_tuple(d.bank_round.value_or(""), d.offset.size(), std::cref(d.offset), d.step_index,
-                           d.infer_call_index, std::cref(d.record_id));
-  };
+  auto key = [&](std::size_t i) { return records::content_order_key(out.records[i]); };
   std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return key(a) < key(b); });
   for (std::size_t i : order) {
     records::DerivedRecord& d = out.records[i];

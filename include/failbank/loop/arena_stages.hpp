@@ -19,7 +19,6 @@
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
-#include <tuple>
 #include <filesystem>
 #include <memory>
 #include <ostream>
@@ -38,6 +37,7 @@
 #include "failbank/loop/arena_base.hpp"
 #include "failbank/loop/store_stages.hpp"
 #include "failbank/records/blob_store.hpp"
+#include "failbank/records/content_order.hpp"
 #include "failbank/shield/teacher.hpp"
 #include "failbank/update/update.hpp"
 
@@ -113,14 +113,10 @@ inline BankTrainingData bank_training_data(const std::filesystem::path& bank_dir
   BankTrainingData out;
   const auto train_file = fdir / "train.jsonl", val_file = fdir / "validation.jsonl";
   // Episode ids carry a pid and a timestamp, so the files' record order differs between two
-  // otherwise identical runs; ordering by content (round, offset, step) makes the update and V
+  // otherwise identical runs; content order (records/content_order.hpp) makes the update and V
   // depend on the records only.
   auto by_content = [](std::vector<records::DerivedRecord> v) {
-    auto key = [](const records::DerivedRecord& d) {
-      return std::make_tuple(d.bank_round.value_or(""), d.offset.size(), d.offset, d.step_index, d.infer_call_index,
-                             d.record_id);
-    };
-    std::stable_sort(v.begin(), v.end(), [&](const auto& a, const auto& b) { return key(a) < key(b); });
+    records::sort_content_order(v);
     return v;
   };
   for (const auto& d : by_content(admit::read_derived(train_file))) {

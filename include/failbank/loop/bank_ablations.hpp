@@ -33,7 +33,6 @@
 #include <optional>
 #include <ostream>
 #include <string>
-#include <tuple>
 #include <utility>
 #include <vector>
 
@@ -46,6 +45,7 @@
 #include "failbank/eval/sign_test.hpp"
 #include "failbank/loop/arena_eval.hpp"
 #include "failbank/loop/arena_stages.hpp"
+#include "failbank/records/content_order.hpp"
 #include "failbank/records/sha256.hpp"
 
 namespace failbank::loop {
@@ -244,7 +244,9 @@ inline std::vector<BankArm> build_bank_variants(const std::filesystem::path& ban
       // Quiet anchors lose weight only relative to a FailBank that weights them.
       if (v == BankVariant::correction_only && !(o.quiet_weight > 0.0)) a.changed = 0;
     }
-    const auto recs = admit::read_derived(bank::bank_fold_dir(a.bank_dir, o.fold) / "train.jsonl");
+    // Summed in content order: in file order the weight masses' last bits varied between runs.
+    auto recs = admit::read_derived(bank::bank_fold_dir(a.bank_dir, o.fold) / "train.jsonl");
+    records::sort_content_order(recs);
     a.counts = admit::count_bank(recs, a.quiet_weight, o.thresholds);
     if (v == BankVariant::sft0 || v == BankVariant::sham) a.corrected_changed = a.changed;
     arms.push_back(std::move(a));
@@ -261,11 +263,7 @@ inline update::TrainingSet<Eigen::VectorXd> arm_training_set(const BankArm& arm,
   const auto file = fdir / "train.jsonl";
   // Same content order as loop::bank_training_data, so FailBank reproduces the loop's fit.
   auto recs = admit::read_derived(file);
-  auto key = [](const records::DerivedRecord& d) {
-    return std::make_tuple(d.bank_round.value_or(""), d.offset.size(), d.offset, d.step_index, d.infer_call_index,
-                           d.record_id);
-  };
-  std::stable_sort(recs.begin(), recs.end(), [&](const auto& a, const auto& b) { return key(a) < key(b); });
+  records::sort_content_order(recs);
   update::TrainingSet<Eigen::VectorXd> out;
   for (const auto& d : recs) {
     auto ex = training_example(d, blobs, base, arm.quiet_weight, file.string());
