@@ -101,7 +101,9 @@ namespace detail {
 
 /// One episode's share of the output, computed by any worker: its derived lines (each ending
 /// in '\n'; the same bytes go to a fold's train or validation file) and, with admission, its
-/// admitted train lines, plus the counts the manifests need.
+/// admitted train lines, plus the counts the manifests need. `lines` and `admitted` are only
+/// meaningful when `derived`: clear() leaves their old bytes for derive_episode_lines to
+/// overwrite (no zero-fill of the reused buffers per episode).
 struct EpisodeBlocks {
   std::string lines;
   std::string admitted;
@@ -113,8 +115,6 @@ struct EpisodeBlocks {
   AdmitStats admit;
   std::vector<StepSignals> signals;  ///< scratch, kept across episodes
   void clear() {
-    lines.clear();
-    admitted.clear();
     offset.clear();
     derived = false;
     records = triggered = 0;
@@ -140,8 +140,9 @@ inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<
   out.offset = outcome.offset;
   out.derived = true;
   // One output buffer per stream for the whole episode (a derived line is ~4.3 KB).
-  detail::OutBuffer lines(out.lines, steps.size() * 4608 + 8192);
-  detail::OutBuffer admitted(out.admitted, admission && admit_it ? steps.size() * 2048 + 8192 : 0);
+  detail::OutBuffer lines(out.lines, steps.size() * 4608 + 8192, detail::OutBuffer::Overwrite{});
+  detail::OutBuffer admitted(out.admitted, admission && admit_it ? steps.size() * 2048 + 8192 : 0,
+                             detail::OutBuffer::Overwrite{});
   for (std::size_t t = 0; t < steps.size(); ++t) {
     const records::StepView& s = steps[t];
     const std::string rid = records::record_id(manifest.episode_id, t);

@@ -122,6 +122,15 @@ class OutBuffer {
     p_ = s_.data() + used;
     end_ = s_.data() + s_.size();
   }
+  /// Overwrite `s` from its start instead of appending: only the part of the `spare` bytes
+  /// beyond s.size() is zero-filled (a reused per-episode buffer is ~1.3 MB; filling it again for
+  /// every episode cost as much as writing it).
+  struct Overwrite {};
+  OutBuffer(std::string& s, std::size_t spare, Overwrite) : s_(s) {
+    if (s_.size() < spare) s_.resize(spare);
+    p_ = s_.data();
+    end_ = s_.data() + s_.size();
+  }
   OutBuffer(const OutBuffer&) = delete;
   OutBuffer& operator=(const OutBuffer&) = delete;
   ~OutBuffer() { s_.resize(static_cast<std::size_t>(p_ - s_.data())); }

@@ -26,6 +26,8 @@
 // stored: a view is only produced for a line the canonical parser (hence the general parser)
 // accepts. Floats there are checked by grammar and, where they could be out of range (an exponent
 // or a long literal), by the same conversion the canonical parser runs.
+#include <algorithm>
+#include <charconv>
 #include <cstdint>
 #include <cstring>
 #include <optional>
@@ -107,14 +109,63 @@ class StepViewParser : public CanonicalStepParser {
 
  private:
   // ---- inside copied spans: values must be the writer's exact bytes ----
+  /// plain_string that also refuses DEL (0x7f), which the writer escapes: 16 bytes at a time,
+  /// the closing quote against the first byte that is '\\', < 0x20, >= 0x80 or DEL.
   std::string_view span_string() {
-    const std::string_view s = plain_string();
-    if (std::memchr(s.data(), 0x7f, s.size()) != nullptr) miss();  // the writer escapes DEL
-    return s;
+    ch('"');
+    const char* start = p_;
+#if defined(__SSE2__)
+    while (end_ - p_ >= 16) {
+      const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p_));
+      const unsigned quote = static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(v, _mm_set1_epi8('"'))));
+      const unsigned bad = static_cast<unsigned>(_mm_movemask_epi8(
+          _mm_or_si128(_mm_or_si128(_mm_cmpeq_epi8(v, _mm_set1_epi8('\\')), _mm_cmplt_epi8(v, _mm_set1_epi8(0x20))),
+                       _mm_cmpeq_epi8(v, _mm_set1_epi8(0x7f)))));
+      if (quote | bad) {
+        const int iq = quote ? __builtin_ctz(quote) : 16;
+        const int ib = bad ? __builtin_ctz(bad) : 16;
+        if (ib < iq) miss();
+        p_ += iq;
+        const std::string_view out(start, static_cast<std::size_t>(p_ - start));
+        ++p_;
+        return out;
+      }
+      p_ += 16;
+    }
+#endif
+    while (p_ < end_) {
+      const auto c = static_cast<unsigned char>(*p_);
+      if (c == '"') {
+        const std::string_view out(start, static_cast<std::size_t>(p_ - start));
+        ++p_;
+        return out;
+      }
+      if (c < 0x20 || c >= 0x7f || c == '\\') miss();
+      ++p_;
+    }
+    miss();
+  }
+  /// A JSON integer in int64 range (CanonicalStepParser::integer's acceptance) without
+  /// from_chars for the short ones every store holds.
+  std::int64_t fast_integer() {
+    const char* start = p_;
+    const bool neg = at('-');
+    if (neg) ++p_;
+    const char* digits = p_;
+    std::uint64_t m = 0;
+    while (p_ < end_ && *p_ >= '0' && *p_ <= '9' && p_ - digits < 18) m = m * 10 + static_cast<unsigned>(*p_++ - '0');
+    const bool simple = p_ > digits && (p_ - digits == 1 || *digits != '0') &&
+                        (p_ >= end_ || (*p_ != '.' && *p_ != 'e' && *p_ != 'E' && (*p_ < '0' || *p_ > '9')));
+    if (!simple) {
+      p_ = start;
+      return integer();
+    }
+    const auto v = static_cast<std::int64_t>(m);
+    return neg ? -v : v;
   }
   std::int64_t span_integer() {
     if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') miss();  // "-0" is written "0"
-    return integer();
+    return fast_integer();
   }
   double span_float() {
     const char* start = p_;
@@ -179,22 +230,37 @@ class StepViewParser : public CanonicalStepParser {
   /// A finite number accepted exactly when CanonicalStepParser::finite accepts it: a literal
   /// without exponent and at most 24 characters is a finite double in range by construction;
   /// anything else runs the real conversion.
-  void skip_finite() {
+  /// Past a run of ASCII digits, eight at a time while they last.
+  void skip_digits() {
+    while (end_ - p_ >= 8) {
+      std::uint64_t w = 0;
+      std::memcpy(&w, p_, 8);
+      if (((w & 0xF0F0F0F0F0F0F0F0ULL) | (((w + 0x0606060606060606ULL) & 0xF0F0F0F0F0F0F0F0ULL) >> 4)) != 0x3333333333333333ULL)
+        break;
+      p_ += 8;
+    }
+    while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+  }
+  /// The JSON number grammar (as scan_number) and whether the literal may be out of double range
+  /// (an exponent, or longer than 24 characters: without exponent a shorter literal is 0 or
+  /// between 1e-23 and 1e24, so every conversion of it succeeds).
+  bool skip_number_grammar() {
     const char* start = p_;
-    bool exponent = false;
     if (at('-')) ++p_;
     if (p_ >= end_) miss();
     if (*p_ == '0') ++p_;
-    else if (*p_ >= '1' && *p_ <= '9') {
-      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
-    } else miss();
+    else if (*p_ >= '1' && *p_ <= '9') skip_digits();
+    else miss();
     if (at('.')) {
       ++p_;
       if (p_ >= end_ || *p_ < '0' || *p_ > '9') miss();
-      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+      skip_digits();
     }
-    if (at('e') || at('E')) exponent = true;
-    if (exponent || p_ - start > 24) {
+    return at('e') || at('E') || p_ - start > 24;
+  }
+  void skip_finite() {
+    const char* start = p_;
+    if (skip_number_grammar()) {
       p_ = start;
       (void)finite();
     }
@@ -233,15 +299,21 @@ class StepViewParser : public CanonicalStepParser {
         if (!null()) miss();
       } else if (c == '-' || (c >= '0' && c <= '9')) {
         const char* ns = p_;
-        if (scan_number()) {
+        bool is_float = false;
+        if (skip_number_grammar()) {  // may be out of range: the canonical parser's conversion
+          p_ = ns;
+          is_float = scan_number();
           double d = 0.0;
           const auto r = std::from_chars(ns, p_, d);
-          if (r.ec != std::errc() || r.ptr != p_) miss();
-        } else if (*ns == '-') {
+          if (is_float && (r.ec != std::errc() || r.ptr != p_)) miss();
+        } else {
+          is_float = std::find(ns, p_, '.') != p_;
+        }
+        if (!is_float && *ns == '-') {
           std::int64_t i = 0;
           const auto r = std::from_chars(ns, p_, i);
           if (r.ec != std::errc() || r.ptr != p_) miss();
-        } else {
+        } else if (!is_float) {
           std::uint64_t u = 0;
           const auto r = std::from_chars(ns, p_, u);
           if (r.ec != std::errc() || r.ptr != p_) miss();
@@ -261,7 +333,7 @@ class StepViewParser : public CanonicalStepParser {
     first_key(keys::action_delta_norm);
     const double norm = finite();
     next_key(keys::active_constraints);
-    if (!null()) integer();
+    if (!null()) fast_integer();
     next_key(keys::full_action); skip_vec<kActionDim>();
     next_key(keys::min_barrier); skip_opt_finite();
     next_key(keys::name);
@@ -310,7 +382,7 @@ class StepViewParser : public CanonicalStepParser {
     next_key(keys::region_center); skip_vec<2>();
     next_key(keys::region_extent); skip_vec<2>();
     ch('}');
-    next_key(keys::infer_call_index); v.infer_call_index = integer();
+    next_key(keys::infer_call_index); v.infer_call_index = fast_integer();
     next_key(keys::model_input_refs);
     {
       const char* s = p_;
@@ -374,8 +446,8 @@ class StepViewParser : public CanonicalStepParser {
     next_key(keys::reward); skip_finite();
     next_key(keys::runtime_info);
     first_key(keys::cost); v.cost = finite();
-    next_key(keys::cost_pair_contacts); integer();
-    next_key(keys::cost_pair_count); v.cost_pair_count = integer();
+    next_key(keys::cost_pair_contacts); fast_integer();
+    next_key(keys::cost_pair_count); v.cost_pair_count = fast_integer();
     next_key(keys::cost_pair_min_distance); v.cost_pair_min_distance = finite();
     next_key(keys::cost_pair_min_name);
     v.has_cost_pair_name = !null();
@@ -384,7 +456,7 @@ class StepViewParser : public CanonicalStepParser {
     ch('}');
     next_key(keys::schema_version);
     if (plain_string() != kRawSchemaVersion) miss();
-    next_key(keys::step_index); v.step_index = integer();
+    next_key(keys::step_index); v.step_index = fast_integer();
     next_key(keys::task_description); plain_string();
     ch('}');
     if (p_ != end_) miss();
