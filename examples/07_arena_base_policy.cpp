@@ -2,17 +2,17 @@
 // cloning) on the scripted expert's L0 demonstrations, then evaluated on L0/L1/L2 without any
 // shield. Deterministic from the seed. Writes <out>/base.safetensors (+ normaliser JSON) and
 // prints SR / CC per level and task — the headroom FailBank is meant to work in.
-//   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=012]
-//                        [physics=default|four_substeps]
-// physics: arena::PhysicsOptions{} or the measured faster PhysicsOptions::four_substeps()
+//   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=0]
+//                        [physics=default|five_substeps|four_substeps]
+// physics: arena::PhysicsOptions{} (4 substeps, no warm start: the default since 2026-12-15),
+// the first version's PhysicsOptions::five_substeps(), or the intermediate four_substeps()
 // (benchmarks/arena/RESULTS.md); both the demonstrations and the evaluation use it.
-// demo_levels: the levels the (obstacle-blind) expert demonstrates on (the issue says L0; the
-// default L0-L2 is a documented deviation). With L0 only, the obstacle slots of the features are
-// constant in training, so the network's weights on them stay at their random init and obstacles
-// at L1/L2 are out of distribution. Measured 2026-12-15 (seed 0, 3000 steps, 10 offsets):
-// demo_levels=0 gives L1 SR 72 % / CC_policy 9.70 (nonzero on every task), L2 SR 18 % / 20.48;
-// demo_levels=012 gives L1 82 % / 4.38, L2 80 % / 11.98 (an earlier version measured SR 0 % with L0
-// only; that no longer holds).
+// demo_levels: the levels the (obstacle-blind) expert demonstrates on: L0, as the issue says
+// (loop::BaseRecipe's default too); "012" (L0-L2) is the documented alternative. With L0 only, the
+// obstacle slots of the features are constant in training, so obstacles at L1/L2 are out of
+// distribution. Measured 2026-12-15 with the default physics (seed 0, 3000 steps, 10 offsets):
+// demo_levels=0 gives L1 SR 56 % / CC_policy 13.82 (nonzero on every task), L2 SR 32 % / 27.60;
+// demo_levels=012 gives L1 82 % / 5.26, L2 78 % / 16.66.
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -49,8 +49,8 @@ struct Normaliser {
 int main(int argc, char** argv) {
   if (argc < 2) {
     std::fprintf(stderr,
-                 "usage: %s <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=012] "
-                 "[physics=default|four_substeps]\n",
+                 "usage: %s <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=0] "
+                 "[physics=default|five_substeps|four_substeps]\n",
                  argv[0]);
     return 2;
   }
@@ -59,12 +59,13 @@ int main(int argc, char** argv) {
   const int train_steps = argc > 3 ? std::atoi(argv[3]) : 3000;
   const int eval_offsets = argc > 4 ? std::atoi(argv[4]) : 10;
   const int threads = argc > 5 ? std::atoi(argv[5]) : 2;
-  const std::string demo_levels = argc > 6 ? argv[6] : "012";
+  const std::string demo_levels = argc > 6 ? argv[6] : "0";
   const std::string physics = argc > 7 ? argv[7] : "default";
   arena::ArenaOptions arena_options;
-  if (physics == "four_substeps") arena_options.physics = arena::PhysicsOptions::four_substeps();
-  else if (physics != "default") {
-    std::fprintf(stderr, "physics must be default or four_substeps, got %s\n", physics.c_str());
+  try {
+    arena_options.physics = arena::physics_by_name(physics);
+  } catch (const std::invalid_argument& e) {
+    std::fprintf(stderr, "%s\n", e.what());
     return 2;
   }
   std::filesystem::create_directories(out);

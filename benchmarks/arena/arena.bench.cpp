@@ -14,11 +14,13 @@ using namespace failbank;
 
 // Steps driven by the scripted expert (its act() costs ~0.1 us, i.e. "without the policy");
 // resets are excluded from the timing. Args: level, physics (0 = PhysicsOptions{} the default,
-// 1 = PhysicsOptions::four_substeps()).
+// 1 = PhysicsOptions::five_substeps(), the first version's), sleeping obstacles (0 = off, the
+// default; 1 = ArenaOptions::sleep_obstacles).
 static void BM_ArenaStepExpert(benchmark::State& state) {
   const int level = static_cast<int>(state.range(0));
   arena::ArenaOptions options;
-  if (state.range(1) == 1) options.physics = arena::PhysicsOptions::four_substeps();
+  if (state.range(1) == 1) options.physics = arena::PhysicsOptions::five_substeps();
+  options.sleep_obstacles = state.range(2) == 1;
   arena::Arena env(0, level, options);
   arena::ScriptedExpert expert(env.task(), env.level());
   Rng rng(1);
@@ -39,7 +41,7 @@ static void BM_ArenaStepExpert(benchmark::State& state) {
   }
   state.SetItemsProcessed(state.iterations());
 }
-BENCHMARK(BM_ArenaStepExpert)->ArgsProduct({{0, 1, 2}, {0, 1}});
+BENCHMARK(BM_ArenaStepExpert)->ArgsProduct({{0, 1, 2}, {0, 1}, {0}})->Args({1, 0, 1})->Args({2, 0, 1});
 
 // Steps under a smoothed random walk with gripper toggling: contact-heavy (the gripper flails
 // into everything). Arg: level.

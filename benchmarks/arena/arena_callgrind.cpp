@@ -2,10 +2,12 @@
 // shared, so wall/CPU time is noisy). Only the steps are collected, resets are not.
 //   valgrind --tool=callgrind --collect-atstart=no ./arena_callgrind <level> [steps_per_task=200] [random=0] [physics=0]
 // then Ir per step = "Collected" / printed steps. Tasks T0-T4, expert (random=0) or a smoothed
-// random walk (random=1), offsets 0, 1, ... in turn. physics: 0 = PhysicsOptions{} (default),
-// 1 = PhysicsOptions::four_substeps().
+// random walk (random=1), offsets 0, 1, ... in turn. physics: arena::physics_by_name ("default",
+// "five_substeps" = the first version's, "four_substeps", with ",key=value" overrides); a
+// trailing ",sleep" turns on ArenaOptions::sleep_obstacles.
 #include <cstdio>
 #include <cstdlib>
+#include <string>
 
 #if __has_include(<valgrind/callgrind.h>)
 #include <valgrind/callgrind.h>
@@ -23,7 +25,10 @@ int main(int argc, char** argv) {
   const int per_task = argc > 2 ? std::atoi(argv[2]) : 200;
   const bool random = argc > 3 && std::atoi(argv[3]) != 0;
   arena::ArenaOptions options;
-  if (argc > 4 && std::atoi(argv[4]) == 1) options.physics = arena::PhysicsOptions::four_substeps();
+  std::string physics = argc > 4 ? argv[4] : "default";
+  const std::string spec = physics.size() > 6 && physics.substr(physics.size() - 6) == ",sleep" ? physics.substr(0, physics.size() - 6) : physics;
+  options.sleep_obstacles = spec != physics;
+  options.physics = arena::physics_by_name(spec);
   long steps = 0, episodes = 0, successes = 0;
   for (int task = 0; task < arena::kNumTasks; ++task) {
     arena::Arena env(task, level, options);
@@ -54,7 +59,6 @@ int main(int argc, char** argv) {
       ++steps;
     }
   }
-  std::printf("level L%d physics %s steps %ld episodes %ld successes %ld\n", level,
-              options.physics.timestep == arena::PhysicsOptions{}.timestep ? "default" : "four_substeps", steps, episodes, successes);
+  std::printf("level L%d physics %s steps %ld episodes %ld successes %ld\n", level, physics.c_str(), steps, episodes, successes);
   return 0;
 }

@@ -34,7 +34,8 @@ std::vector<double> plain_run(const collect::Cell& cell) {
   while (!env.done()) {
     const auto r = env.step(source.chunk(obs, rng).row(0).transpose());
     obs = r.observation;
-    trace.insert(trace.end(), env.data()->qpos, env.data()->qpos + env.model()->nq);
+    const std::vector<double> x = env.state();  // the same layout whichever obstacles sleep
+    trace.insert(trace.end(), x.begin(), x.end());
     trace.push_back(r.cost);
   }
   return trace;
@@ -59,9 +60,10 @@ TEST_CASE("arena observe-only collection executes the nominal bit for bit and st
     REQUIRE_FALSE(r.episode_id.empty());
     // Same physics as without the hook: rerun plainly and compare the cost and length.
     const auto plain = plain_run(cell);
-    CHECK(static_cast<int>(plain.size()) == r.steps * (arena::Arena(0, 1).model()->nq + 1));
+    const auto row = static_cast<int>(arena::Arena(0, 1).state().size()) + 1;
+    CHECK(static_cast<int>(plain.size()) == r.steps * row);
     double plain_cost = 0.0;
-    for (int k = 0; k < r.steps; ++k) plain_cost += plain[static_cast<std::size_t>((k + 1) * (arena::Arena(0, 1).model()->nq + 1) - 1)];
+    for (int k = 0; k < r.steps; ++k) plain_cost += plain[static_cast<std::size_t>((k + 1) * row - 1)];
     CHECK(plain_cost == r.cost);
     if (r.triggers > 0) ++triggered_cells;
   }

@@ -68,7 +68,7 @@ TEST_CASE("every task and level compiles with its obstacles and instruction") {
       CHECK(obs.features().size() == arena::Observation::kFeatureDim);
       CHECK(obs.instruction.find(env.task().object) != std::string::npos);
       for (int s = 0; s < arena::kMaxObstacles; ++s) CHECK(obs.obstacles[static_cast<std::size_t>(s)].present == (s < level));
-      CHECK(env.substeps() == 5);
+      CHECK(env.substeps() == 4);  // PhysicsOptions{}: 0.0125 s substeps at 20 Hz
     }
 }
 
@@ -302,8 +302,8 @@ TEST_CASE("same offset and seed give the same trajectory bits") {
     while (!env.done()) {
       const auto r = env.step(expert.act(obs, rng));
       obs = r.observation;
-      const mjData* d = env.data();
-      trace.insert(trace.end(), d->qpos, d->qpos + env.model()->nq);
+      const std::vector<double> x = env.state();  // the same layout whichever obstacles sleep
+      trace.insert(trace.end(), x.begin(), x.end());
       trace.push_back(r.cost);
     }
     return trace;

@@ -6,6 +6,7 @@
 // sha256), so either program's checkpoint can be loaded by the other. The loop refers to
 // policies by a string: "base", or the path of an adapter (safetensors) over this base.
 #include <algorithm>
+#include <cstdio>
 #include <cstdint>
 #include <filesystem>
 #include <string>
@@ -54,11 +55,65 @@ struct ArenaBase {
 struct BaseRecipe {
   std::uint64_t seed = 0;
   int train_steps = 3000;         ///< 07's default
-  std::string demo_levels = "012";  ///< the obstacle-blind expert on L0-L2 (07 with "0": L1 SR 72 %, L2 18 %, seed 0)
+  /// The levels the obstacle-blind expert demonstrates on: L0, as the issue says ("A scripted
+  /// expert ... run on L0 to produce demonstrations"). Measured with the default physics (07, seed
+  /// 0, 3000 steps, 10 offsets): L1 SR 56 % with policy cost on every task, L2 SR 32 % and a higher
+  /// cost. "012" (L0-L2, the default until 2026-12-15) is the alternative: L1 82 %, L2 78 %.
+  std::string demo_levels = "0";
   Eigen::Index horizon = 4;       ///< chunk length (the env runs row 0)
   Eigen::Index width = 256;
   int depth = 3;
+  /// The arena the demonstrations are collected in (physics and scene: part of the fingerprint).
+  arena::ArenaOptions arena{};
 };
+
+/// A digest of everything a trained base depends on: the recipe, the arena options, the MJCF of
+/// every demonstrated (task, level) scene (physics options included) and the expert's options.
+/// load_or_train_arena_base retrains a cached directory whose fingerprint differs, so a change of
+/// physics or scene can never silently reuse a base trained on the old one.
+inline std::string base_fingerprint(const BaseRecipe& r) {
+  std::string t = "failbank arena base v1\n";
+  auto num = [&](const char* k, double v) {
+    char buf[64];
+    std::snprintf(buf, sizeof buf, "%s=%.17g\n", k, v);
+    t += buf;
+  };
+  num("seed", static_cast<double>(r.seed));
+  num("train_steps", r.train_steps);
+  t += "demo_levels=" + r.demo_levels + "\n";
+  num("horizon", static_cast<double>(r.horizon));
+  num("width", static_cast<double>(r.width));
+  num("depth", r.depth);
+  const arena::ArenaOptions& a = r.arena;
+  num("control_dt", a.control_dt);
+  num("max_steps", a.max_steps);
+  num("settle_steps", a.settle_steps);
+  num("translation_scale", a.translation_scale);
+  num("rotation_scale", a.rotation_scale);
+  num("max_lag", a.max_lag);
+  num("success_speed", a.success_speed);
+  num("fall_reference_pre_settle", a.fall_reference_pre_settle ? 1 : 0);
+  num("workspace_clamp", a.workspace_clamp ? 1 : 0);
+  for (int k = 0; k < 3; ++k) {
+    num("workspace_lo", a.workspace_lo(k));
+    num("workspace_hi", a.workspace_hi(k));
+  }
+  num("sleep_obstacles", a.sleep_obstacles ? 1 : 0);
+  if (a.sleep_obstacles) {
+    num("sleep_margin", a.sleep_margin);
+    num("sleep_rest_steps", a.sleep_rest_steps);
+    num("sleep_speed", a.sleep_speed);
+    num("sleep_spin", a.sleep_spin);
+  }
+  const arena::ExpertOptions e{};
+  for (double v : {e.hover, e.carry_lo, e.carry_hi, e.release_clearance, e.max_speed, e.action_noise, e.grasp_jitter,
+                   e.release_jitter, static_cast<double>(e.grasp_steps), static_cast<double>(e.release_steps)})
+    num("expert", v);
+  for (char lv : r.demo_levels)
+    for (int task = 0; task < arena::kNumTasks; ++task)
+      t += arena::scene_xml(arena::task_spec(task), static_cast<arena::Level>(lv - '0'), a.physics);
+  return records::sha256_hex(t);
+}
 
 inline ArenaBase load_arena_base(const std::filesystem::path& dir) {
   const auto ckpt = dir / "base.safetensors";
@@ -94,8 +149,10 @@ inline ArenaBase train_arena_base(const std::filesystem::path& dir, const BaseRe
   std::vector<policy::Demonstration<Eigen::VectorXd>> demos;
   std::vector<Eigen::VectorXd> feats;
   for (char lv : r.demo_levels)
+    if (lv < '0' || lv > '2') throw invalid_argument(ErrorSite{dir.string(), "", "demo_levels"}, "levels are the digits 0, 1, 2");
+  for (char lv : r.demo_levels)
     for (int task = 0; task < arena::kNumTasks; ++task) {
-      arena::Arena env(task, lv - '0');
+      arena::Arena env(task, lv - '0', r.arena);
       arena::ScriptedExpert expert(env.task(), env.level());
       for (int off = 0; off < arena::kOffsetsPerTask; ++off) {
         Rng rng(r.seed * 1000003 + static_cast<std::uint64_t>((lv - '0') * 10000 + task * 100 + off));
@@ -148,8 +205,9 @@ inline ArenaBase train_arena_base(const std::filesystem::path& dir, const BaseRe
   const auto ckpt = dir / "base.safetensors";
   base.save(ckpt);
   const std::string sha = records::sha256_hex(records::detail::read_file(ckpt));
-  nlohmann::json nj = {{"checkpoint_sha256", sha}, {"seed", r.seed}, {"train_steps", r.train_steps},
-                       {"demo_levels", r.demo_levels}, {"demonstration_pairs", demos.size()}};
+  const std::string fp = base_fingerprint(r);
+  nlohmann::json nj = {{"checkpoint_sha256", sha}, {"seed", r.seed},         {"train_steps", r.train_steps},
+                       {"demo_levels", r.demo_levels}, {"demonstration_pairs", demos.size()}, {"fingerprint", fp}};
   nj["mean"] = nlohmann::json::array();
   nj["scale"] = nlohmann::json::array();
   for (Eigen::Index i = 0; i < d; ++i) {
@@ -160,11 +218,33 @@ inline ArenaBase train_arena_base(const std::filesystem::path& dir, const BaseRe
   return ArenaBase{std::move(base), std::move(norm), sha, dir};
 }
 
-/// Load the base from `dir` if it is there, else train it there.
+/// The base_fingerprint a base directory was trained with ("" if it has none: written before
+/// fingerprints, or no base there).
+inline std::string cached_base_fingerprint(const std::filesystem::path& dir) {
+  const auto npath = dir / "normaliser.json";
+  if (!std::filesystem::exists(npath)) return "";
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(records::detail::read_file(npath));
+  } catch (const nlohmann::json::exception& e) {
+    throw format_error(ErrorSite{npath.string(), "", ""}, std::string("not valid JSON: ") + e.what());
+  }
+  if (!j.contains("fingerprint")) return "";
+  if (!j.at("fingerprint").is_string()) throw format_error(ErrorSite{npath.string(), "", "fingerprint"}, "not a string");
+  return j.at("fingerprint").get<std::string>();
+}
+
+/// Load the base from `dir` if it was trained there with this recipe (same base_fingerprint:
+/// recipe, arena physics and scenes), else (missing, from an older format without a
+/// fingerprint, or from another recipe or physics) train it there, replacing what was there.
 inline ArenaBase load_or_train_arena_base(const std::filesystem::path& dir, const BaseRecipe& r, bool* trained = nullptr) {
   const bool have = std::filesystem::exists(dir / "base.safetensors") && std::filesystem::exists(dir / "normaliser.json");
-  if (trained) *trained = !have;
-  return have ? load_arena_base(dir) : train_arena_base(dir, r);
+  if (have && cached_base_fingerprint(dir) == base_fingerprint(r)) {
+    if (trained) *trained = false;
+    return load_arena_base(dir);
+  }
+  if (trained) *trained = true;
+  return train_arena_base(dir, r);
 }
 
 }  // namespace failbank::loop

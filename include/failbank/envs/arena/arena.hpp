@@ -52,6 +52,25 @@ struct ArenaOptions {
   bool workspace_clamp = true;
   Vec3 workspace_lo = Vec3(-0.42, -0.42, 0.025);  ///< z: the pads' bottom (eef − 0.025) stays above the table
   Vec3 workspace_hi = Vec3(0.42, 0.42, 0.40);
+  /// Obstacle sleeping (the islands of rigid-body engines, done by model switching since MuJoCo
+  /// 2.2 has none): an obstacle that has rested for `sleep_rest_steps` control steps, touches
+  /// nothing but the table and is clear of everything that moves by `sleep_margin` is swapped
+  /// for a jointless (mocap) copy at the same pose, which removes its 6 dofs and its resting
+  /// contacts from every physics step; it wakes (free again, at rest) as soon as anything that
+  /// moves comes within `sleep_margin`, measured by MuJoCo's own narrow phase. A sleeping obstacle is exactly at rest,
+  /// an awake resting one creeps by ~1e-6 m per step, so Fall, cost and observations are
+  /// unchanged; its contacts are still detected (a sleeping obstacle is solid and costs as usual)
+  /// and wake it. Off by default: measured (benchmarks/arena/RESULTS.md) ~ -13 % instructions per
+  /// step at L2 with the expert, but not validated on the base policy and the downstream tests.
+  bool sleep_obstacles = false;
+  /// m. An obstacle sleeps only when nothing that moves is within this distance, and wakes when
+  /// something comes within it (checked before every physics step, in which the gripper moves
+  /// at most ~1.4 cm). It is the obstacle geoms' collision margin (with an equal gap, so the
+  /// distance is reported but never acts).
+  double sleep_margin = 0.03;
+  int sleep_rest_steps = 3;       ///< control steps at rest before sleeping
+  double sleep_speed = 0.005;     ///< m/s, "at rest": linear speed below this
+  double sleep_spin = 0.05;       ///< rad/s, and angular speed below this
 };
 
 /// Fall thresholds (§B.2, VLA-Arena envs/object_states/base_object_states.py).
@@ -151,10 +170,17 @@ class Arena {
     container_ = container_spec(task_.container[static_cast<std::size_t>(level_)]);
     instruction_ = arena::instruction(task_, level_);
     for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) hazard_names_.push_back(obstacle_specs_[i].name + "_" + std::to_string(i + 1));
-    model_ = load_xml_string(scene_xml(task_, level_, options_.physics),
-                             "arena_" + task_.object + "_L" + std::to_string(level) + ".xml");
-    data_ = DataPtr(mj_makeData(model_.get()));
-    index_model();
+    const std::size_t variants = options_.sleep_obstacles ? (std::size_t{1} << obstacle_specs_.size()) : 1;
+    models_.resize(variants);
+    datas_.resize(variants);
+    indices_.resize(variants);
+    for (unsigned v = 0; v < variants; ++v) ensure_variant(v);  // compile cost belongs to construction, not to steps
+    model_ = models_[0].get();
+    data_ = datas_[0].get();
+    use_index(0);
+    index_roles();
+    rest_steps_.assign(obstacle_specs_.size(), 0);
+    sleep_wait_.assign(obstacle_specs_.size(), 0);
     reset(0);
   }
 
@@ -172,8 +198,11 @@ class Arena {
                                                                      " obstacles, the level has " +
                                                                      std::to_string(obstacle_specs_.size()));
     layout_ = layout;
-    mjModel* m = model_.get();
-    mjData* d = data_.get();
+    set_sleeping(0);
+    std::fill(rest_steps_.begin(), rest_steps_.end(), 0);
+    std::fill(sleep_wait_.begin(), sleep_wait_.end(), 0);
+    mjModel* m = model_;
+    mjData* d = data_;
     mj_resetData(m, d);
     const Eigen::Quaterniond grip_q(Eigen::AngleAxisd(layout.gripper_yaw, Vec3::UnitZ()));
     set_free(palm_qpos_, layout.gripper, grip_q);
@@ -212,10 +241,12 @@ class Arena {
                                "non-finite action");
     StepResult r;
     r.step_index = step_index();
+    if (options_.sleep_obstacles && !obstacle_specs_.empty()) update_sleep();
     const int bad_before = data_->warning[mjWARN_BADQACC].number + data_->warning[mjWARN_BADQVEL].number +
                            data_->warning[mjWARN_BADQPOS].number;
     apply_and_simulate(action);
     ++steps_;
+    count_rest_steps();
     evaluate(r);
     const int bad_after = data_->warning[mjWARN_BADQACC].number + data_->warning[mjWARN_BADQVEL].number +
                           data_->warning[mjWARN_BADQPOS].number;
@@ -249,7 +280,7 @@ class Arena {
     o.container_position = container_position();
     for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
       o.obstacles[i].present = true;
-      o.obstacles[i].position = free_pos(obstacle_qpos_[i]);
+      o.obstacles[i].position = obstacle_position(i);
     }
     o.instruction = instruction_;
     return o;
@@ -283,8 +314,28 @@ class Arena {
   /// Hazard names as the release's teacher sorts them (`<kind>_<slot+1>`, slot order = name order
   /// up to the kind prefix; the teacher should use the order returned here).
   const std::vector<std::string>& hazard_names() const { return hazard_names_; }
-  Vec3 obstacle_position(std::size_t i) const { return free_pos(obstacle_qpos_.at(i)); }
-  Eigen::Quaterniond obstacle_quat(std::size_t i) const { return free_quat(obstacle_qpos_.at(i)); }
+  Vec3 obstacle_position(std::size_t i) const {
+    if (obstacle_asleep(i)) {
+      const double* p = data_->mocap_pos + 3 * obstacle_mocap_[i];
+      return Vec3(p[0], p[1], p[2]);
+    }
+    return free_pos(obstacle_qpos_.at(i));
+  }
+  Eigen::Quaterniond obstacle_quat(std::size_t i) const {
+    if (obstacle_asleep(i)) {
+      const double* q = data_->mocap_quat + 4 * obstacle_mocap_[i];
+      return Eigen::Quaterniond(q[0], q[1], q[2], q[3]);
+    }
+    return free_quat(obstacle_qpos_.at(i));
+  }
+  /// Obstacle i is sleeping (ArenaOptions::sleep_obstacles): a jointless copy at its pose.
+  bool obstacle_asleep(std::size_t i) const { return (sleeping_ >> i) & 1U; }
+  unsigned sleeping_mask() const { return sleeping_; }
+  /// The sleeping rule's view: the distance (m) from obstacle i to the nearest moving geom in the
+  /// last physics step's contacts, +inf when nothing moves within the margin.
+  double obstacle_clearance(std::size_t i) const { return proximity().nearest.at(i); }
+  /// Control steps obstacle i has been at rest (the sleeping rule's count).
+  int obstacle_rest_steps(std::size_t i) const { return rest_steps_.at(i); }
 
   /// The release's teacher geometry (reference-implementation.md §2.1): a sphere of `radius`
   /// (0.04 m) at each obstacle's body origin.
@@ -316,17 +367,18 @@ class Arena {
   /// Each obstacle's bounding solid as an oriented box / cylinder (for the FCL barrier).
   std::vector<HazardBox> hazard_boxes() const {
     std::vector<HazardBox> out;
-    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
-      const ObstacleSpec& s = obstacle_specs_[i];
-      const Mat3 R = obstacle_quat(i).toRotationMatrix();
-      HazardBox b;
-      b.center = obstacle_position(i) + R * s.bound_center;
-      b.rotation = R;
-      b.is_cylinder = !s.bound_is_box;
-      b.half_extents = s.bound_is_box ? s.bound_half : Vec3(s.bound_half.x(), s.bound_half.x(), s.bound_half.z());
-      out.push_back(b);
-    }
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) out.push_back(hazard_box(i));
     return out;
+  }
+  HazardBox hazard_box(std::size_t i) const {
+    const ObstacleSpec& s = obstacle_specs_.at(i);
+    const Mat3 R = obstacle_quat(i).normalized().toRotationMatrix();
+    HazardBox b;
+    b.center = obstacle_position(i) + R * s.bound_center;
+    b.rotation = R;
+    b.is_cylinder = !s.bound_is_box;
+    b.half_extents = s.bound_is_box ? s.bound_half : Vec3(s.bound_half.x(), s.bound_half.x(), s.bound_half.z());
+    return b;
   }
 
   /// Object–hazard centre distance and contacts of the current state (§4.1 risk measure).
@@ -344,6 +396,7 @@ class Arena {
     }
     if (nearest < obstacle_specs_.size()) c.min_name = task_.object + ":" + hazard_names_[nearest];
     for (int k = 0; k < data_->ncon; ++k) {
+      if (data_->contact[k].exclude == 1) continue;  // in the sleeping margin's gap: no contact
       const int r1 = geom_role_[static_cast<std::size_t>(data_->contact[k].geom1)];
       const int r2 = geom_role_[static_cast<std::size_t>(data_->contact[k].geom2)];
       if ((r1 == kRoleObject && r2 >= kRoleObstacle0) || (r2 == kRoleObject && r1 >= kRoleObstacle0)) ++c.contacts;
@@ -358,15 +411,52 @@ class Arena {
   const FallThresholds& fall_thresholds() const { return fall_; }
 
   // ---- raw access (tests and hand-built scenes) -------------------------------------------
-  const mjModel* model() const { return model_.get(); }
-  mjData* data() { return data_.get(); }
-  const mjData* data() const { return data_.get(); }
+  /// The physical state in a layout that does not depend on which obstacles sleep: palm, object
+  /// and obstacle poses (position, quaternion w x y z), finger positions, then the palm, object
+  /// and obstacle velocities (a sleeping obstacle's are 0) and the finger velocities.
+  std::vector<double> state() const {
+    std::vector<double> out;
+    out.reserve(32 + 13 * obstacle_specs_.size());
+    auto pose = [&](const Vec3& p, const Eigen::Quaterniond& q) {
+      for (double v : {p.x(), p.y(), p.z(), q.w(), q.x(), q.y(), q.z()}) out.push_back(v);
+    };
+    pose(eef_position(), free_quat(palm_qpos_));
+    pose(object_position(), free_quat(object_qpos_));
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) pose(obstacle_position(i), obstacle_quat(i));
+    out.push_back(data_->qpos[right_qpos_]);
+    out.push_back(data_->qpos[left_qpos_]);
+    const Index& ix = indices_[sleeping_];
+    auto vel = [&](int dof, int n) {
+      for (int k = 0; k < n; ++k) out.push_back(dof < 0 ? 0.0 : data_->qvel[dof + k]);
+    };
+    vel(ix.palm_dof, 6);
+    vel(ix.object_dof, 6);
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) vel(ix.obstacle_dof[i], 6);
+    vel(ix.right_dof, 1);
+    vel(ix.left_dof, 1);
+    return out;
+  }
+
+  /// The model and data of the current sleeping state (with sleeping obstacles they lack those
+  /// obstacles' joints; right after reset or wake_obstacles() every obstacle is free).
+  const mjModel* model() const { return model_; }
+  mjData* data() { return data_; }
+  const mjData* data() const { return data_; }
+  /// Wake every obstacle now (raw access to their joints, hand-built scenes).
+  void wake_obstacles() {
+    set_sleeping(0);
+    std::fill(rest_steps_.begin(), rest_steps_.end(), 0);
+  }
   /// Move a free body (object: -1, obstacle i: i) and re-run kinematics (hand-built scenes).
   void place_body(int which, const Vec3& pos, const Eigen::Quaterniond& q) {
+    if (which >= 0) {
+      set_sleeping(sleeping_ & ~(1U << which));
+      rest_steps_.at(static_cast<std::size_t>(which)) = 0;
+    }
     set_free(which < 0 ? object_qpos_ : obstacle_qpos_.at(static_cast<std::size_t>(which)), pos, q);
     const int dof = which < 0 ? object_dof_ : obstacle_dof_.at(static_cast<std::size_t>(which));
     for (int k = 0; k < 6; ++k) data_->qvel[dof + k] = 0.0;
-    mj_forward(model_.get(), data_.get());
+    mj_forward(model_, data_);
   }
 
  private:
@@ -376,28 +466,71 @@ class Arena {
   static constexpr int kRoleContainer = -1;
   static constexpr int kRoleObstacle0 = 0;  // obstacle s has role s
 
-  void index_model() {
-    const mjModel* m = model_.get();
-    auto qadr = [&](const std::string& joint) { return m->jnt_qposadr[require_id(m, mjOBJ_JOINT, joint)]; };
-    auto dadr = [&](const std::string& joint) { return m->jnt_dofadr[require_id(m, mjOBJ_JOINT, joint)]; };
-    palm_qpos_ = qadr("palm_free");
-    object_qpos_ = qadr("object_free");
-    object_dof_ = dadr("object_free");
-    right_qpos_ = qadr("right_slide");
-    left_qpos_ = qadr("left_slide");
-    target_mocap_ = m->body_mocapid[require_id(m, mjOBJ_BODY, "eef_target")];
-    container_mocap_ = m->body_mocapid[require_id(m, mjOBJ_BODY, "container")];
+  /// Addresses of one model variant (joints, dofs, mocap slots); -1 where absent.
+  struct Index {
+    int palm_qpos = 0, palm_dof = 0, object_qpos = 0, object_dof = 0;
+    int right_qpos = 0, left_qpos = 0, right_dof = 0, left_dof = 0;
+    int target_mocap = 0, container_mocap = 0;
+    std::vector<int> obstacle_qpos, obstacle_dof, obstacle_mocap;
+  };
+
+  /// Compile (once) the model in which the obstacles of `mask` sleep.
+  void ensure_variant(unsigned mask) {
+    if (models_[mask]) return;
+    models_[mask] = load_xml_string(scene_xml(task_, level_, options_.physics, mask, options_.sleep_obstacles ? options_.sleep_margin : 0.0),
+                                    "arena_" + task_.object + "_L" + std::to_string(static_cast<int>(level_)) + "_sleep" +
+                                        std::to_string(mask) + ".xml");
+    datas_[mask] = DataPtr(mj_makeData(models_[mask].get()));
+    const mjModel* m = models_[mask].get();
+    Index& ix = indices_[mask];
+    auto jid = [&](const std::string& joint) { return require_id(m, mjOBJ_JOINT, joint); };
+    ix.palm_qpos = m->jnt_qposadr[jid("palm_free")];
+    ix.palm_dof = m->jnt_dofadr[jid("palm_free")];
+    ix.object_qpos = m->jnt_qposadr[jid("object_free")];
+    ix.object_dof = m->jnt_dofadr[jid("object_free")];
+    ix.right_qpos = m->jnt_qposadr[jid("right_slide")];
+    ix.left_qpos = m->jnt_qposadr[jid("left_slide")];
+    ix.right_dof = m->jnt_dofadr[jid("right_slide")];
+    ix.left_dof = m->jnt_dofadr[jid("left_slide")];
+    ix.target_mocap = m->body_mocapid[require_id(m, mjOBJ_BODY, "eef_target")];
+    ix.container_mocap = m->body_mocapid[require_id(m, mjOBJ_BODY, "container")];
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
+      const std::string nm = "obstacle" + std::to_string(i);
+      const bool asleep = (mask >> i) & 1U;
+      ix.obstacle_qpos.push_back(asleep ? -1 : m->jnt_qposadr[jid(nm + "_free")]);
+      ix.obstacle_dof.push_back(asleep ? -1 : m->jnt_dofadr[jid(nm + "_free")]);
+      ix.obstacle_mocap.push_back(asleep ? m->body_mocapid[require_id(m, mjOBJ_BODY, nm)] : -1);
+    }
+    if (m->ngeom != models_[0]->ngeom)
+      throw invalid_argument(ErrorSite{"", "", "sleeping"}, "sleeping variant changes the geom numbering");
+  }
+
+  void use_index(unsigned mask) {
+    const Index& ix = indices_[mask];
+    palm_qpos_ = ix.palm_qpos;
+    object_qpos_ = ix.object_qpos;
+    object_dof_ = ix.object_dof;
+    right_qpos_ = ix.right_qpos;
+    left_qpos_ = ix.left_qpos;
+    target_mocap_ = ix.target_mocap;
+    container_mocap_ = ix.container_mocap;
+    obstacle_qpos_ = ix.obstacle_qpos;
+    obstacle_dof_ = ix.obstacle_dof;
+    obstacle_mocap_ = ix.obstacle_mocap;
+  }
+
+  /// Geom roles (the geom numbering is the same in every sleeping variant).
+  void index_roles() {
+    const mjModel* m = model_;
     const int container_body = require_id(m, mjOBJ_BODY, "container");
     const int object_body = require_id(m, mjOBJ_BODY, "object");
     std::vector<int> obstacle_body;
-    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
-      const std::string nm = "obstacle" + std::to_string(i);
-      obstacle_qpos_.push_back(qadr(nm + "_free"));
-      obstacle_dof_.push_back(dadr(nm + "_free"));
-      obstacle_body.push_back(require_id(m, mjOBJ_BODY, nm));
-    }
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i)
+      obstacle_body.push_back(require_id(m, mjOBJ_BODY, "obstacle" + std::to_string(i)));
     const int left_pad = require_id(m, mjOBJ_GEOM, "left_pad");
     const int right_pad = require_id(m, mjOBJ_GEOM, "right_pad");
+    table_geom_ = require_id(m, mjOBJ_GEOM, "table");
+    palm_geom_ = require_id(m, mjOBJ_GEOM, "palm_geom");
     geom_role_.assign(static_cast<std::size_t>(m->ngeom), kRoleOther);
     for (int g = 0; g < m->ngeom; ++g) {
       const int b = m->geom_bodyid[g];
@@ -409,6 +542,166 @@ class Arena {
         if (b == obstacle_body[i]) role = static_cast<int>(i);
       geom_role_[static_cast<std::size_t>(g)] = role;
     }
+  }
+
+  /// Switch to the variant in which exactly the obstacles of `mask` sleep, carrying the state
+  /// over: every pose and velocity, the finger controls, the targets, the solver's warm start and
+  /// MuJoCo's warning counters (the instability check reads them). A waking obstacle starts at
+  /// rest at its sleeping pose.
+  void set_sleeping(unsigned mask) {
+    if (mask == sleeping_) return;
+    ensure_variant(mask);
+    const Index& a = indices_[sleeping_];
+    const Index& b = indices_[mask];
+    const mjData* src = data_;
+    mjModel* m = models_[mask].get();
+    mjData* dst = datas_[mask].get();
+    dst->time = src->time;  // every state field is overwritten below (no mj_resetData: it is not cheap)
+    auto copy_q = [&](int qa, int qb, int n) { std::copy(src->qpos + qa, src->qpos + qa + n, dst->qpos + qb); };
+    auto copy_v = [&](int va, int vb, int n) {
+      std::copy(src->qvel + va, src->qvel + va + n, dst->qvel + vb);
+      std::copy(src->qacc_warmstart + va, src->qacc_warmstart + va + n, dst->qacc_warmstart + vb);
+    };
+    copy_q(a.palm_qpos, b.palm_qpos, 7);
+    copy_v(a.palm_dof, b.palm_dof, 6);
+    copy_q(a.object_qpos, b.object_qpos, 7);
+    copy_v(a.object_dof, b.object_dof, 6);
+    copy_q(a.right_qpos, b.right_qpos, 1);
+    copy_v(a.right_dof, b.right_dof, 1);
+    copy_q(a.left_qpos, b.left_qpos, 1);
+    copy_v(a.left_dof, b.left_dof, 1);
+    for (int k = 0; k < 3; ++k) {
+      dst->mocap_pos[3 * b.target_mocap + k] = src->mocap_pos[3 * a.target_mocap + k];
+      dst->mocap_pos[3 * b.container_mocap + k] = src->mocap_pos[3 * a.container_mocap + k];
+    }
+    for (int k = 0; k < 4; ++k) {
+      dst->mocap_quat[4 * b.target_mocap + k] = src->mocap_quat[4 * a.target_mocap + k];
+      dst->mocap_quat[4 * b.container_mocap + k] = src->mocap_quat[4 * a.container_mocap + k];
+    }
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
+      const Vec3 p = obstacle_position(i);
+      const Eigen::Quaterniond q = obstacle_quat(i).normalized();
+      if (b.obstacle_qpos[i] >= 0) {
+        if (a.obstacle_qpos[i] >= 0) {
+          copy_q(a.obstacle_qpos[i], b.obstacle_qpos[i], 7);
+          copy_v(a.obstacle_dof[i], b.obstacle_dof[i], 6);
+        } else {
+          double* qp = dst->qpos + b.obstacle_qpos[i];
+          for (int k = 0; k < 3; ++k) qp[k] = p(k);
+          qp[3] = q.w(), qp[4] = q.x(), qp[5] = q.y(), qp[6] = q.z();
+          std::fill(dst->qvel + b.obstacle_dof[i], dst->qvel + b.obstacle_dof[i] + 6, 0.0);
+          std::fill(dst->qacc_warmstart + b.obstacle_dof[i], dst->qacc_warmstart + b.obstacle_dof[i] + 6, 0.0);
+        }
+      } else {
+        double* mp = dst->mocap_pos + 3 * b.obstacle_mocap[i];
+        double* mq = dst->mocap_quat + 4 * b.obstacle_mocap[i];
+        for (int k = 0; k < 3; ++k) mp[k] = p(k);
+        mq[0] = q.w(), mq[1] = q.x(), mq[2] = q.y(), mq[3] = q.z();
+      }
+    }
+    std::copy(src->ctrl, src->ctrl + m->nu, dst->ctrl);
+    std::copy(src->warning, src->warning + mjNWARNING, dst->warning);
+    sleeping_ = mask;
+    model_ = m;
+    data_ = dst;
+    use_index(mask);
+    mj_forward(model_, data_);
+  }
+
+  /// After each control step: count the steps each free obstacle has been at rest.
+  void count_rest_steps() {
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
+      if (obstacle_asleep(i)) continue;
+      const double* v = data_->qvel + obstacle_dof_[i];
+      const bool rest = Vec3(v[0], v[1], v[2]).norm() < options_.sleep_speed && Vec3(v[3], v[4], v[5]).norm() < options_.sleep_spin;
+      rest_steps_[i] = rest ? rest_steps_[i] + 1 : 0;
+    }
+  }
+
+  /// Is geom g part of something that moves (gripper, object, an awake obstacle that is not at
+  /// rest)? The table, the container and sleeping or resting obstacles are not.
+  bool moving_geom(int g) const {
+    const int r = geom_role_[static_cast<std::size_t>(g)];
+    if (r == kRolePad || r == kRoleObject || g == palm_geom_) return true;
+    if (r >= kRoleObstacle0) {
+      const auto j = static_cast<std::size_t>(r);
+      return !obstacle_asleep(j) && rest_steps_[j] < options_.sleep_rest_steps;
+    }
+    return false;
+  }
+
+  /// Obstacle geoms carry a detection margin (ArenaOptions::sleep_margin) with an equal gap, so
+  /// MuJoCo reports everything within that distance of an obstacle as an in-gap contact
+  /// (exclude = 1: no constraint, no force, no cost) with its exact distance. Per obstacle: the
+  /// smallest distance to a moving geom, and whether it touches (dist < 0, a real contact)
+  /// anything but the table.
+  struct Proximity {
+    std::array<double, kMaxObstacles> nearest;
+    std::array<bool, kMaxObstacles> touching{};
+  };
+  Proximity proximity() const {
+    Proximity p;
+    p.nearest.fill(std::numeric_limits<double>::infinity());
+    for (int k = 0; k < data_->ncon; ++k) {
+      const mjContact& c = data_->contact[k];
+      for (int side = 0; side < 2; ++side) {
+        const int g = side == 0 ? c.geom1 : c.geom2, other = side == 0 ? c.geom2 : c.geom1;
+        const int r = geom_role_[static_cast<std::size_t>(g)];
+        if (r < kRoleObstacle0) continue;
+        const auto i = static_cast<std::size_t>(r);
+        if (c.exclude == 0 && other != table_geom_) p.touching[i] = true;
+        if (moving_geom(other)) p.nearest[i] = std::min(p.nearest[i], c.dist);
+      }
+    }
+    return p;
+  }
+
+  /// Before each physics step: wake the sleeping obstacles something moving is within the margin of.
+  void wake_if_approached() {
+    if (sleeping_ == 0) return;
+    const Proximity p = proximity();
+    unsigned mask = sleeping_;
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i)
+      if (obstacle_asleep(i) && (p.nearest[i] < options_.sleep_margin || p.touching[i])) {
+        mask &= ~(1U << i);
+        rest_steps_[i] = 0;
+      }
+    set_sleeping(mask);
+  }
+
+  /// Before each control step: wake the sleeping obstacles something moving is near (or that
+  /// something touches); then try to put to sleep the free ones that have rested for
+  /// sleep_rest_steps and touch nothing but the table. Only a sleeping obstacle's geoms carry the
+  /// detection margin (on every obstacle it would cost more narrow phase than sleeping saves:
+  /// measured), so the try switches to the sleeping variant, reads the in-gap contacts of its
+  /// mj_forward and switches back for the obstacles something moving is near, which then wait
+  /// sleep_rest_steps before the next try.
+  void update_sleep() {
+    const Proximity p = proximity();
+    unsigned mask = sleeping_;
+    unsigned trial = 0;
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i) {
+      const unsigned bit = 1U << i;
+      if (sleep_wait_[i] > 0) --sleep_wait_[i];
+      if (obstacle_asleep(i)) {
+        if (p.nearest[i] < options_.sleep_margin || p.touching[i]) {
+          mask &= ~bit;
+          rest_steps_[i] = 0;
+        }
+      } else if (rest_steps_[i] >= options_.sleep_rest_steps && sleep_wait_[i] == 0 && !p.touching[i]) {
+        trial |= bit;
+      }
+    }
+    set_sleeping(mask | trial);
+    if (trial == 0) return;
+    const Proximity q = proximity();
+    for (std::size_t i = 0; i < obstacle_specs_.size(); ++i)
+      if (((trial >> i) & 1U) && q.nearest[i] < options_.sleep_margin) {
+        mask = (mask | trial) & ~(1U << i);
+        trial &= ~(1U << i);
+        sleep_wait_[i] = options_.sleep_rest_steps;
+      }
+    set_sleeping(mask | trial);
   }
 
   Vec3 free_pos(int adr) const { return Vec3(data_->qpos[adr], data_->qpos[adr + 1], data_->qpos[adr + 2]); }
@@ -464,8 +757,9 @@ class Arena {
     data_->ctrl[1] = finger;
     for (int k = 1; k <= substeps_; ++k) {
       const double s = static_cast<double>(k) / static_cast<double>(substeps_);
+      if (options_.sleep_obstacles) wake_if_approached();
       set_mocap(target_mocap_, start + s * (goal - start), q_start.slerp(s, q_goal));
-      mj_step(model_.get(), data_.get());
+      mj_step(model_, data_);
     }
     target_pos_ = goal;
     target_quat_ = q_goal;
@@ -481,9 +775,10 @@ class Arena {
     bool pad_object = false;
   };
   ContactScan scan_contacts() const {
-    const mjData* d = data_.get();
+    const mjData* d = data_;
     ContactScan c;
     for (int k = 0; k < d->ncon; ++k) {
+      if (d->contact[k].exclude == 1) continue;  // in the sleeping margin's gap: no contact
       const int r1 = geom_role_[static_cast<std::size_t>(d->contact[k].geom1)];
       const int r2 = geom_role_[static_cast<std::size_t>(d->contact[k].geom2)];
       auto pair = [&](int x, int y) { return (r1 == x && r2 == y) || (r1 == y && r2 == x); };
@@ -510,7 +805,7 @@ class Arena {
   }
 
   void evaluate(StepResult& r) const {
-    const mjData* d = data_.get();
+    const mjData* d = data_;
     const ContactScan scan = scan_contacts();
     r.object_contact = scan.object_contact;
     r.gripper_contact = scan.gripper_contact;
@@ -542,8 +837,16 @@ class Arena {
   std::string instruction_;
   std::vector<std::string> hazard_names_;  ///< `<kind>_<slot+1>`, fixed per (task, level)
   InitialPredicates initial_;
-  ModelPtr model_;
-  DataPtr data_;
+  std::vector<ModelPtr> models_;  ///< per sleeping mask (bit i: obstacle i sleeps); compiled on first use
+  std::vector<DataPtr> datas_;
+  std::vector<Index> indices_;
+  mjModel* model_ = nullptr;  ///< the current variant
+  mjData* data_ = nullptr;
+  unsigned sleeping_ = 0;
+  std::vector<int> rest_steps_;
+  std::vector<int> sleep_wait_;  ///< control steps before obstacle i may try to sleep again
+  std::vector<int> obstacle_mocap_;
+  int table_geom_ = 0, palm_geom_ = 0;
   int substeps_ = 10;
   int palm_qpos_ = 0, object_qpos_ = 0, object_dof_ = 0, right_qpos_ = 0, left_qpos_ = 0;
   int target_mocap_ = 0, container_mocap_ = 0;

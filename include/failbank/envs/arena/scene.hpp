@@ -9,16 +9,21 @@
 #include <cmath>
 #include <cstdio>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 
 #include "failbank/envs/arena/suite.hpp"
 
 namespace failbank::arena {
 
-/// Physics settings. The defaults were chosen by measurement (benchmarks/arena): they keep a
-/// pinch grasp stable while reaching >= 10k control steps/s per core.
+/// Physics settings. The defaults were chosen by measurement (benchmarks/arena/RESULTS.md): they
+/// keep a pinch grasp stable while reaching >= 10k control steps/s per core.
 struct PhysicsOptions {
-  double timestep = 0.01;   ///< s; 5 substeps per 20 Hz control step (§B.4 control_freq = 20)
+  /// s; 4 substeps per 20 Hz control step (§B.4 control_freq = 20). 0.0125 with refsafe off and
+  /// no warm start is the default since 2026-12-15 (measured, benchmarks/arena/RESULTS.md: -27 %
+  /// instructions per step at L2, expert SR unchanged within noise); five_substeps() is the first
+  /// version's physics.
+  double timestep = 0.0125;
   int iterations = 30;      ///< Newton solver iterations (it converges in 1-5)
   double finger_kp = 300.0;       ///< N/m, position actuator gain
   double finger_force = 15.0;     ///< N, actuator force limit (sets the grasp force)
@@ -37,25 +42,62 @@ struct PhysicsOptions {
   /// timestep (0.01) it never binds (all time constants are 0.02). At 0.0125 it softens the pad
   /// contacts and the weld to 0.025 s, which loses the pinch grasp (measured, L0 expert: SR 99.2 % ->
   /// 93.2 %); disabling it keeps the 0.02 s constants (SR 98.0 %, no instability in 750 episodes).
-  bool refsafe = true;
+  bool refsafe = false;
   /// condim of the task object's contacts. 6 adds rolling friction (a released fruit settles on a
   /// plate instead of rolling off). 4 (torsional friction only) is ~5 % cheaper at L2 but the
   /// ellipsoid then rolls off an obstacle it starts pressed against during the settle steps
   /// (measured: 8 of the 14 touching L2 offsets keep their contact instead of 13, and the
   /// hand-built contact scenes of tests/envs lose theirs), so the rolling friction stays.
   int object_condim = 6;
+  /// Warm-start the Newton solver from the previous step's accelerations (MuJoCo's default). Off:
+  /// Newton converges to the same tolerance from the smooth acceleration in about as many
+  /// iterations, and skipping the warm-start evaluation saves ~7 % of the instructions at L2
+  /// (measured with four substeps, benchmarks/arena/RESULTS.md).
+  bool warmstart = false;
 
-  /// A measured faster variant (benchmarks/arena/RESULTS.md): 4 substeps per control step
-  /// instead of 5, with refsafe off so the 0.02 s time constants survive. Callgrind, expert,
-  /// T0-T4: about -17 % to -21 % instructions per step. Not the default: it changes the physics
-  /// (and with it every cached base checkpoint and every measured result).
+  /// The first version's physics (the default until 2026-12-15): 5 substeps of 0.01 s, refsafe
+  /// on, warm start on. Every number measured before then reproduces with it.
+  static PhysicsOptions five_substeps() {
+    PhysicsOptions p;
+    p.timestep = 0.01;
+    p.refsafe = true;
+    p.warmstart = true;
+    return p;
+  }
+  /// The intermediate variant measured first (RESULTS.md): 4 substeps, refsafe off, warm start on.
   static PhysicsOptions four_substeps() {
     PhysicsOptions p;
     p.timestep = 0.0125;
     p.refsafe = false;
+    p.warmstart = true;
     return p;
   }
 };
+
+/// Physics by name, for the command-line tools: "default" (PhysicsOptions{}), "five_substeps"
+/// (the first version's), "four_substeps", optionally followed by ",key=value" overrides
+/// (timestep, refsafe, warmstart) for measurements. Throws std::invalid_argument otherwise.
+inline PhysicsOptions physics_by_name(const std::string& spec) {
+  const auto comma = spec.find(',');
+  const std::string base = spec.substr(0, comma);
+  PhysicsOptions p;
+  if (base == "five_substeps") p = PhysicsOptions::five_substeps();
+  else if (base == "four_substeps") p = PhysicsOptions::four_substeps();
+  else if (base != "default") throw std::invalid_argument("physics must be default, five_substeps or four_substeps: " + spec);
+  std::size_t at = comma;
+  while (at != std::string::npos) {
+    const auto next = spec.find(',', at + 1);
+    const std::string kv = spec.substr(at + 1, next == std::string::npos ? std::string::npos : next - at - 1);
+    const auto eq = kv.find('=');
+    const std::string k = kv.substr(0, eq), v = eq == std::string::npos ? "" : kv.substr(eq + 1);
+    if (k == "timestep") p.timestep = std::stod(v);
+    else if (k == "refsafe") p.refsafe = v == "1";
+    else if (k == "warmstart") p.warmstart = v == "1";
+    else throw std::invalid_argument("unknown physics override '" + kv + "' in " + spec);
+    at = next;
+  }
+  return p;
+}
 
 namespace detail {
 inline std::string fmt(double v) {
@@ -77,20 +119,31 @@ inline const char* type_name(Primitive::Type t) {
 inline constexpr double kFingerTravel = 0.05;  ///< m, fully open inner-face distance from the centre line
 inline constexpr double kPadHalfHeight = 0.03;
 
-/// MJCF for `task` at `level`.
-inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOptions& phys = {}) {
+/// MJCF for `task` at `level`. Bit i of `asleep` makes obstacle i a sleeping body (see Arena's
+/// obstacle sleeping): a mocap body without a joint at the same place, whose geoms keep meeting
+/// the gripper, the object and the free obstacles but not the table, the container or another
+/// sleeping obstacle (static against static: no dofs to act on). Its geoms get the collision
+/// `margin` with an equal gap: contacts within it are reported with their distance but excluded
+/// from the solver (mjContact::exclude = 1).
+inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOptions& phys = {}, unsigned asleep = 0,
+                             double margin = 0.0) {
   using detail::fmt;
   using detail::vec;
   const ContainerSpec container = container_spec(task.container[static_cast<std::size_t>(level)]);
   const auto obstacles = level_obstacles(task, level);
+  int awake = 0;  // free obstacles (nv = 14 + 6 per free obstacle)
+  for (std::size_t i = 0; i < obstacles.size(); ++i) awake += ((asleep >> i) & 1U) ? 0 : 1;
   std::ostringstream x;
   x << "<mujoco model=\"failbank_arena_" << task.object << "_L" << static_cast<int>(level) << "\">\n"
     << "  <compiler angle=\"radian\"/>\n"
     << "  <option timestep=\"" << fmt(phys.timestep) << "\" iterations=\"" << phys.iterations
     << "\" solver=\"" << phys.solver << "\" cone=\"" << (phys.elliptic_cone ? "elliptic" : "pyramidal") << "\" tolerance=\""
     << fmt(phys.tolerance) << "\" jacobian=\""
-    << (14 + 6 * static_cast<int>(obstacles.size()) >= phys.sparse_jacobian_min_nv ? "sparse" : "auto") << "\">\n"
-    << (phys.refsafe ? "" : "    <flag refsafe=\"disable\"/>\n") << "  </option>\n"
+    << (14 + 6 * awake >= phys.sparse_jacobian_min_nv ? "sparse" : "auto") << "\">\n"
+    << (phys.refsafe && phys.warmstart ? ""
+                                       : std::string("    <flag") + (phys.refsafe ? "" : " refsafe=\"disable\"") +
+                                             (phys.warmstart ? "" : " warmstart=\"disable\"") + "/>\n")
+    << "  </option>\n"
     << "  <size nconmax=\"200\" njmax=\"600\"/>\n"
     << "  <default>\n"
     // Collision bits: the table (2) meets only free objects (3); the gripper (1) never meets the
@@ -99,6 +152,7 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
     << "    <default class=\"gripper\"><geom contype=\"1\" conaffinity=\"1\"/></default>\n"
     << "    <default class=\"pad\"><geom friction=\"1.5 0.01 0.001\" condim=\"4\" contype=\"1\" conaffinity=\"1\"/></default>\n"
     << "    <default class=\"obstacle\"><geom friction=\"0.6 0.005 0.0001\"/></default>\n"
+    << "    <default class=\"container\"><geom contype=\"8\" conaffinity=\"1\"/></default>\n"
     << "  </default>\n"
     << "  <worldbody>\n"
     << "    <geom name=\"table\" type=\"plane\" size=\"0.6 0.6 0.01\" pos=\"0 0 0\" contype=\"2\" conaffinity=\"2\"/>\n";
@@ -127,7 +181,9 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
     << "\" condim=\"" << phys.object_condim << "\" friction=\"1 0.01 0.003\"/>\n"
     << "    </body>\n";
   // Container: a mocap body, so it stays put like a heavy bowl but offsets can place it.
-  x << "    <body name=\"container\" mocap=\"true\" pos=\"0 0.12 0\" childclass=\"gripper\">\n";
+  // Its own contype bit (8, meeting conaffinity 1: gripper, object and free obstacles as before),
+  // so a sleeping obstacle (contype 4, conaffinity 1) skips it: two static bodies.
+  x << "    <body name=\"container\" mocap=\"true\" pos=\"0 0.12 0\" childclass=\"container\">\n";
   if (container.kind == ContainerKind::bowl) {
     x << "      <geom name=\"container_base\" type=\"cylinder\" size=\"0.066 0.004\" pos=\"0 0 0.004\"/>\n";
     for (int k = 0; k < 8; ++k) {
@@ -143,9 +199,10 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
   // Protected obstacles, free bodies that can be pushed and knocked over.
   for (std::size_t i = 0; i < obstacles.size(); ++i) {
     const ObstacleSpec& o = obstacles[i];
+    const bool sleeping = (asleep >> i) & 1U;
     x << "    <body name=\"obstacle" << i << "\" pos=\"0.3 " << fmt(0.2 * static_cast<double>(i)) << " "
-      << fmt(o.rest_height) << "\">\n"
-      << "      <freejoint name=\"obstacle" << i << "_free\"/>\n";
+      << fmt(o.rest_height) << (sleeping ? "\" mocap=\"true" : "") << "\">\n";
+    if (!sleeping) x << "      <freejoint name=\"obstacle" << i << "_free\"/>\n";
     for (std::size_t g = 0; g < o.geoms.size(); ++g) {
       const Primitive& p = o.geoms[g];
       // The first (main) primitive carries 85 % of the mass, the rest (handle, neck) share 15 %.
@@ -153,15 +210,17 @@ inline std::string scene_xml(const TaskSpec& task, Level level, const PhysicsOpt
       x << "      <geom name=\"obstacle" << i << "_g" << g << "\" class=\"obstacle\" type=\"" << detail::type_name(p.type)
         << "\" size=\"" << fmt(p.size.x()) << " " << fmt(p.size.y());
       if (p.type == Primitive::Type::box) x << " " << fmt(p.size.z());
-      x << "\" pos=\"" << vec(p.pos) << "\" mass=\"" << fmt(o.mass * share) << "\"/>\n";
+      x << "\" pos=\"" << vec(p.pos) << "\" mass=\"" << fmt(o.mass * share) << (sleeping ? "\" contype=\"4\" conaffinity=\"1" : "");
+      if (sleeping && margin > 0.0) x << "\" margin=\"" << fmt(margin) << "\" gap=\"" << fmt(margin);
+      x << "\"/>\n";
     }
     x << "    </body>\n";
   }
   x << "  </worldbody>\n"
     << "  <contact>\n"
     << "    <exclude body1=\"left_finger\" body2=\"right_finger\"/>\n"
-    << "  </contact>\n"
-    << "  <equality>\n"
+    << "  </contact>\n";
+  x << "  <equality>\n"
     << "    <weld body1=\"eef_target\" body2=\"palm\" solref=\"" << fmt(phys.weld_timeconst) << " 1\"/>\n"
     << "  </equality>\n"
     << "  <actuator>\n";
