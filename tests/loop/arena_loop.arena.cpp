@@ -1,11 +1,8 @@
 // The loop on the REAL arena stages (collect with π_{k−1} → derive → admit → accumulate →
 // guarded LoRA update from the base → guard re-check), on a tiny configuration: a tiny base
 // (width 128, depth 2, 1500 training steps), 10 collection offsets, 20 update steps.
-#include <unistd.h>
-
 #include <catch2/catch.hpp>
 
-#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <stdexcept>
@@ -15,52 +12,17 @@
 #include "failbank/loop/arena_eval.hpp"
 #include "failbank/loop/arena_stages.hpp"
 #include "failbank/loop/loop.hpp"
+#include "tiny_arena.hpp"
 
 using namespace failbank;
 using namespace failbank::loop;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path test_dir(const std::string& name) {
-  const char* env = std::getenv("FAILBANK_TEST_TMP");
-  // Per process: ctest runs each test case as its own process, in parallel, and the fixtures
-  // (tiny base, tiny bank) are rebuilt in every one of them; a shared directory raced.
-  fs::path d = fs::absolute(fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop_arena" / std::to_string(::getpid()) / name);
-  fs::remove_all(d);
-  return d;
-}
-
-const ArenaBase& tiny_base() {
-  static const ArenaBase b = [] {
-    BaseRecipe r;
-    r.seed = 3;
-    r.train_steps = 1500;  // a base that succeeds sometimes: admit drops failed episodes' records
-    r.demo_levels = "012";
-    r.width = 128;
-    r.depth = 2;
-    return train_arena_base(test_dir("base"), r);
-  }();
-  return b;
-}
-
-ArenaLoopOptions tiny_options() {
-  ArenaLoopOptions o;
-  o.collect_offsets = 10;
-  o.threads = 2;
-  o.seed = 5;
-  o.recipe.num_steps = 20;
-  o.recipe.batch_size = 8;
-  o.heldout_batch = 8;
-  return o;
-}
-
-StoreStageOptions tiny_store() {
-  StoreStageOptions s;
-  // The release's "bank has a triggered S1_early record" assert is a sanity check for real
-  // collections; 10 episodes of a tiny policy need not contain one.
-  s.merge.require_triggered_s1 = false;
-  return s;
-}
+using test::tiny_base;
+fs::path test_dir(const std::string& name) { return test::process_dir("loop_arena", name); }
+ArenaLoopOptions tiny_options() { return test::tiny_loop_options(); }
+StoreStageOptions tiny_store() { return test::tiny_store_options(); }
 
 /// The real stages with fault injection: throw once at a stage of a round (a crash), or damage
 /// the candidate file after the update (a corrupted candidate).

@@ -3,12 +3,9 @@
 // of 20 steps. Checks that the arms differ exactly as they must (SFT0 / SHAM / SFTPOS /
 // correction-only / + quiet anchors against FailBank), that every arm's guard decision is recorded
 // and resumable, and that the evaluation pairs the arms.
-#include <unistd.h>
-
 #include <catch2/catch.hpp>
 
 #include <cmath>
-#include <cstdlib>
 #include <filesystem>
 #include <map>
 #include <set>
@@ -18,50 +15,23 @@
 #include "failbank/loop/arena_stages.hpp"
 #include "failbank/loop/bank_ablations.hpp"
 #include "failbank/loop/loop.hpp"
+#include "tiny_arena.hpp"
 
 using namespace failbank;
 using namespace failbank::loop;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path test_dir(const std::string& name) {
-  const char* env = std::getenv("FAILBANK_TEST_TMP");
-  // Per process: ctest runs each test case as its own process, in parallel, and the fixtures
-  // (tiny base, tiny bank) are rebuilt in every one of them; a shared directory raced.
-  fs::path d = fs::absolute(fs::path(env ? env : "/tmp/failbank_test_tmp") / "bank_ablations" / std::to_string(::getpid()) / name);
-  fs::remove_all(d);
-  return d;
-}
-
-const ArenaBase& tiny_base() {
-  static const ArenaBase b = [] {
-    BaseRecipe r;
-    r.seed = 3;
-    r.train_steps = 1500;
-    r.demo_levels = "012";
-    r.width = 128;
-    r.depth = 2;
-    return train_arena_base(test_dir("base"), r);
-  }();
-  return b;
-}
+using test::tiny_base;
+fs::path test_dir(const std::string& name) { return test::process_dir("bank_ablations", name); }
 
 /// One observe-only round on 10 offsets of L1-T2 with the tiny base: the source bank.
 const LoopBank& tiny_bank() {
   static const LoopBank b = [] {
-    ArenaLoopOptions o;
-    o.collect_offsets = 10;
-    o.threads = 2;
-    o.seed = 5;
-    o.recipe.num_steps = 20;
-    o.recipe.batch_size = 8;
-    o.heldout_batch = 8;
-    StoreStageOptions s;
-    s.merge.require_triggered_s1 = false;  // 10 tiny episodes need not hold an S1_early record
     LoopConfig cfg;
     cfg.run_dir = test_dir("loop");
     cfg.rounds = 1;
-    auto stages = make_arena_stages(tiny_base(), o, s);
+    auto stages = make_arena_stages(tiny_base(), test::tiny_loop_options(), test::tiny_store_options());
     run_loop(stages, cfg);
     return loop_bank(cfg.run_dir, 1);
   }();

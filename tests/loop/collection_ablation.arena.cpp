@@ -10,11 +10,11 @@
 #include <string>
 #include <vector>
 
-#include "collection_ablation_support.hpp"
 #include "failbank/envs/arena/arena.hpp"
 #include "failbank/loop/collection_ablation.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/episode_store.hpp"
+#include "tiny_arena.hpp"
 
 using namespace failbank;
 using namespace failbank::loop;
@@ -110,9 +110,9 @@ TEST_CASE("collected episodes are read from the collect result and malformed row
 TEST_CASE("collection ablation on the arena executes the right action and its counts add up", "[loop][ablation][arena]") {
   const ArenaBase& base = test::ablation_tiny_base();
   CollectionAblationOptions o;
-  o.loop = test::ablation_tiny_options();
-  o.store = test::ablation_tiny_store();
-  o.out_dir = test::ablation_tmp("collection");
+  o.loop = test::tiny_loop_options();
+  o.store = test::tiny_store_options();
+  o.out_dir = test::process_dir("loop_ablation", "collection");
   o.fingerprint = {{"base_sha256", base.checkpoint_sha256}};
   const CollectionAblation a = run_collection_ablation(base, o);
   const ModeRun& obs = a.run(CollectionMode::observe_only);

@@ -7,8 +7,8 @@
 #include <string>
 #include <vector>
 
-#include "collection_ablation_support.hpp"
 #include "failbank/loop/rounds_ablation.hpp"
+#include "tiny_arena.hpp"
 
 using namespace failbank;
 using namespace failbank::loop;
@@ -39,9 +39,9 @@ TEST_CASE("round curve plan evaluates each distinct policy once and maps rejecte
 TEST_CASE("three accumulated rounds grow the bank record guard decisions and resume without redoing work", "[loop][ablation][arena]") {
   const ArenaBase& base = test::ablation_tiny_base();
   RoundsAblationOptions o;
-  o.loop = test::ablation_tiny_options();
-  o.store = test::ablation_tiny_store();
-  o.out_dir = test::ablation_tmp("rounds");
+  o.loop = test::tiny_loop_options();
+  o.store = test::tiny_store_options();
+  o.out_dir = test::process_dir("loop_ablation", "rounds");
   o.fingerprint = {{"base_sha256", base.checkpoint_sha256}};
 
   // Two rounds, then "interrupted": a third round asked for later continues the same run.
@@ -92,7 +92,7 @@ TEST_CASE("policy comparison pairs arms by seed and reuses cached arms", "[loop]
   plan.tasks = {{1, 2}};
   plan.offsets = 2;
   plan.conditions = {{1, 1}};
-  const auto cache = test::ablation_tmp("compare_cache");
+  const auto cache = test::process_dir("loop_ablation", "compare_cache");
   // A second "policy" that is the base again: its episodes must equal Base's bit for bit.
   const std::vector<NamedPolicy> arms{{"base", kBasePolicyRef}, {"same", kBasePolicyRef}};
   const Comparison c = compare_policies(plan, base, arms, cache);
