@@ -29,7 +29,8 @@ using namespace failbank;
 using namespace failbank::examples::support;
 namespace fs = std::filesystem;
 
-int main(int argc, char** argv) {
+namespace {
+int run(int argc, char** argv) {
   CLI::App app{"FailBank on the arena: the loop and the paper's evaluation (reduced by default)"};
   bool full = false;
   fs::path out = "failbank_demo";
@@ -137,3 +138,7 @@ int main(int argc, char** argv) {
               results.c_str(), peak_rss_mib());
   return 0;
 }
+}  // namespace
+
+// Errors (a failbank::error names the file, record and field) are printed, not std::terminate'd.
+int main(int argc, char** argv) { return guarded_main("00_demo", run, argc, argv); }

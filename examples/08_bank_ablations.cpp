@@ -33,17 +33,7 @@ using namespace failbank;
 using namespace failbank::examples::support;
 namespace fs = std::filesystem;
 
-int run(int argc, char** argv);
-
-int main(int argc, char** argv) {
-  try {
-    return run(argc, argv);
-  } catch (const std::exception& e) {  // a failbank::error names the file, record and field
-    std::fprintf(stderr, "08_bank_ablations: %s\n", e.what());
-    return 1;
-  }
-}
-
+namespace {
 int run(int argc, char** argv) {
   CLI::App app{"FailBank bank-variant ablations on the arena (small by default, --full for the real run)"};
   bool full = false;
@@ -202,3 +192,6 @@ int run(int argc, char** argv) {
               since(), results.c_str(), cpu_seconds(), peak_rss_mib());
   return 0;
 }
+}  // namespace
+
+int main(int argc, char** argv) { return guarded_main("08_bank_ablations", run, argc, argv); }

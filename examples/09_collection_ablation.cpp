@@ -34,7 +34,8 @@ using namespace failbank::loop;
 using namespace failbank::examples::support;
 namespace fs = std::filesystem;
 
-int main(int argc, char** argv) {
+namespace {
+int run(int argc, char** argv) {
   CLI::App app{"Shield-in-loop vs observe-only collection on the arena (paper §5.3 Stage 1 ablation)"};
   bool full = false, figures = true;
   fs::path out = "failbank_collection_ablation";
@@ -350,3 +351,7 @@ int main(int argc, char** argv) {
   std::printf("[%6.1fs] done: %s | peak RSS %.0f MiB\n", since(), (out / "collection_ablation_report.md").c_str(), peak_rss_mib());
   return 0;
 }
+}  // namespace
+
+// Errors (a failbank::error names the file, record and field) are printed, not std::terminate'd.
+int main(int argc, char** argv) { return guarded_main("09_collection_ablation", run, argc, argv); }

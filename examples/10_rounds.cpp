@@ -30,7 +30,8 @@ using namespace failbank::loop;
 using namespace failbank::examples::support;
 namespace fs = std::filesystem;
 
-int main(int argc, char** argv) {
+namespace {
+int run(int argc, char** argv) {
   CLI::App app{"Accumulated self-evolution rounds on the arena (paper §5.4, Fig. rounds)"};
   bool full = false, figures = true;
   fs::path out = "failbank_rounds";
@@ -258,3 +259,7 @@ int main(int argc, char** argv) {
   std::printf("[%6.1fs] done: %s | peak RSS %.0f MiB\n", since(), (out / "rounds_report.md").c_str(), peak_rss_mib());
   return 0;
 }
+}  // namespace
+
+// Errors (a failbank::error names the file, record and field) are printed, not std::terminate'd.
+int main(int argc, char** argv) { return guarded_main("10_rounds", run, argc, argv); }

@@ -13,6 +13,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <exception>
 #include <filesystem>
 #include <optional>
 #include <string>
@@ -107,6 +108,20 @@ inline nlohmann::json claims_json(const std::vector<Claim>& claims) {
   nlohmann::json j = nlohmann::json::array();
   for (const auto& c : claims) j.push_back({{"paper", c.paper}, {"arena", c.arena}, {"reproduces", c.verdict}, {"p", c.p}});
   return j;
+}
+
+/// `run(argc, argv)`, with an escaping exception printed as "<program>: <what>" on stderr and exit
+/// status 1 instead of std::terminate's abort: a failbank::error names the file, record and field
+/// (e.g. a loop round whose admission kept no record: "…/round_2/admit/…/train.jsonl: merge_bank:
+/// round 'r2' contributed no train record"), and a rerun with the same --out resumes there.
+template <class Run>
+int guarded_main(const char* program, Run run, int argc, char** argv) {
+  try {
+    return run(argc, argv);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "%s: %s\n", program, e.what());
+    return 1;
+  }
 }
 
 /// Runs scripts/<script> <arg> with /usr/bin/python3 (the interpreter that sees matplotlib); a
