@@ -8,9 +8,9 @@
 // them in parallel (two engineers' ctest runs may share /tmp too), so every fixture directory is
 // per process (<tmp>/<suite>/<pid>/<name>; a shared one raced, commit 80d8f7c). The one exception
 // is ablation_tiny_base(): the base of the ablation tests is trained once and shared on disk through
-// an atomic rename, so concurrent processes never see a half-written base. (It is keyed by the
-// recipe only: after a change of the arena physics or the base training, wipe
-// <tmp>/loop_ablation/base_* so it is retrained.)
+// an atomic rename, so concurrent processes never see a half-written base. Its directory is named
+// by loop::base_fingerprint (recipe, physics, scene), so a change of the arena or of the base
+// training trains a new one instead of loading a stale base.
 #include <unistd.h>
 
 #include <cstdlib>
@@ -91,14 +91,16 @@ inline loop::StoreStageOptions tiny_store_options() {
 /// The tiny base of the ablation tests, kept on disk so each ctest process trains it at most once.
 inline const loop::ArenaBase& ablation_tiny_base() {
   static const loop::ArenaBase b = [] {
-    const auto dir = test_tmp_root() / "loop_ablation" / "base_w128_d2_s1500_seed3";
+    const loop::BaseRecipe recipe = tiny_base_recipe();
+    const auto dir = test_tmp_root() / "loop_ablation" /
+                     ("base_" + records::sha256_hex(loop::base_fingerprint(recipe)).substr(0, 16));
     if (std::filesystem::exists(dir / "base.safetensors") && std::filesystem::exists(dir / "normaliser.json"))
       return loop::load_arena_base(dir);
     // Train into a private directory and rename it into place: concurrent test processes never
     // see a half-written base (the loser of the rename race loads the winner's).
     const auto tmp = dir.parent_path() / (dir.filename().string() + ".tmp" + std::to_string(::getpid()));
     std::filesystem::remove_all(tmp);
-    loop::train_arena_base(tmp, tiny_base_recipe());
+    loop::train_arena_base(tmp, recipe);
     std::error_code ec;
     std::filesystem::rename(tmp, dir, ec);
     if (ec) std::filesystem::remove_all(tmp);
