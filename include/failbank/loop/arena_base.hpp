@@ -55,11 +55,14 @@ struct ArenaBase {
 struct BaseRecipe {
   std::uint64_t seed = 0;
   int train_steps = 3000;         ///< 07's default
-  /// The levels the obstacle-blind expert demonstrates on: L0, as the issue says ("A scripted
-  /// expert ... run on L0 to produce demonstrations"). Measured with the default physics (07, seed
-  /// 0, 3000 steps, 10 offsets): L1 SR 56 % with policy cost on every task, L2 SR 32 % and a higher
-  /// cost. "012" (L0-L2, the default until 2026-12-15) is the alternative: L1 82 %, L2 78 %.
-  std::string demo_levels = "0";
+  /// The levels the obstacle-blind expert demonstrates on. The loop's default is L0-L2 ("012"):
+  /// with it (default physics; 07, seed 0, 3000 steps, 10 offsets) L1 SR is 82 % and L2 78 %, with
+  /// policy cost on every task. "0" (L0 only, the issue's wording and 07's default) leaves more
+  /// headroom (L1 56 %, L2 32 %), but the loop's round-1 collection on L1-T2 with that base yields
+  /// no triggered S1_early record at all (train by stage: 0 S1 / 36 S2 / 137 NO_RISK quiet; most
+  /// rows are POST_crossing), so the release's merge assert refuses the bank
+  /// (bank::MergeOptions::require_triggered_s1) and 00 --full stops in round 1 (2026-12-15).
+  std::string demo_levels = "012";
   Eigen::Index horizon = 4;       ///< chunk length (the env runs row 0)
   Eigen::Index width = 256;
   int depth = 3;
