@@ -94,7 +94,8 @@ inline loop::ArenaBase load_base(const std::filesystem::path& cache, std::uint64
   br.train_steps = base_steps > 0 ? base_steps : 3000;
   const std::filesystem::path base_dir = cache / ("base_seed" + std::to_string(seed) + "_steps" + std::to_string(br.train_steps));
   std::printf("[%6.1fs] base: %s %s\n", since(), base_dir.c_str(),
-              std::filesystem::exists(base_dir / "base.safetensors") ? "(cached)" : "(training, a few minutes)");
+              std::filesystem::exists(base_dir / "base.safetensors") ? "(found: reused if its fingerprint matches, else retrained)"
+                                                                      : "(training, a few minutes)");
   std::fflush(stdout);
   return loop::load_or_train_arena_base(base_dir, br, trained);
 }
