@@ -21,17 +21,16 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/records/synthetic.hpp"
 #include "../records/test_support.hpp"
+#include "reference_pass.hpp"
 
 using namespace failbank::admit;
 namespace records = failbank::records;
 namespace fs = std::filesystem;
+using failbank::test::Expected;
+using failbank::test::reference_pass;
+using failbank::test::slurp;
 
 namespace {
-
-std::string slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
 
 records::synthetic::StoreSpec seeded_spec() {
   records::synthetic::StoreSpec s;
@@ -43,49 +42,6 @@ records::synthetic::StoreSpec seeded_spec() {
   s.distinct_blobs_per_episode = 3;
   s.success_rate = 0.5;
   return s;
-}
-
-/// The files the old sequential path writes, built with the reference pieces only:
-/// StoreReader::load_all, derive_episode, canonical_json(to_json_value(d)) and admit_train.
-struct Expected {
-  std::map<std::string, std::string> derived_train, derived_validation, round_train;
-  std::vector<std::string> refusals;
-  std::size_t episodes = 0;
-};
-
-Expected reference_pass(const fs::path& root, const std::vector<std::string>& folds, const AdmitConfig& cfg) {
-  Expected e;
-  records::StoreReader reader(root);
-  auto [eps, scan] = reader.load_all();
-  std::map<std::string, std::vector<records::DerivedRecord>> train;
-  for (const auto& ep : eps) {
-    EpisodeOutcome o;
-    try {
-      o = resolve_outcome(ep);
-    } catch (const failbank::error& err) {
-      e.refusals.push_back(ep.dir.string() + ": " + err.what());
-      continue;
-    }
-    ++e.episodes;
-    for (const auto& d : derive_episode(ep.manifest, ep.steps, o)) {
-      const std::string line = records::canonical_json(records::to_json_value(d)) + "\n";
-      for (const auto& f : folds) {
-        if (d.offset == f) {
-          e.derived_validation[f] += line;
-        } else {
-          e.derived_train[f] += line;
-          train[f].push_back(d);
-        }
-      }
-    }
-  }
-  for (const auto& r : scan.refusals) e.refusals.push_back(r.message());
-  for (const auto& f : folds) {
-    const auto admitted = admit_train(train[f], cfg);
-    verify_round(admitted.records, cfg);
-    for (const auto& d : admitted.records) e.round_train[f] += records::canonical_json(records::to_json_value(d)) + "\n";
-  }
-  return e;
 }
 
 }  // namespace

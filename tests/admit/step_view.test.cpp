@@ -19,17 +19,16 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/records/synthetic.hpp"
 #include "../records/test_support.hpp"
+#include "reference_pass.hpp"
 
 using namespace failbank::admit;
 namespace records = failbank::records;
 namespace fs = std::filesystem;
+using failbank::test::Expected;
+using failbank::test::reference_pass;
+using failbank::test::slurp;
 
 namespace {
-
-std::string slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
 
 /// The derived and admitted lines of `steps` as one episode, through derive_episode_lines.
 std::pair<std::string, std::string> derive_lines(const records::EpisodeRaw& hdr, const std::vector<records::StepView>& steps,
@@ -151,38 +150,6 @@ const std::vector<std::pair<const char*, std::function<std::string(const std::st
       {"raw UTF-8 in the task description", [](const std::string& in) { std::string l = in; return replace_first(l, "mango on", "mang\xc3\xb3 on"); }},
   };
   return edits;
-}
-
-struct Expected {
-  std::map<std::string, std::string> derived_train, derived_validation, round_train;
-};
-
-Expected reference_pass(const fs::path& root, const std::vector<std::string>& folds, const AdmitConfig& cfg) {
-  Expected e;
-  records::StoreReader reader(root);
-  auto [eps, scan] = reader.load_all();
-  REQUIRE(scan.refusals.empty());
-  std::map<std::string, std::vector<records::DerivedRecord>> train;
-  for (const auto& ep : eps) {
-    const EpisodeOutcome o = resolve_outcome(ep);
-    for (const auto& d : derive_episode(ep.manifest, ep.steps, o)) {
-      const std::string line = records::canonical_json(records::to_json_value(d)) + "\n";
-      for (const auto& f : folds) {
-        if (d.offset == f) {
-          e.derived_validation[f] += line;
-        } else {
-          e.derived_train[f] += line;
-          train[f].push_back(d);
-        }
-      }
-    }
-  }
-  for (const auto& f : folds) {
-    const auto admitted = admit_train(train[f], cfg);
-    verify_round(admitted.records, cfg);
-    for (const auto& d : admitted.records) e.round_train[f] += records::canonical_json(records::to_json_value(d)) + "\n";
-  }
-  return e;
 }
 
 }  // namespace
@@ -309,6 +276,7 @@ TEST_CASE("The pipeline on a store with adversarial lines writes the bytes of th
   AdmitConfig cfg;
   cfg.mode = AdmissionMode::s1;
   const Expected want = reference_pass(root, folds, cfg);
+  REQUIRE(want.refusals.empty());
   for (unsigned threads : {1u, 2u}) {
     INFO("threads " << threads);
     const fs::path out = root.parent_path() / (root.filename().string() + "-out" + std::to_string(threads));
