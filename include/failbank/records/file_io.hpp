@@ -150,7 +150,9 @@ inline std::string unique_suffix() {
          std::to_string(counter.fetch_add(1)) + "-" + std::to_string(ts.tv_nsec);
 }
 
-/// Create `p` exclusively and write `bytes` (fsync'd if `durable`). Fails if `p` exists.
+/// Create `p` exclusively and write `bytes` (fsync'd if `durable`). Fails if `p` exists. On any
+/// failure after the create, `p` is removed again: O_EXCL made it ours, and a half-written file
+/// must neither pass for a finished one nor (as a temp file) be left behind.
 inline void write_new_file(const fs::path& p, std::string_view bytes, bool durable) {
   const int fd = ::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
   if (fd < 0) throw_io(p, "cannot create", errno);
@@ -159,9 +161,14 @@ inline void write_new_file(const fs::path& p, std::string_view bytes, bool durab
     if (durable) fsync_fd(fd, p);
   } catch (...) {
     ::close(fd);
+    ::unlink(p.c_str());
     throw;
   }
-  if (::close(fd) != 0) throw_io(p, "close failed", errno);
+  if (::close(fd) != 0) {
+    const int e = errno;
+    ::unlink(p.c_str());
+    throw_io(p, "close failed", e);
+  }
 }
 
 /// Atomically replace `p` with `bytes`: write a temp file beside it, fsync, rename, fsync the dir.
@@ -171,7 +178,12 @@ inline void atomic_write_file(const fs::path& p, std::string_view bytes, bool du
   name += ".tmp-";
   name += unique_suffix();
   const fs::path tmp = p.parent_path() / name;
-  write_new_file(tmp, bytes, durable);
+  try {
+    write_new_file(tmp, bytes, durable);  // removes tmp itself on failure
+  } catch (const io_error& e) {
+    // Name the destination the caller asked for; the temp path (in what()) says which step failed.
+    throw io_error(ErrorSite{p.string(), "", ""}, e.what());
+  }
   if (::rename(tmp.c_str(), p.c_str()) != 0) {
     const int e = errno;
     ::unlink(tmp.c_str());
