@@ -4,7 +4,6 @@
 
 #include <cstdlib>
 #include <filesystem>
-#include <fstream>
 
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/derive_store.hpp"
@@ -12,17 +11,15 @@
 #include "failbank/eval/cost.hpp"
 #include "failbank/records/synthetic.hpp"
 #include "../records/test_support.hpp"
+#include "reference_pass.hpp"
 
 using namespace failbank::admit;
 namespace records = failbank::records;
 namespace fs = std::filesystem;
+using failbank::test::slurp;
 
 namespace {
 fs::path fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
-std::string slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
 records::synthetic::StoreSpec spec(const std::string& label, std::uint64_t seed) {
   records::synthetic::StoreSpec s;
   s.episodes = 12;

@@ -12,10 +12,12 @@
 #include "failbank/admit/sensitivity.hpp"
 #include "failbank/records/synthetic.hpp"
 #include "../records/test_support.hpp"
+#include "reference_pass.hpp"
 
 using namespace failbank::admit;
 namespace records = failbank::records;
 namespace fs = std::filesystem;
+using failbank::test::slurp;
 
 namespace {
 fs::path fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
@@ -29,11 +31,6 @@ records::synthetic::StoreSpec spec(std::size_t episodes = 24, std::size_t steps 
   s.image_side = 4;
   s.distinct_blobs_per_episode = 1;
   return s;
-}
-
-std::string slurp(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 }  // namespace
 
