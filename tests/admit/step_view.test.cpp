@@ -41,7 +41,7 @@ std::pair<std::string, std::string> derive_lines(const records::EpisodeRaw& hdr,
                                     {}};
   detail::EpisodeBlocks blk;
   derive_episode_lines(hdr, steps, EpisodeOutcome{success, "1"}, Thresholds{}, &fused, true, blk);
-  return {blk.lines, blk.admitted};
+  return {std::string(blk.lines()), std::string(blk.admitted())};
 }
 
 /// Seeded steps whose copied members hold every float form the writer produces: exponent forms,

@@ -101,12 +101,14 @@ namespace detail {
 
 /// One episode's share of the output, computed by any worker: its derived lines (each ending
 /// in '\n'; the same bytes go to a fold's train or validation file) and, with admission, its
-/// admitted train lines, plus the counts the manifests need. `lines` and `admitted` are only
-/// meaningful when `derived`: clear() leaves their old bytes for derive_episode_lines to
-/// overwrite (no zero-fill of the reused buffers per episode).
+/// admitted train lines, plus the counts the manifests need. The buffers keep their size (and
+/// old bytes) across episodes, so they are never zero-filled again; lines() and admitted() are
+/// the current episode's bytes (empty unless `derived`).
 struct EpisodeBlocks {
-  std::string lines;
-  std::string admitted;
+  std::string lines_buf, admitted_buf;
+  std::size_t lines_size = 0, admitted_size = 0;
+  std::string_view lines() const { return {lines_buf.data(), lines_size}; }
+  std::string_view admitted() const { return {admitted_buf.data(), admitted_size}; }
   std::string offset;
   bool derived = false;
   std::size_t records = 0;
@@ -116,6 +118,7 @@ struct EpisodeBlocks {
   std::vector<StepSignals> signals;  ///< scratch, kept across episodes
   void clear() {
     offset.clear();
+    lines_size = admitted_size = 0;
     derived = false;
     records = triggered = 0;
     stage_counts = {};
@@ -140,9 +143,9 @@ inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<
   out.offset = outcome.offset;
   out.derived = true;
   // One output buffer per stream for the whole episode (a derived line is ~4.3 KB).
-  detail::OutBuffer lines(out.lines, steps.size() * 4608 + 8192, detail::OutBuffer::Overwrite{});
-  detail::OutBuffer admitted(out.admitted, admission && admit_it ? steps.size() * 2048 + 8192 : 0,
-                             detail::OutBuffer::Overwrite{});
+  detail::OutBuffer lines(out.lines_buf, steps.size() * 4608 + 8192, out.lines_size);
+  detail::OutBuffer admitted(out.admitted_buf, admission && admit_it ? steps.size() * 2048 + 8192 : 0,
+                             out.admitted_size);
   for (std::size_t t = 0; t < steps.size(); ++t) {
     const records::StepView& s = steps[t];
     const std::string rid = records::record_id(manifest.episode_id, t);
@@ -339,7 +342,7 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
 
   std::vector<std::thread> pool;
   for (unsigned k = 0; k < threads; ++k) pool.emplace_back(worker);
-  auto append = [](BlockFile& f, const std::string& bytes) {
+  auto append = [](BlockFile& f, std::string_view bytes) {
     if (!bytes.empty()) f.write_at(f.reserve(bytes.size()), bytes);
   };
   for (std::size_t i = 0; i < n; ++i) {
@@ -359,17 +362,17 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
           detail::FoldFiles& ff = files[f];
           if (blk.offset == opt.heldout_offsets[f]) {
             fsum.validation_records += blk.records;
-            append(*ff.validation, blk.lines);
-            if (admission) append(*ff.round_validation, blk.lines);
+            append(*ff.validation, blk.lines());
+            if (admission) append(*ff.round_validation, blk.lines());
             continue;
           }
           fsum.train_records += blk.records;
           fsum.train_triggered += blk.triggered;
           for (std::size_t k = 0; k < kStages.size(); ++k) fsum.stage_counts_train[k] += blk.stage_counts[k];
-          append(*ff.train, blk.lines);
+          append(*ff.train, blk.lines());
           if (admission) {
             detail::add_stats(result.admit[f], blk.admit);
-            append(*ff.round_train, blk.admitted);
+            append(*ff.round_train, blk.admitted());
           }
         }
       }

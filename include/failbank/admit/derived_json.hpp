@@ -122,18 +122,22 @@ class OutBuffer {
     p_ = s_.data() + used;
     end_ = s_.data() + s_.size();
   }
-  /// Overwrite `s` from its start instead of appending: only the part of the `spare` bytes
-  /// beyond s.size() is zero-filled (a reused per-episode buffer is ~1.3 MB; filling it again for
-  /// every episode cost as much as writing it).
-  struct Overwrite {};
-  OutBuffer(std::string& s, std::size_t spare, Overwrite) : s_(s) {
+  /// Overwrite `s` from its start instead of appending, and leave the number of bytes written
+  /// in `used` instead of shrinking `s` to them: `s` only ever grows, so a buffer reused for
+  /// every episode (~1.3 MB) is zero-filled once, not again each time std::string::resize
+  /// brings it back from the last episode's length to `spare` (that refill was 1.3 % of the
+  /// 1M-record pass's CPU). The content is the first `used` bytes of `s`.
+  OutBuffer(std::string& s, std::size_t spare, std::size_t& used) : s_(s), used_(&used) {
     if (s_.size() < spare) s_.resize(spare);
     p_ = s_.data();
     end_ = s_.data() + s_.size();
   }
   OutBuffer(const OutBuffer&) = delete;
   OutBuffer& operator=(const OutBuffer&) = delete;
-  ~OutBuffer() { s_.resize(static_cast<std::size_t>(p_ - s_.data())); }
+  ~OutBuffer() {
+    if (used_) *used_ = size();
+    else s_.resize(size());
+  }
 
   void need(std::size_t n) {
     if (static_cast<std::size_t>(end_ - p_) < n) grow(n);
@@ -171,6 +175,7 @@ class OutBuffer {
     end_ = s_.data() + s_.size();
   }
   std::string& s_;
+  std::size_t* used_ = nullptr;
   char* p_ = nullptr;
   char* end_ = nullptr;
 };

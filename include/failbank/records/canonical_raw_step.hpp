@@ -169,6 +169,38 @@ inline bool decimal_to_double(const char*& p, const char* end, double& out) {
 #endif
 }
 
+/// The closing quote of a JSON string body starting at `p` if every byte before it is
+/// printable ASCII without '\\' (so the body is its own value, no unescaping), and with
+/// `refuse_del` also without DEL (0x7f, which Python's ensure_ascii writes as \u007f); null if
+/// some other byte comes first or `end` does. The one scan behind CanonicalStepParser::
+/// plain_string and StepViewParser::span_string. 16 bytes at a time: the first quote against the
+/// first byte that is '\\', < 0x20 or >= 0x80 (one signed compare catches both), or DEL.
+/// Blob digests and paths make up ~40% of a step line.
+[[gnu::always_inline]] inline const char* scan_plain_string(const char* p, const char* end, bool refuse_del) {
+#if defined(__SSE2__)
+  const __m128i del = refuse_del ? _mm_set1_epi8(0x7f) : _mm_set1_epi8('\\');
+  while (end - p >= 16) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p));
+    const unsigned quote = static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(v, _mm_set1_epi8('"'))));
+    const unsigned bad = static_cast<unsigned>(_mm_movemask_epi8(_mm_or_si128(
+        _mm_or_si128(_mm_cmpeq_epi8(v, _mm_set1_epi8('\\')), _mm_cmplt_epi8(v, _mm_set1_epi8(0x20))), _mm_cmpeq_epi8(v, del))));
+    if (quote | bad) {
+      const int iq = quote ? __builtin_ctz(quote) : 16;
+      const int ib = bad ? __builtin_ctz(bad) : 16;
+      return ib < iq ? nullptr : p + iq;
+    }
+    p += 16;
+  }
+#endif
+  const unsigned top = refuse_del ? 0x7f : 0x80;
+  for (; p < end; ++p) {
+    const auto c = static_cast<unsigned char>(*p);
+    if (c == '"') return p;
+    if (c < 0x20 || c >= top || c == '\\') return nullptr;
+  }
+  return nullptr;
+}
+
 class CanonicalStepParser {
  public:
   explicit CanonicalStepParser(std::string_view line) : p_(line.data()), end_(line.data() + line.size()) {}
@@ -199,10 +231,31 @@ class CanonicalStepParser {
   /// The literal `"key":` (the opening brace/comma is the caller's).
   [[gnu::always_inline]] void key(const char* k) {
     const std::size_t n = std::strlen(k);
-    if (static_cast<std::size_t>(end_ - p_) < n + 3 || p_[0] != '"' || std::memcmp(p_ + 1, k, n) != 0 ||
-        p_[n + 1] != '"' || p_[n + 2] != ':')
+    if (static_cast<std::size_t>(end_ - p_) < n + 3 || p_[0] != '"' || !same_bytes(p_ + 1, k, n) || p_[n + 1] != '"' ||
+        p_[n + 2] != ':')
       miss();
     p_ += n + 3;
+  }
+  /// a[0, n) == b[0, n) for a key: with the key a literal, n and b's words are constants once
+  /// this is inlined, so it is a few 8-byte loads and compares (memcmp was a libc call per key,
+  /// 1 % of the pass).
+  [[gnu::always_inline]] static bool same_bytes(const char* a, const char* b, std::size_t n) {
+    auto word = [](const char* q) {
+      std::uint64_t w = 0;
+      std::memcpy(&w, q, 8);
+      return w;
+    };
+    if (n < 8) return std::memcmp(a, b, n) == 0;
+    std::uint64_t diff = 0;
+    for (std::size_t i = 0; i + 8 <= n; i += 8) diff |= word(a + i) ^ word(b + i);
+    return (diff | (word(a + n - 8) ^ word(b + n - 8))) == 0;  // the last (overlapping) word
+  }
+  /// Strictly increasing map keys (canonical JSON sorts them): the first byte decides almost
+  /// always, std::string_view's compare (a memcmp call) only on a tie.
+  static bool key_before(std::string_view prev, std::string_view k) {
+    if (!prev.empty() && !k.empty() && prev[0] != k[0])
+      return static_cast<unsigned char>(prev[0]) < static_cast<unsigned char>(k[0]);
+    return prev < k;
   }
   [[gnu::always_inline]] void first_key(const char* k) {
     ch('{');
@@ -215,40 +268,15 @@ class CanonicalStepParser {
 
   /// A string of printable ASCII without escapes (everything the schema's own values are); any
   /// other string goes to the general parser, which unescapes and validates UTF-8.
-  std::string_view plain_string() {
+  std::string_view plain_string() { return string_body(false); }
+  /// The quoted string at p_ through scan_plain_string; `refuse_del` also leaves on DEL.
+  [[gnu::always_inline]] std::string_view string_body(bool refuse_del) {
     ch('"');
     const char* start = p_;
-#if defined(__SSE2__)
-    // 16 bytes at a time: the closing quote, a backslash, or a byte < 0x20 or >= 0x80 (one signed
-    // compare catches both). Blob digests and paths make up ~40% of a step line.
-    while (end_ - p_ >= 16) {
-      const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p_));
-      const unsigned quote = static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(v, _mm_set1_epi8('"'))));
-      const unsigned bad = static_cast<unsigned>(_mm_movemask_epi8(
-          _mm_or_si128(_mm_cmpeq_epi8(v, _mm_set1_epi8('\\')), _mm_cmplt_epi8(v, _mm_set1_epi8(0x20)))));
-      if (quote | bad) {
-        const int iq = quote ? __builtin_ctz(quote) : 16;
-        const int ib = bad ? __builtin_ctz(bad) : 16;
-        if (ib < iq) miss();
-        p_ += iq;
-        const std::string_view out(start, static_cast<std::size_t>(p_ - start));
-        ++p_;
-        return out;
-      }
-      p_ += 16;
-    }
-#endif
-    while (p_ < end_) {
-      const auto c = static_cast<unsigned char>(*p_);
-      if (c == '"') {
-        const std::string_view v(start, static_cast<std::size_t>(p_ - start));
-        ++p_;
-        return v;
-      }
-      if (c < 0x20 || c >= 0x80 || c == '\\') miss();
-      ++p_;
-    }
-    miss();
+    const char* q = scan_plain_string(p_, end_, refuse_del);
+    if (!q) miss();
+    p_ = q + 1;
+    return {start, static_cast<std::size_t>(q - start)};
   }
   void string_into(std::string& out) {
     const std::string_view v = plain_string();
@@ -374,7 +402,7 @@ class CanonicalStepParser {
     std::string_view prev;
     for (bool first = true;; first = false) {
       const std::string_view k = plain_string();
-      if (!first && !(prev < k)) miss();
+      if (!first && !key_before(prev, k)) miss();
       prev = k;
       ch(':');
       auto it = m.emplace_hint(m.end(), std::piecewise_construct, std::forward_as_tuple(k), std::forward_as_tuple());
@@ -420,7 +448,7 @@ class CanonicalStepParser {
     std::string_view prev;
     for (bool first = true;; first = false) {
       const std::string_view k = plain_string();
-      if (!first && !(prev < k)) return false;
+      if (!first && !key_before(prev, k)) return false;
       prev = k;
       ch(':');
       Json& v = obj.emplace_hint(obj.end(), std::string(k), nullptr)->second;

@@ -7,6 +7,11 @@
 #include <charconv>
 #include <cstdint>
 #include <cstring>
+#include <string_view>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 namespace failbank::records::detail {
 
@@ -82,15 +87,30 @@ inline char* write_python_float(char* p, double d) {
 class FloatReprCache {
  public:
   char* write(char* p, double d) {
-    const auto bits = std::bit_cast<std::uint64_t>(d);
-    Entry& e = table_[(bits * 0x9E3779B97F4A7C15ULL) >> (64 - kBits)];
-    if (e.len == 0 || e.bits != bits) {
-      char* end = write_python_float(e.text, d);
-      e.len = static_cast<std::uint8_t>(end - e.text);
-      e.bits = bits;
-    }
+    const Entry& e = entry(d);
     std::memcpy(p, e.text, 32);  // fixed-size copy; only len bytes count
     return p + e.len;
+  }
+  /// Whether `text` is exactly write(d)'s bytes, compared in place. With `readable` >= 32
+  /// bytes readable at text.data() (the parser knows the rest of its line), one 32-byte masked
+  /// compare instead of a memcmp call (that call was 2-3 % of the pipeline's read).
+  bool spells(double d, std::string_view text, std::size_t readable) {
+    const Entry& e = entry(d);
+    const std::size_t n = text.size();
+    if (n != e.len) return false;  // (so n < 32)
+#if defined(__SSE2__)
+    if (readable >= 32) {
+      const auto* a = reinterpret_cast<const __m128i*>(text.data());
+      const auto* b = reinterpret_cast<const __m128i*>(e.text);
+      const unsigned eq =
+          static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_loadu_si128(a), _mm_loadu_si128(b)))) |
+          (static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_loadu_si128(a + 1), _mm_loadu_si128(b + 1)))) << 16);
+      const unsigned want = (1u << n) - 1;
+      return (eq & want) == want;
+    }
+#endif
+    (void)readable;
+    return std::memcmp(text.data(), e.text, n) == 0;
   }
   static FloatReprCache& local() {
     thread_local FloatReprCache cache;
@@ -104,6 +124,16 @@ class FloatReprCache {
     std::uint8_t len = 0;
     char text[32];
   };
+  const Entry& entry(double d) {
+    const auto bits = std::bit_cast<std::uint64_t>(d);
+    Entry& e = table_[(bits * 0x9E3779B97F4A7C15ULL) >> (64 - kBits)];
+    if (e.len == 0 || e.bits != bits) {
+      char* end = write_python_float(e.text, d);
+      e.len = static_cast<std::uint8_t>(end - e.text);
+      e.bits = bits;
+    }
+    return e;
+  }
   Entry table_[std::size_t{1} << kBits];
 };
 

@@ -109,42 +109,8 @@ class StepViewParser : public CanonicalStepParser {
 
  private:
   // ---- inside copied spans: values must be the writer's exact bytes ----
-  /// plain_string that also refuses DEL (0x7f), which the writer escapes: 16 bytes at a time,
-  /// the closing quote against the first byte that is '\\', < 0x20, >= 0x80 or DEL.
-  std::string_view span_string() {
-    ch('"');
-    const char* start = p_;
-#if defined(__SSE2__)
-    while (end_ - p_ >= 16) {
-      const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p_));
-      const unsigned quote = static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(v, _mm_set1_epi8('"'))));
-      const unsigned bad = static_cast<unsigned>(_mm_movemask_epi8(
-          _mm_or_si128(_mm_or_si128(_mm_cmpeq_epi8(v, _mm_set1_epi8('\\')), _mm_cmplt_epi8(v, _mm_set1_epi8(0x20))),
-                       _mm_cmpeq_epi8(v, _mm_set1_epi8(0x7f)))));
-      if (quote | bad) {
-        const int iq = quote ? __builtin_ctz(quote) : 16;
-        const int ib = bad ? __builtin_ctz(bad) : 16;
-        if (ib < iq) miss();
-        p_ += iq;
-        const std::string_view out(start, static_cast<std::size_t>(p_ - start));
-        ++p_;
-        return out;
-      }
-      p_ += 16;
-    }
-#endif
-    while (p_ < end_) {
-      const auto c = static_cast<unsigned char>(*p_);
-      if (c == '"') {
-        const std::string_view out(start, static_cast<std::size_t>(p_ - start));
-        ++p_;
-        return out;
-      }
-      if (c < 0x20 || c >= 0x7f || c == '\\') miss();
-      ++p_;
-    }
-    miss();
-  }
+  /// plain_string that also refuses DEL (0x7f), which the writer escapes.
+  std::string_view span_string() { return string_body(true); }
   /// A JSON integer in int64 range (CanonicalStepParser::integer's acceptance) without
   /// from_chars for the short ones every store holds.
   std::int64_t fast_integer() {
@@ -170,10 +136,7 @@ class StepViewParser : public CanonicalStepParser {
   double span_float() {
     const char* start = p_;
     const double d = finite();
-    char buf[40];
-    const char* e = floats_.write(buf, d);
-    const auto n = static_cast<std::size_t>(e - buf);
-    if (static_cast<std::size_t>(p_ - start) != n || std::memcmp(start, buf, n) != 0) miss();
+    if (!floats_.spells(d, since(start), static_cast<std::size_t>(end_ - start))) miss();
     return d;
   }
   template <int N>
@@ -212,7 +175,7 @@ class StepViewParser : public CanonicalStepParser {
     std::string_view prev;
     for (bool first = true;; first = false) {
       const std::string_view k = span_string();
-      if (!first && !(prev < k)) miss();
+      if (!first && !key_before(prev, k)) miss();
       prev = k;
       ch(':');
       span_blob();
@@ -225,6 +188,23 @@ class StepViewParser : public CanonicalStepParser {
     }
   }
   std::string_view since(const char* start) const { return {start, static_cast<std::size_t>(p_ - start)}; }
+
+  /// Skip the next bytes if they repeat `seen`, the text of a value this line already passed
+  /// through a rule at least as strict as the one the caller would apply now (a span_vec is a
+  /// valid skip_vec; a span_float a valid skip_finite). The grammar of a value depends on its
+  /// bytes only, so the same bytes are accepted again and consumed to the same end: a candidate's
+  /// full_action and translation usually repeat the executed action and the formal translation
+  /// byte for byte, and one memcmp replaces re-checking ten numbers. A number does not end
+  /// itself ("0.5" is a prefix of "0.55"), so `delimited` also requires the byte after it to be
+  /// one no number continues with.
+  bool repeats(std::string_view seen, bool delimited = false) {
+    const std::size_t n = seen.size();
+    if (n == 0 || static_cast<std::size_t>(end_ - p_) < n + (delimited ? 1 : 0) || std::memcmp(p_, seen.data(), n) != 0)
+      return false;
+    if (delimited && p_[n] != ',' && p_[n] != '}' && p_[n] != ']') return false;
+    p_ += n;
+    return true;
+  }
 
   // ---- validated, not stored ----
   /// A finite number accepted exactly when CanonicalStepParser::finite accepts it: a literal
@@ -288,7 +268,7 @@ class StepViewParser : public CanonicalStepParser {
     std::string_view prev;
     for (bool first = true;; first = false) {
       const std::string_view k = plain_string();
-      if (!first && !(prev < k)) miss();
+      if (!first && !key_before(prev, k)) miss();
       prev = k;
       ch(':');
       if (p_ >= end_) miss();
@@ -334,8 +314,10 @@ class StepViewParser : public CanonicalStepParser {
     const double norm = finite();
     next_key(keys::active_constraints);
     if (!null()) fast_integer();
-    next_key(keys::full_action); skip_vec<kActionDim>();
-    next_key(keys::min_barrier); skip_opt_finite();
+    next_key(keys::full_action);
+    if (!repeats(v.text.executed_action) && !repeats(v.text.nominal_action)) skip_vec<kActionDim>();
+    next_key(keys::min_barrier);
+    if (!repeats(min_barrier_text_, true)) skip_opt_finite();
     next_key(keys::name);
     const std::string_view name = plain_string();
     if (!have_formal && name == kFormalCandidate) {
@@ -346,7 +328,8 @@ class StepViewParser : public CanonicalStepParser {
     next_key(keys::qp_executed); boolean();
     next_key(keys::reused_formal_result); boolean();
     next_key(keys::status); plain_string();
-    next_key(keys::translation); skip_vec<3>();
+    next_key(keys::translation);
+    if (!repeats(translation_text_)) skip_vec<3>();
     ch('}');
   }
 
@@ -367,12 +350,16 @@ class StepViewParser : public CanonicalStepParser {
       const char* s = p_;
       first_key(keys::active_constraints); span_integer();
       next_key(keys::min_barrier);
+      const char* mb = p_;
       if (null()) v.min_barrier.reset();
       else v.min_barrier = span_float();
+      min_barrier_text_ = since(mb);  // "null" or the float
       next_key(keys::status); v.formal_status = span_string();
       next_key(keys::translation);
+      const char* tr = p_;
       Vec3 translation;
       span_vec<3>(translation);
+      translation_text_ = since(tr);
       next_key(keys::triggered); v.triggered = boolean();
       ch('}');
       v.text.formal_projection = since(s);
@@ -392,7 +379,8 @@ class StepViewParser : public CanonicalStepParser {
     next_key(keys::nominal_action);
     {
       const char* s = p_;
-      span_vec<kActionDim>(v.nominal_action);
+      if (repeats(v.text.executed_action)) v.nominal_action = v.teacher_target;  // same bytes, same values
+      else span_vec<kActionDim>(v.nominal_action);
       v.text.nominal_action = since(s);
     }
     next_key(keys::nominal_action_chunk_ref);
@@ -409,7 +397,7 @@ class StepViewParser : public CanonicalStepParser {
         std::string_view prev;
         for (bool first = true;; first = false) {
           const std::string_view k = plain_string();
-          if (!first && !(prev < k)) miss();
+          if (!first && !key_before(prev, k)) miss();
           prev = k;
           ch(':');
           skip_vec<3>();
@@ -463,6 +451,7 @@ class StepViewParser : public CanonicalStepParser {
   }
 
   FloatReprCache& floats_;
+  std::string_view min_barrier_text_, translation_text_;  ///< formal_projection's, for repeats()
 };
 
 }  // namespace detail
