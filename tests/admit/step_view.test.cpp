@@ -199,6 +199,67 @@ TEST_CASE("Step views of canonical lines equal the full parse and splice the wri
   REQUIRE(derive_lines(hdr, fast, true).first == want);
 }
 
+TEST_CASE("Candidate members that repeat checked bytes are skipped only when the bytes are identical", "[admit][view]") {
+  // The view parser skips a candidate's full_action / translation / min_barrier (and the
+  // nominal action) with one memcmp when they repeat the executed action, the formal
+  // translation or the formal min_barrier byte for byte. Lines built that way, and lines whose
+  // candidate text only shares a prefix with those spans, must read exactly as the full parse.
+  records::EpisodeRaw hdr;
+  auto steps = seeded_steps(60, 13, hdr);
+  auto after = [](const std::string& l, const std::string& key) {
+    const auto c = l.find("\"projection_candidates\":[");
+    REQUIRE(c != std::string::npos);
+    const auto at = l.find(key, c);
+    REQUIRE(at != std::string::npos);
+    return at + key.size();
+  };
+  auto same_view = [&](const std::string& line) {
+    INFO("line: " << line);
+    records::StepView v;
+    REQUIRE(records::parse_step_view(line, v));
+    const records::RawStep s = records::parse_raw_step_line(line, {});
+    const records::StepView ref = records::view_of(s);
+    CHECK(v.teacher_target == ref.teacher_target);
+    CHECK(v.nominal_action == ref.nominal_action);
+    CHECK(v.min_barrier == ref.min_barrier);
+    CHECK(v.formal_correction_norm == ref.formal_correction_norm);
+    CHECK(v.step_index == ref.step_index);
+    CHECK(derive_lines(hdr, {v}, true) == derive_lines(hdr, {ref}, true));
+  };
+  std::size_t candidates = 0;
+  for (auto& s : steps) {
+    s.nominal_action = s.teacher_target;
+    for (auto& c : s.projection_candidates) {
+      c.full_action = s.teacher_target;
+      c.translation = s.formal_projection.translation;
+      c.min_barrier = s.formal_projection.min_barrier;
+      ++candidates;
+    }
+    const std::string line = records::raw_step_json(s);
+    same_view(line);
+    // A longer number / vector that starts with the repeated bytes: not a repeat, checked in full.
+    // (One more mantissa digit: before the exponent, if any, so the number stays in range.)
+    auto longer = [](std::string l, std::size_t end) {
+      const auto b = l.find_last_of(",[:", end - 1) + 1;
+      const auto e = l.find_first_of("eE", b);
+      return l.insert(e < end ? e : end, "5");
+    };
+    std::string l = line;
+    const auto mb = after(l, "\"min_barrier\":");
+    if (l.compare(mb, 4, "null") != 0) same_view(longer(l, l.find_first_of(",}]", mb)));
+    l = line;
+    same_view(longer(l, l.find(']', after(l, "\"full_action\":["))));
+    // Out of range where a repeat would have been: the view refuses, the full parser too.
+    l = line;
+    const auto tr = after(l, "\"translation\":[");
+    l.replace(tr, l.find(',', tr) - tr, "1e999");
+    records::StepView v;
+    CHECK_FALSE(records::parse_step_view(l, v));
+    CHECK_THROWS(records::parse_raw_step_line(l, {}));
+  }
+  REQUIRE(candidates > 0);
+}
+
 TEST_CASE("A non-canonical copied member makes the view fall back and the bytes stay those of the full path", "[admit][view]") {
   records::EpisodeRaw hdr;
   const auto steps = seeded_steps(60, 11, hdr);
