@@ -12,10 +12,9 @@
 
 namespace failbank::test {
 
-inline std::string slurp(const std::filesystem::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
+/// A whole file's bytes; throws naming the path if it cannot be read, so a comparison of two
+/// missing files never passes as two empty ones.
+inline std::string slurp(const std::filesystem::path& p) { return records::detail::read_file(p); }
 
 /// The files the old sequential path writes, built with the reference pieces only:
 /// StoreReader::load_all, derive_episode, canonical_json(to_json_value(d)) and admit_train.

@@ -7,6 +7,8 @@
 #include <fstream>
 #include <sstream>
 #include <string>
+#include <thread>
+#include <vector>
 
 #include "failbank/update/safetensors.hpp"
 
@@ -44,7 +46,6 @@ std::string with_header(const std::string& header, const std::string& data) {
 TEST_CASE("safetensors round trip keeps names shapes dtypes values and metadata", "[update][safetensors]") {
   const auto path = tmp_dir() / "roundtrip.safetensors";
   write_safetensors(path, sample_tensors(), {{"format", "test"}, {"rank", "4"}});
-  REQUIRE_FALSE(std::filesystem::exists(path.string() + ".tmp"));
   const auto f = read_safetensors(path);
   REQUIRE(f.tensors.size() == 3);
   const auto& w = f.expect("layers.0.weight", {2, 3}, Dtype::f64);
@@ -124,4 +125,42 @@ TEST_CASE("corrupt safetensors headers give errors naming file and field", "[upd
   bytes.resize(bytes.size() - 4);
   expect_error(bytes, "data_offsets");
   REQUIRE_THROWS_AS(read_safetensors(dir / "does_not_exist.safetensors"), failbank::io_error);
+}
+
+TEST_CASE("safetensors writes replace atomically and concurrent writers never mix files", "[update][safetensors]") {
+  const auto dir = tmp_dir() / "atomic";
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  const auto path = dir / "adapter.safetensors";
+  auto tensors_for = [](int k) {
+    std::vector<double> v(64);
+    for (std::size_t i = 0; i < v.size(); ++i) v[i] = k * 1000.0 + static_cast<double>(i);
+    return std::vector<Tensor>{Tensor{"w", Dtype::f64, {8, 8}, v}};
+  };
+  // Four threads replace the same file over and over. Each writer has its own temp name, so every
+  // rename publishes one writer's complete file (a shared "<path>.tmp" let writers truncate each
+  // other's temp file or rename it away under one another).
+  std::vector<std::thread> pool;
+  for (int k = 0; k < 4; ++k)
+    pool.emplace_back([&, k] {
+      for (int r = 0; r < 25; ++r) write_safetensors(path, tensors_for(k), {{"writer", std::to_string(k)}});
+    });
+  for (auto& t : pool) t.join();
+  const auto f = read_safetensors(path);
+  const int k = std::stoi(f.meta("writer"));
+  REQUIRE(f.expect("w", {8, 8}, Dtype::f64).values == tensors_for(k)[0].values);
+  std::size_t entries = 0;
+  for ([[maybe_unused]] const auto& e : std::filesystem::directory_iterator(dir)) ++entries;
+  REQUIRE(entries == 1);  // no temp file left behind
+
+  // A destination that cannot be replaced (a non-empty directory): the error names it, the
+  // directory is untouched and the finished temp file is removed again.
+  const auto blocked = dir / "blocked.safetensors";
+  std::filesystem::create_directories(blocked);
+  dump(blocked / "keep.txt", "keep");
+  REQUIRE_THROWS_WITH(write_safetensors(blocked, tensors_for(9)), Catch::Contains("blocked.safetensors"));
+  REQUIRE(slurp(blocked / "keep.txt") == "keep");
+  entries = 0;
+  for ([[maybe_unused]] const auto& e : std::filesystem::directory_iterator(dir)) ++entries;
+  REQUIRE(entries == 2);  // adapter.safetensors and the blocked directory only
 }

@@ -67,14 +67,17 @@ class AtomicLineWriter {
 
   /// Flush, fsync (if durable), close and rename into place.
   void commit(bool durable = false) {
-    flush();
-    if (durable && std::fflush(file_) == 0) ::fsync(fileno(file_));
+    flush();  // on failure file_ stays set, so the destructor removes the temp file
+    if (durable && (std::fflush(file_) != 0 || ::fsync(fileno(file_)) != 0))
+      records::detail::throw_io(tmp_, "fsync failed", errno);
+    std::error_code ec;
     if (std::fclose(file_) != 0) {
+      const int e = errno;
       file_ = nullptr;
-      throw io_error(ErrorSite{tmp_.string(), "", ""}, "close failed");
+      fs::remove(tmp_, ec);  // a temp file that may be short is litter, never a fold file
+      records::detail::throw_io(tmp_, "close failed", e);
     }
     file_ = nullptr;
-    std::error_code ec;
     fs::rename(tmp_, path_, ec);
     if (ec) {
       fs::remove(tmp_, ec);

@@ -17,10 +17,10 @@
 #include <fstream>
 #include <map>
 #include <string>
-#include <system_error>
 #include <vector>
 
 #include "failbank/core/error.hpp"
+#include "failbank/records/file_io.hpp"
 
 namespace failbank::update {
 
@@ -76,19 +76,11 @@ struct SafetensorsFile {
 };
 
 namespace detail {
+/// Adapter checkpoints and metrics are replaced atomically and durably by the records layer's
+/// writer: a unique O_EXCL temp name (concurrent writers never share one), fsync, rename, directory
+/// fsync, and no temp file left behind on failure.
 inline void write_file_atomic(const std::filesystem::path& path, const std::string& bytes) {
-  std::filesystem::path tmp = path;
-  tmp += ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw io_error(ErrorSite{tmp.string(), "", ""}, "cannot open for writing");
-    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    out.flush();
-    if (!out) throw io_error(ErrorSite{tmp.string(), "", ""}, "write failed");
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) throw io_error(ErrorSite{path.string(), "", ""}, "rename from temporary file failed: " + ec.message());
+  records::detail::atomic_write_file(path, bytes, true);
 }
 }  // namespace detail
 
