@@ -9,18 +9,14 @@
 
 #include "failbank/eval/atomic_file.hpp"
 
+#include "test_dir.hpp"
+
 namespace fs = std::filesystem;
 using failbank::eval::read_file;
 using failbank::eval::write_file_atomic;
 
 namespace {
-fs::path test_dir(const std::string& name) {
-  const char* env = std::getenv("FAILBANK_TEST_TMP");
-  fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "eval" / name;
-  fs::remove_all(d);
-  fs::create_directories(d);
-  return d;
-}
+fs::path test_dir(const std::string& name) { return failbank::test::eval_test_dir(name); }
 
 std::set<std::string> names_in(const fs::path& dir) {
   std::set<std::string> out;

@@ -8,16 +8,13 @@
 #include "failbank/eval/outcome.hpp"
 #include "failbank/eval/report.hpp"
 
+#include "test_dir.hpp"
+
 using namespace failbank::eval;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path test_dir(const std::string& name) {
-  const char* env = std::getenv("FAILBANK_TEST_TMP");
-  fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "eval" / name;
-  fs::remove_all(d);
-  return d;
-}
+fs::path test_dir(const std::string& name) { return failbank::test::eval_test_dir(name, false); }
 
 // Synthetic cells: 2 tasks × {base, shield, failbank (2 replicates)}, 12 offsets × 2 conditions.
 std::vector<CellResult> synthetic_cells() {

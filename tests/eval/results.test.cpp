@@ -7,17 +7,13 @@
 
 #include "failbank/eval/results.hpp"
 
+#include "test_dir.hpp"
+
 using namespace failbank::eval;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path test_dir(const std::string& name) {
-  const char* env = std::getenv("FAILBANK_TEST_TMP");
-  fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "eval" / name;
-  fs::remove_all(d);
-  fs::create_directories(d);
-  return d;
-}
+fs::path test_dir(const std::string& name) { return failbank::test::eval_test_dir(name); }
 
 CellResult sample_cell() {
   CellResult c;
