@@ -23,6 +23,7 @@ option(FAILBANK_INSTALL "Generate the install target" ${PROJECT_IS_TOP_LEVEL})
 
 include(failbankWarnings)   # failbank_target_warnings(<target>)
 include(failbankDeps)       # finds Eigen, nlohmann_json, OpenSSL, optional fcl/mujoco
+include(failbankBuildSpeed)  # ccache, precompiled headers, -O2 for programs: failbank_own_target()
 
 # ---- core: header-only, policy-agnostic ---------------------------------------------------
 add_library(failbank INTERFACE)

@@ -1,5 +1,6 @@
 # Numbered examples, one idea each: examples/NN_topic.cpp. Those whose name contains "arena",
 # "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl.
+find_package(CLI11 CONFIG REQUIRED)
 file(GLOB _examples RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/[0-9][0-9]_*.cpp")
 list(SORT _examples)
 foreach(_src IN LISTS _examples)
@@ -18,6 +19,6 @@ foreach(_src IN LISTS _examples)
     list(APPEND _libs failbank::fcl)
   endif()
   add_executable(${_name} ${_src})
-  target_link_libraries(${_name} PRIVATE ${_libs})
-  failbank_target_warnings(${_name})
+  target_link_libraries(${_name} PRIVATE ${_libs} CLI11::CLI11)
+  failbank_own_target(${_name} program)
 endforeach()

@@ -15,7 +15,7 @@ function(failbank_add_test name)
   target_compile_definitions(${name} PRIVATE
     FAILBANK_TEST_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     FAILBANK_PYTHON="/usr/bin/python3")
-  failbank_target_warnings(${name})
+  failbank_own_target(${name} test)
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST
     PROPERTIES ENVIRONMENT "FAILBANK_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
 endfunction()

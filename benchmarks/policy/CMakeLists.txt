@@ -7,4 +7,6 @@ if(_policy_benches)
   target_link_libraries(bench_policy PRIVATE benchmark::benchmark_main)
   # GCC 12 reports a false maybe-uninitialized inside its own avx512fintrin.h when Eigen uses AVX-512.
   target_compile_options(bench_policy PRIVATE -march=native -Wno-maybe-uninitialized)
+  # The shared benchmark PCH is built for the baseline ISA; GCC refuses it under -march=native.
+  set_target_properties(bench_policy PROPERTIES DISABLE_PRECOMPILE_HEADERS ON)
 endif()

@@ -6,4 +6,4 @@ endif()
 # Instruction-count driver (own main, no Google Benchmark): Ir per projection, load-independent.
 add_executable(qp_instructions qp_instructions.cpp)
 target_link_libraries(qp_instructions PRIVATE failbank::failbank)
-failbank_target_warnings(qp_instructions)
+failbank_own_target(qp_instructions benchmark)

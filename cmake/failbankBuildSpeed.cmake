@@ -1,0 +1,86 @@
+# Build speed for failbank's own targets (tests, examples, tools, benchmarks). Nothing here touches
+# the exported INTERFACE targets: a user's project stays header-only and keeps its own flags.
+# Measurements and the reasons for each choice: benchmarks/build/RESULTS.md.
+#
+# - ccache, when installed, wraps every compile (FAILBANK_CCACHE). CCACHE_BASEDIR is the source
+#   tree, so two clones of the project share cache entries; the sloppiness settings are the ones
+#   ccache's manual asks for with precompiled headers.
+# - Precompiled headers (FAILBANK_PCH): the standard library, Eigen, nlohmann/json and the kind's
+#   framework (Catch2 for tests, CLI11 for programs, Google Benchmark for benchmarks) are parsed
+#   once per build tree into one PCH per kind, which every target of that kind reuses
+#   (REUSE_FROM). Only third-party headers go in: a test that forgets to include a failbank header
+#   still fails to compile.
+# - Tests, examples and tools are optimised at FAILBANK_PROGRAM_OPT (-O2 by default) in Release
+#   builds instead of CMake's -O3: GCC's back end is most of the time of the heavy translation
+#   units, and -O2 keeps the arena's numbers bit-identical (no fast-math, no FMA contraction at the
+#   baseline x86-64 ISA). Benchmarks keep -O3, the level their published figures were measured at.
+option(FAILBANK_CCACHE "Compile our own targets through ccache when it is installed" ON)
+option(FAILBANK_PCH "Precompiled headers for our own targets" ON)
+set(FAILBANK_PROGRAM_OPT "-O2" CACHE STRING
+    "Optimisation flags of tests, examples and tools in Release builds (benchmarks keep -O3)")
+
+if(FAILBANK_CCACHE AND NOT CMAKE_CXX_COMPILER_LAUNCHER AND NOT DEFINED ENV{CMAKE_CXX_COMPILER_LAUNCHER})
+  find_program(FAILBANK_CCACHE_PROGRAM ccache)
+  if(FAILBANK_CCACHE_PROGRAM)
+    set(CMAKE_CXX_COMPILER_LAUNCHER
+        ${CMAKE_COMMAND} -E env "CCACHE_BASEDIR=${PROJECT_SOURCE_DIR}"
+        "CCACHE_SLOPPINESS=pch_defines,time_macros,include_file_mtime,include_file_ctime"
+        ${FAILBANK_CCACHE_PROGRAM})
+    message(STATUS "failbank: compiling through ${FAILBANK_CCACHE_PROGRAM} (FAILBANK_CCACHE=OFF to disable)")
+  endif()
+endif()
+
+set(_failbank_pch_common
+  <algorithm> <array> <atomic> <chrono> <cmath> <cstddef> <cstdint> <cstdio> <cstdlib> <cstring>
+  <filesystem> <fstream> <functional> <iostream> <limits> <map> <memory> <mutex> <numeric>
+  <optional> <set> <span> <sstream> <string> <string_view> <system_error> <thread>
+  <unordered_map> <utility> <variant> <vector>
+  <Eigen/Core> <nlohmann/json.hpp>)
+
+# One PCH per kind, made on first use: an object library of one empty file with the same flags as
+# the targets that reuse it (GCC refuses a PCH built with other sanitizer or -m options).
+function(_failbank_pch_target kind out)
+  set(_t failbank_pch_${kind})
+  if(NOT TARGET ${_t})
+    set(_src "${PROJECT_BINARY_DIR}/failbank_pch/${kind}.cpp")
+    if(NOT EXISTS "${_src}")
+      file(WRITE "${_src}" "// Carries the ${kind} precompiled header (cmake/failbankBuildSpeed.cmake).\n")
+    endif()
+    add_library(${_t} OBJECT "${_src}")
+    target_link_libraries(${_t} PRIVATE failbank::failbank)
+    set(_headers ${_failbank_pch_common})
+    if(kind STREQUAL "test")
+      target_link_libraries(${_t} PRIVATE Catch2::Catch2)
+      list(APPEND _headers <catch2/catch.hpp>)
+    elseif(kind STREQUAL "program")
+      target_link_libraries(${_t} PRIVATE CLI11::CLI11)
+      list(APPEND _headers <CLI/CLI.hpp>)
+    elseif(kind STREQUAL "benchmark")
+      target_link_libraries(${_t} PRIVATE benchmark::benchmark)
+      list(APPEND _headers <benchmark/benchmark.h>)
+    endif()
+    target_precompile_headers(${_t} PRIVATE ${_headers})
+    _failbank_apply_flags(${_t} ${kind})
+  endif()
+  set(${out} ${_t} PARENT_SCOPE)
+endfunction()
+
+function(_failbank_apply_flags target kind)
+  failbank_target_warnings(${target})
+  if(NOT kind STREQUAL "benchmark")
+    separate_arguments(_opt UNIX_COMMAND "${FAILBANK_PROGRAM_OPT}")
+    target_compile_options(${target} PRIVATE $<$<CONFIG:Release>:${_opt}>)
+  endif()
+endfunction()
+
+# failbank_own_target(<target> test|program|benchmark): warnings, optimisation level and the
+# kind's precompiled header for one of our own targets.
+function(failbank_own_target target kind)
+  _failbank_apply_flags(${target} ${kind})
+  get_target_property(_opts ${target} COMPILE_OPTIONS)
+  # A target with its own -m flags (e.g. -march=native) cannot use the shared PCH.
+  if(FAILBANK_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=")
+    _failbank_pch_target(${kind} _pch)
+    target_precompile_headers(${target} REUSE_FROM ${_pch})
+  endif()
+endfunction()
