@@ -11,12 +11,14 @@
 namespace failbank::shield::qp_test {
 
 // The KKT conditions of the (relaxed, if infeasible) problem at tolerance tol; "" when they hold.
-template <int N>
-std::string kkt_failure(const CbfQpProblem<N>& p, const CbfQpSolution<N>& s, double tol) {
+// Any dimension (DenseCbfQpProblem<N>; CbfQpProblem is N = 3).
+template <int N, int M, int D>
+std::string kkt_failure(const DenseCbfQpProblem<N, M, D>& p, const DenseCbfQpSolution<N, M, D>& s, double tol) {
   std::ostringstream why;
-  Vec3 stat = s.v - p.u - s.box_multiplier;
+  if (s.v.size() != p.u.size() || s.box_multiplier.size() != p.u.size()) return "solution has the wrong size";
+  QpVector<N, D> stat = s.v - p.u - s.box_multiplier;
   for (int j = 0; j < p.count; ++j) {
-    const Vec3& g = p.normal[static_cast<std::size_t>(j)];
+    const QpVector<N, D>& g = p.normal[static_cast<std::size_t>(j)];
     const double lam = s.multiplier[static_cast<std::size_t>(j)];
     const double slack = g.dot(s.v) - (p.rhs[static_cast<std::size_t>(j)] - s.violation * g.norm());
     const double scale = std::max(1.0, g.norm());
@@ -28,11 +30,14 @@ std::string kkt_failure(const CbfQpProblem<N>& p, const CbfQpSolution<N>& s, dou
       why << "complementarity row " << j << " " << lam * slack << "; ";
     stat -= lam * g;
   }
-  for (int i = 0; i < 3; ++i) {
+  for (int i = 0; i < p.dim(); ++i) {
     if (std::abs(s.v[i]) > p.bound + tol) why << "box " << i << " v " << s.v[i] << "; ";
     const double mu = s.box_multiplier[i];
-    if (mu > 0.0 && std::abs(mu * (s.v[i] + p.bound)) > tol) why << "box complementarity lower " << i << "; ";
-    if (mu < 0.0 && std::abs(mu * (p.bound - s.v[i])) > tol) why << "box complementarity upper " << i << "; ";
+    // As for the rows: a degenerate vertex (the relaxed set at δ* of an infeasible problem) can
+    // carry |μ| ~ 1e4 on a box row whose slack is rounding.
+    const double mtol = tol * std::max(1.0, std::abs(mu));
+    if (mu > 0.0 && std::abs(mu * (s.v[i] + p.bound)) > mtol) why << "box complementarity lower " << i << "; ";
+    if (mu < 0.0 && std::abs(mu * (p.bound - s.v[i])) > mtol) why << "box complementarity upper " << i << "; ";
   }
   if (stat.cwiseAbs().maxCoeff() > tol) why << "stationarity residual " << stat.transpose() << "; ";
   if (!s.v.allFinite()) why << "non-finite v; ";

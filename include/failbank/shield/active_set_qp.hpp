@@ -58,6 +58,7 @@
 
 #include "failbank/core/status.hpp"
 #include "failbank/core/types.hpp"
+#include "failbank/shield/cbf_qp_problem.hpp"
 
 namespace failbank::shield {
 
@@ -74,43 +75,7 @@ inline bool cpu_has_avx() noexcept {
 }  // namespace detail
 #endif
 
-/// The CBF QP's data: nominal u, CBF rows g_jᵀv ≥ b_j, box bound T. Fixed capacity.
-template <int MaxConstraints = 32>
-struct CbfQpProblem {
-  static_assert(MaxConstraints >= 1, "need room for at least one constraint");
-  static constexpr int max_constraints = MaxConstraints;
-
-  Vec3 u = Vec3::Zero();  ///< nominal translation
-  double bound = 1.0;     ///< T: |v_i| ≤ T, must be finite and > 0
-  int count = 0;          ///< number of CBF rows in use
-  std::array<Vec3, MaxConstraints> normal{};  ///< g_j
-  std::array<double, MaxConstraints> rhs{};   ///< b_j
-
-  void clear() noexcept { count = 0; }
-  /// Appends g ᵀv ≥ b; false (and nothing added) when full.
-  bool add(const Vec3& g, double b) noexcept {
-    if (count >= MaxConstraints) return false;
-    normal[static_cast<std::size_t>(count)] = g;
-    rhs[static_cast<std::size_t>(count)] = b;
-    ++count;
-    return true;
-  }
-};
-
-/// The solution and its KKT certificate: v − u = Σ_j multiplier_j g_j + box_multiplier with
-/// multiplier_j ≥ 0 (zero unless row j is active) and box_multiplier_i > 0 only at v_i = −T,
-/// < 0 only at v_i = +T. For an infeasible problem the certificate is that of the relaxed problem
-/// (rows b_j − δ*·‖g_j‖).
-template <int MaxConstraints = 32>
-struct CbfQpSolution {
-  Vec3 v = Vec3::Zero();
-  QpStatus status = QpStatus::optimal;
-  double violation = 0.0;  ///< δ* (0 when feasible)
-  int iterations = 0;      ///< working-set changes (adds + drops) of the final solve
-  int active_count = 0;    ///< CBF rows in the final working set
-  std::array<double, MaxConstraints> multiplier{};  ///< entries [0, count) are set
-  Vec3 box_multiplier = Vec3::Zero();
-};
+// CbfQpProblem / CbfQpSolution: shield/cbf_qp_problem.hpp (DenseCbfQpProblem<3, M>).
 
 template <int MaxConstraints = 32>
 class ActiveSetQp3 {

@@ -2,8 +2,11 @@
 // Seeded random CBF-QP instances, the distribution the issue benchmarks on: u ∈ [−1.2, 1.2]³,
 // unit normals, h ∈ [−0.05, 0.3], α = 3 (so b = −3h), box ±1. Used by the tests and benchmarks,
 // and by anyone comparing another QpSolver against ActiveSetQp3 on the same problems.
+// random_dense_cbf_qp: the same distribution in `dim` dimensions (u ∈ [−1.2, 1.2]^dim, normals
+// uniform on the sphere), for DenseActiveSetQp and outside solvers.
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/active_set_qp.hpp"
+#include "failbank/shield/cbf_qp_problem.hpp"
 
 namespace failbank::shield {
 
@@ -26,6 +29,23 @@ void random_cbf_qp(Rng& rng, int m, CbfQpProblem<N>& p, const CbfQpInstanceOptio
   for (int j = 0; j < m && j < N; ++j) {
     Vec3 n(rng.normal(), rng.normal(), rng.normal());
     while (n.squaredNorm() < 1e-12) n = Vec3(rng.normal(), rng.normal(), rng.normal());
+    const double scale = o.scale_min == o.scale_max ? o.scale_min : rng.uniform(o.scale_min, o.scale_max);
+    const double h = rng.uniform(o.h_min, o.h_max);
+    p.add(n.normalized() * scale, -o.alpha * h * scale);
+  }
+}
+
+/// Fills `p` (resized to `dim`) with `m` rows (m ≤ capacity) drawn from `rng`, coordinates in order.
+template <int N, int M, int D>
+void random_dense_cbf_qp(Rng& rng, int dim, int m, DenseCbfQpProblem<N, M, D>& p, const CbfQpInstanceOptions& o = {}) {
+  p.resize(dim);
+  p.bound = o.bound;
+  for (int i = 0; i < p.dim(); ++i) p.u[i] = rng.uniform(-o.u_range, o.u_range);
+  QpVector<N, D> n = p.u;
+  for (int j = 0; j < m && j < M; ++j) {
+    do {
+      for (int i = 0; i < p.dim(); ++i) n[i] = rng.normal();
+    } while (n.squaredNorm() < 1e-12);
     const double scale = o.scale_min == o.scale_max ? o.scale_min : rng.uniform(o.scale_min, o.scale_max);
     const double h = rng.uniform(o.h_min, o.h_max);
     p.add(n.normalized() * scale, -o.alpha * h * scale);
