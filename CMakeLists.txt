@@ -16,6 +16,7 @@ option(FAILBANK_BUILD_EXAMPLES "Build the numbered examples and the main demo" $
 option(FAILBANK_BUILD_BENCHMARKS "Build Google Benchmark programs (not run by ctest)" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_BUILD_TOOLS "Build the failbank command-line tool" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_WITH_FCL "Provide the failbank::fcl target (needs libfcl-dev)" ON)
+option(FAILBANK_WITH_ALGLIB "Provide the failbank::alglib target (needs libalglib-dev)" ON)
 option(FAILBANK_WITH_ARENA "Provide the failbank::arena target (needs libmujoco-dev)" ON)
 option(FAILBANK_WERROR "Warnings are errors on our own targets" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_SANITIZE "Build tests with AddressSanitizer + UBSan" OFF)
@@ -41,6 +42,15 @@ if(FAILBANK_WITH_FCL AND FAILBANK_HAVE_FCL)
   set_target_properties(failbank_fcl PROPERTIES EXPORT_NAME fcl)
   target_link_libraries(failbank_fcl INTERFACE failbank ${FAILBANK_FCL_TARGET})
   list(APPEND _failbank_export_targets failbank_fcl)
+endif()
+
+# ---- failbank::alglib: ALGLIB's QP behind the QpSolver concept (shield/alglib_qp.hpp) --------
+if(FAILBANK_WITH_ALGLIB AND FAILBANK_HAVE_ALGLIB)
+  add_library(failbank_alglib INTERFACE)
+  add_library(failbank::alglib ALIAS failbank_alglib)
+  set_target_properties(failbank_alglib PROPERTIES EXPORT_NAME alglib)
+  target_link_libraries(failbank_alglib INTERFACE failbank ALGLIB::alglib)
+  list(APPEND _failbank_export_targets failbank_alglib)
 endif()
 
 # ---- failbank::arena: the MuJoCo static-obstacle suite --------------------------------------

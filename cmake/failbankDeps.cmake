@@ -23,6 +23,22 @@ elseif(TARGET fcl)
   set(FAILBANK_HAVE_FCL ON)
 endif()
 
+# ALGLIB (optional outside QP solver, shield/alglib_qp.hpp): Debian's libalglib-dev ships a find
+# script without a target; wrap it as ALGLIB::alglib.
+set(FAILBANK_HAVE_ALGLIB OFF)
+if(NOT TARGET ALGLIB::alglib)
+  find_package(ALGLIB CONFIG QUIET)
+  if(ALGLIB_FOUND AND ALGLIB_LIB AND ALGLIB_INCLUDE_DIRS)
+    add_library(ALGLIB::alglib SHARED IMPORTED)
+    set_target_properties(ALGLIB::alglib PROPERTIES
+      IMPORTED_LOCATION "${ALGLIB_LIB}"
+      INTERFACE_INCLUDE_DIRECTORIES "${ALGLIB_INCLUDE_DIRS}")
+  endif()
+endif()
+if(TARGET ALGLIB::alglib)
+  set(FAILBANK_HAVE_ALGLIB ON)
+endif()
+
 # MuJoCo 2.2: Debian's config needs OpenGL (P1) and lists a missing qhull include dir (P2).
 set(FAILBANK_HAVE_MUJOCO OFF)
 if(NOT TARGET mujoco::mujoco)
@@ -51,5 +67,5 @@ if(TARGET mujoco::mujoco)
 endif()
 
 if(NOT failbank_FIND_QUIETLY)
-  message(STATUS "failbank deps: fcl=${FAILBANK_HAVE_FCL} mujoco=${FAILBANK_HAVE_MUJOCO}")
+  message(STATUS "failbank deps: fcl=${FAILBANK_HAVE_FCL} mujoco=${FAILBANK_HAVE_MUJOCO} alglib=${FAILBANK_HAVE_ALGLIB}")
 endif()

@@ -4,3 +4,8 @@ failbank_add_test(test_shield SOURCES ${_shield_tests})
 
 # The no-heap-allocation proof replaces the global operator new, so it lives in its own executable.
 add_subdirectory(alloc)
+
+# The ALGLIB adapter's agreement tests need failbank::alglib (optional component).
+if(TARGET failbank::alglib)
+  add_subdirectory(alglib)
+endif()

@@ -10,6 +10,7 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/active_set_qp.hpp"
 #include "failbank/shield/cbf_qp_instances.hpp"
+#include "failbank/shield/dense_qp.hpp"
 #include "failbank/shield/exact_projection.hpp"
 #include "failbank/shield/sequential_projection.hpp"
 #include "failbank/shield/sphere_barrier.hpp"
@@ -71,4 +72,36 @@ TEST_CASE("Barrier evaluation and both projections allocate nothing", "[shield][
   REQUIRE(after == before);
   REQUIRE(infeasible > 50);
   REQUIRE(projected > 1000);
+}
+
+TEST_CASE("The N-dimensional QP allocates nothing (compile-time and run-time dimension)", "[shield][alloc]") {
+  constexpr int kMax = 16;
+  Rng rng(2);
+  auto* fixed = new DenseActiveSetQp<7, kMax>();
+  auto* dynamic = new DynamicActiveSetQp<kMax, 8>();
+  auto* p = new DenseCbfQpProblem<7, kMax>();
+  auto* q = new DynamicCbfQpProblem<kMax, 8>();
+  auto* s = new DenseCbfQpSolution<7, kMax>();
+  auto* t = new DynamicCbfQpSolution<kMax, 8>();
+  int infeasible = 0;
+  const long before = g_allocations.load();
+  for (int trial = 0; trial < 3000; ++trial) {
+    CbfQpInstanceOptions opt;
+    if (trial % 5 == 0) opt.h_min = -0.5;
+    random_dense_cbf_qp(rng, 7, 1 + trial % kMax, *p, opt);
+    random_dense_cbf_qp(rng, 1 + trial % 8, 1 + trial % kMax, *q, opt);
+    infeasible += fixed->solve(*p, *s) == QpStatus::infeasible ? 1 : 0;
+    infeasible += dynamic->solve(*q, *t) == QpStatus::infeasible ? 1 : 0;
+  }
+  p->u[0] = std::nan("");
+  (void)fixed->solve(*p, *s);
+  const long after = g_allocations.load();
+  delete t;
+  delete s;
+  delete q;
+  delete p;
+  delete dynamic;
+  delete fixed;
+  REQUIRE(after == before);
+  REQUIRE(infeasible > 50);
 }

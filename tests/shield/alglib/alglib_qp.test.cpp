@@ -1,0 +1,126 @@
+// The outside solver (ALGLIB minqp/minlp, failbank::alglib) against the exact one on the same instances.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+#include <limits>
+#include <string>
+
+#include "failbank/core/concepts.hpp"
+#include "failbank/core/rng.hpp"
+#include "failbank/shield/alglib_qp.hpp"
+#include "failbank/shield/cbf_qp_instances.hpp"
+#include "failbank/shield/dense_qp.hpp"
+#include "failbank/shield/exact_projection.hpp"
+
+using namespace failbank;
+using namespace failbank::shield;
+
+namespace {
+
+constexpr int kMax = 16;
+static_assert(QpSolver<AlglibQp<7, kMax>>);
+static_assert(CbfQpSolver<AlglibQp<3, kMax>>);  // drops into ExactProjection
+
+template <int N>
+void agree(std::uint64_t seed, int trials, int min_infeasible) {
+  Rng rng(seed);
+  ActiveSetQp<N, kMax> exact;
+  AlglibQp<N, kMax> outside;
+  DenseCbfQpProblem<N, kMax> p;
+  DenseCbfQpSolution<N, kMax> a, b;
+  int infeasible = 0, failures = 0;
+  double worst_dv = 0.0, worst_dd = 0.0;
+  for (int trial = 0; trial < trials; ++trial) {
+    CbfQpInstanceOptions opt;
+    if (trial % 5 == 4) {  // more violated rows: infeasible sets
+      opt.h_min = -0.5;
+      opt.h_max = 0.05;
+    } else if (trial % 5 == 3) {  // non-unit gradients
+      opt.scale_min = 0.05;
+      opt.scale_max = 40.0;
+    }
+    const int m = 1 + static_cast<int>(rng.uniform_index(kMax));
+    random_dense_cbf_qp(rng, N, m, p, opt);
+    const QpStatus sa = exact.solve(p, a);
+    const QpStatus sb = outside.solve(p, b);
+    std::string why;
+    if (sa != sb) why += std::string("status ") + std::string(to_string(sa)) + " vs " + std::string(to_string(sb)) + "; ";
+    if (!b.v.allFinite()) why += "non-finite v; ";
+    if (sa == QpStatus::optimal) {
+      worst_dv = std::max(worst_dv, (a.v - b.v).norm());
+      if ((a.v - b.v).norm() > 1e-6) why += "v differs by " + std::to_string((a.v - b.v).norm()) + "; ";
+    } else {
+      ++infeasible;
+      worst_dd = std::max(worst_dd, std::abs(a.violation - b.violation));
+      if (std::abs(a.violation - b.violation) > 1e-6)
+        why += "violation " + std::to_string(a.violation) + " vs " + std::to_string(b.violation) + "; ";
+    }
+    if (!why.empty() && ++failures <= 5) FAIL_CHECK("N " << N << " trial " << trial << " m " << m << " " << why);
+  }
+  WARN("N " << N << ": worst |dv| on feasible " << worst_dv << ", worst |d violation| on infeasible " << worst_dd << " ("
+            << infeasible << " infeasible of " << trials << ")");
+  REQUIRE(failures == 0);
+  REQUIRE(infeasible >= min_infeasible);
+}
+
+}  // namespace
+
+TEST_CASE("ALGLIB agrees with the exact solver to 1e-6 and reports infeasible sets", "[shield][qp][alglib]") {
+  SECTION("N = 3") { agree<3>(31, 2000, 50); }
+  SECTION("N = 6") { agree<6>(61, 2000, 50); }
+  SECTION("N = 7") { agree<7>(71, 2000, 50); }
+}
+
+TEST_CASE("ALGLIB adapter: a clearly infeasible set is never called optimal", "[shield][qp][alglib]") {
+  AlglibQp<7, kMax> qp;
+  DenseCbfQpProblem<7, kMax> p;
+  DenseCbfQpSolution<7, kMax> s;
+  using V = DenseCbfQpProblem<7, kMax>::Vector;
+  p.u = V::Constant(0.3);
+  p.add(V::Unit(0), 0.5);
+  p.add(-V::Unit(0), 0.5);
+  REQUIRE(qp.solve(p, s) == QpStatus::infeasible);
+  REQUIRE(s.violation == Approx(0.5).margin(1e-7));
+  REQUIRE(std::abs(s.v[0]) <= 1e-6);
+  p.clear();
+  p.add(V::Constant(1.0 / std::sqrt(7.0)), 3.0);
+  REQUIRE(qp.solve(p, s) == QpStatus::infeasible);
+  REQUIRE(s.violation == Approx(3.0 - std::sqrt(7.0)).margin(1e-7));
+  p.clear();
+  p.add(V::Zero(), 0.25);
+  REQUIRE(qp.solve(p, s) == QpStatus::infeasible);
+  REQUIRE(s.violation == Approx(0.25));
+}
+
+TEST_CASE("ALGLIB adapter refuses NaN/Inf and bad bounds with invalid_input", "[shield][qp][alglib]") {
+  AlglibQp<6, kMax> qp;
+  DenseCbfQpProblem<6, kMax> p;
+  DenseCbfQpSolution<6, kMax> s;
+  using V = DenseCbfQpProblem<6, kMax>::Vector;
+  p.add(V::Unit(1), 0.1);
+  p.u[2] = std::numeric_limits<double>::quiet_NaN();
+  REQUIRE(qp.solve(p, s) == QpStatus::invalid_input);
+  REQUIRE(s.v.isZero(0.0));
+  p.u[2] = 0.0;
+  p.normal[0][0] = std::numeric_limits<double>::infinity();
+  REQUIRE(qp.solve(p, s) == QpStatus::invalid_input);
+  p.normal[0] = V::Unit(1);
+  p.bound = 0.0;
+  REQUIRE(qp.solve(p, s) == QpStatus::invalid_input);
+  p.bound = 1.0;
+  REQUIRE(qp.solve(p, s) == QpStatus::optimal);
+  REQUIRE(s.v[1] == Approx(0.1).margin(1e-9));
+}
+
+TEST_CASE("ExactProjection runs on the ALGLIB adapter", "[shield][qp][alglib]") {
+  ExactProjection<AlglibQp<3, kMax>> outside;
+  ExactProjection<> exact;
+  CbfConfig cfg;
+  const BarrierValue values[] = {{0.05, Vec3(1, 0, 0)}, {-0.01, Vec3(0, 0.6, 0.8)}};
+  const Vec3 u(-0.8, -0.5, 0.1);
+  const ProjectionResult a = outside.project(u, values, cfg);
+  const ProjectionResult b = exact.project(u, values, cfg);
+  REQUIRE(a.status == b.status);
+  REQUIRE((a.translation - b.translation).norm() <= 1e-6);
+  REQUIRE(a.active_constraints == b.active_constraints);
+}
