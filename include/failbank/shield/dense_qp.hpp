@@ -413,7 +413,7 @@ class DenseActiveSetQp {
   Rows g_;    // unit rows ĝ_j (zero for unusable rows)
   RowRhs b_;  // b̂_j / s (−∞ for unusable rows)
   std::array<double, MaxConstraints> norm_{};
-  Vector u_;
+  Vector u_ = detail::qp_zero<Vector>();
   int n_ = 0;
   int m_ = 0;
   double bound_ = 1.0;

@@ -1,0 +1,217 @@
+#pragma once
+// JacobianCbfTeacher<N>: the observe-only CBF teacher (paper §4, App. E.1.1) for an action space of
+// N dimensions — joint velocities of an arm, a 6-D end-effector twist — with barriers on several
+// points and link capsules of the robot. Each (robot part, obstacle) pair gives one CBF row
+//
+//   ∇h(p)ᵀ J_p(q) v ≥ −α h(p),     i.e.  g = J_pᵀ ∇h,  b = −α h,
+//
+// where p is the part's witness point (a point as given; for a capsule the point of its axis
+// segment closest to the obstacle centre), J_p the 3×N linear-velocity Jacobian of that point
+// (for a capsule (1 − s) J_a + s J_b, exact for a rigid link) and h the barrier of the obstacle
+// for a sphere of the part's radius at p. For a spherical obstacle the capsule's distance is
+// exactly that of its witness point and the row is the exact first-order CBF condition (the
+// witness moves along the segment, but at the minimum that changes the distance only to second
+// order). The rows are projected by a QpSolver on DenseCbfQpProblem<N> (ActiveSetQp<N> by
+// default: exact, allocation-free; any solver of the QpSolver concept, e.g. AlglibQp<N>), with the
+// box |v_i| ≤ config.max_translation (here: the per-axis action limit).
+//
+// The paper's translation-only teacher is the instance N = 3, one point (the end effector) with
+// J = I: the same rows and the same solver (ActiveSetQp3), hence the same result bit for bit as
+// PaperCbfTeacher (tests/shield/jacobian_teacher.test.cpp checks this). Observe-only: propose()
+// never touches the robot; the caller logs the proposal and executes the nominal.
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <cstddef>
+#include <numeric>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "failbank/core/concepts.hpp"
+#include "failbank/core/error.hpp"
+#include "failbank/core/status.hpp"
+#include "failbank/core/types.hpp"
+#include "failbank/shield/barrier.hpp"
+#include "failbank/shield/cbf_config.hpp"
+#include "failbank/shield/cbf_qp_problem.hpp"
+#include "failbank/shield/dense_qp.hpp"
+#include "failbank/shield/ellipsoid_barrier.hpp"
+#include "failbank/shield/teacher.hpp"
+#include "failbank/shield/teacher_context.hpp"
+#include "failbank/shield/projection.hpp"
+
+namespace failbank::shield {
+
+/// 3×N linear-velocity Jacobian: ṗ = J v.
+template <int N>
+using PointJacobian = Eigen::Matrix<double, 3, N>;
+
+/// A point of the robot (end effector, fingertip) with a protective sphere.
+template <int N>
+struct RobotPoint {
+  std::string name;
+  Vec3 position = Vec3::Zero();
+  PointJacobian<N> jacobian = PointJacobian<N>::Zero();
+  double radius = 0.03;  ///< m; replaces config.eef_radius for this point
+};
+
+/// A link capsule: segment a–b (m) swept by a sphere of `radius`, with the endpoint Jacobians.
+template <int N>
+struct RobotCapsule {
+  std::string name;
+  Vec3 a = Vec3::Zero(), b = Vec3::Zero();
+  PointJacobian<N> jacobian_a = PointJacobian<N>::Zero(), jacobian_b = PointJacobian<N>::Zero();
+  double radius = 0.05;
+};
+
+/// What the joint-space teacher sees at one step (filled by the user's robot adapter).
+template <int N>
+struct JointSpaceContext {
+  std::vector<RobotPoint<N>> points;
+  std::vector<RobotCapsule<N>> capsules;
+  std::vector<NamedObstacle> obstacles;  ///< any order; processed in name order
+  std::int64_t step = 0;
+  std::string episode_label;
+};
+
+template <int N>
+struct JointSpaceProposal {
+  Eigen::Matrix<double, N, 1> action = Eigen::Matrix<double, N, 1>::Zero();  ///< the corrected action ã
+  bool triggered = false;  ///< z_t: a CBF row active (or infeasible) and ‖ã − u‖ > override_eps
+  ProjectionStatus projection = ProjectionStatus::nominal_safe;  ///< as ExactProjection reports it
+  double norm = 0.0;       ///< ‖ã − u‖
+  QpStatus status = QpStatus::optimal;
+  double violation = 0.0;  ///< δ* when infeasible
+  int rows = 0;            ///< CBF rows built (parts × obstacles)
+  int active_constraints = 0;
+  double min_barrier = 0.0;  ///< smallest h over all rows (m, or the barrier's units)
+};
+
+struct JacobianTeacherOptions {
+  CbfConfig config{};  ///< α, margin; max_translation is the per-axis action bound T
+  std::string name = "cbf_jacobian";
+};
+
+template <int N, BarrierFamily B = EllipsoidQuadraticBarrier, class Solver = ActiveSetQp<N, 64>>
+  requires QpSolver<Solver>
+class JacobianCbfTeacher {
+ public:
+  using Action = Eigen::Matrix<double, N, 1>;
+  using Problem = typename Solver::Problem;
+  using Solution = typename Solver::Solution;
+  static constexpr int max_rows = Solver::max_constraints;
+
+  explicit JacobianCbfTeacher(JacobianTeacherOptions options = {}, Solver solver = Solver{})
+      : options_(std::move(options)), solver_(std::move(solver)) {
+    options_.config.validate(ErrorSite{"", options_.name, "config"});
+  }
+
+  const std::string& name() const { return options_.name; }
+  const JacobianTeacherOptions& options() const { return options_; }
+  Solver& solver() { return solver_; }
+
+  /// The correction for `nominal`. Throws invalid_argument for NaN/Inf in the nominal or in a
+  /// part's position/Jacobian/radius (the message names the part), an unusable obstacle shape,
+  /// and dimension_error for more rows than the solver holds.
+  JointSpaceProposal<N> propose(const JointSpaceContext<N>& ctx, const Action& nominal) {
+    if (!nominal.allFinite()) failbank::detail::throw_invalid(site(ctx, "nominal"), "must be finite");
+    const CbfConfig& cfg = options_.config;
+    order_.resize(ctx.obstacles.size());
+    std::iota(order_.begin(), order_.end(), std::size_t{0});
+    std::stable_sort(order_.begin(), order_.end(),
+                     [&](std::size_t a, std::size_t b) { return ctx.obstacles[a].name < ctx.obstacles[b].name; });
+    for (std::size_t i : order_) validate(ctx.obstacles[i].shape, ErrorSite{"", ctx.obstacles[i].name, "obstacles"});
+    const std::size_t rows = (ctx.points.size() + ctx.capsules.size()) * ctx.obstacles.size();
+    if (rows > static_cast<std::size_t>(max_rows))
+      throw dimension_error(site(ctx, "rows"), "parts × obstacles = " + std::to_string(rows) +
+                                                   " CBF rows exceed the QP solver's capacity " + std::to_string(max_rows));
+    problem_.clear();
+    problem_.u = nominal;
+    problem_.bound = cfg.max_translation;
+    JointSpaceProposal<N> out;
+    out.min_barrier = std::numeric_limits<double>::infinity();
+    CbfConfig part_cfg = cfg;
+    auto add_row = [&](const Vec3& p, const PointJacobian<N>& jac, double radius, const NamedObstacle& o) {
+      part_cfg.eef_radius = radius;
+      const BarrierValue bv = B::make(o.shape, part_cfg).evaluate(p);
+      const Action g = jac.transpose() * bv.grad;
+      problem_.add(g, -cfg.alpha * bv.h);
+      out.min_barrier = std::min(out.min_barrier, bv.h);
+    };
+    for (const RobotPoint<N>& pt : ctx.points) {
+      check_part(ctx, pt.name, pt.position, pt.jacobian, pt.radius);
+      for (std::size_t i : order_) add_row(pt.position, pt.jacobian, pt.radius, ctx.obstacles[i]);
+    }
+    for (const RobotCapsule<N>& c : ctx.capsules) {
+      check_part(ctx, c.name, c.a, c.jacobian_a, c.radius);
+      check_part(ctx, c.name, c.b, c.jacobian_b, c.radius);
+      for (std::size_t i : order_) {
+        const double s = closest_parameter(c.a, c.b, ctx.obstacles[i].shape.center);
+        const Vec3 p = c.a + s * (c.b - c.a);
+        const PointJacobian<N> jac = (1.0 - s) * c.jacobian_a + s * c.jacobian_b;
+        add_row(p, jac, c.radius, ctx.obstacles[i]);
+      }
+    }
+    out.rows = problem_.count;
+    if (out.rows == 0) {
+      out.action = nominal;
+      out.min_barrier = 0.0;
+      return out;
+    }
+    out.status = solver_.solve(problem_, solution_);
+    if (out.status == QpStatus::invalid_input) {
+      out.action = nominal;  // cannot happen after the checks above; the nominal, never NaN
+      return out;
+    }
+    out.action = solution_.v;
+    out.violation = solution_.violation;
+    out.active_constraints = solution_.active_count;
+    out.norm = (out.action - nominal).norm();
+    out.projection = out.status == QpStatus::infeasible ? ProjectionStatus::infeasible
+                     : out.active_constraints > 0      ? ProjectionStatus::projected
+                                                       : ProjectionStatus::nominal_safe;
+    // z_t as the paper's teacher (shield/trigger.hpp): an active or infeasible QP that moved the action.
+    out.triggered = (out.projection != ProjectionStatus::nominal_safe) && out.norm > cfg.override_eps;
+    return out;
+  }
+
+  const Solution& last_solution() const { return solution_; }
+
+ private:
+  static double closest_parameter(const Vec3& a, const Vec3& b, const Vec3& c) {
+    const Vec3 d = b - a;
+    const double dd = d.squaredNorm();
+    if (!(dd > 0.0)) return 0.0;
+    return std::clamp((c - a).dot(d) / dd, 0.0, 1.0);
+  }
+
+  ErrorSite site(const JointSpaceContext<N>& ctx, std::string field) const {
+    return ErrorSite{"", ctx.episode_label + (ctx.episode_label.empty() ? "" : " ") + "step " + std::to_string(ctx.step),
+                     std::move(field)};
+  }
+
+  void check_part(const JointSpaceContext<N>& ctx, const std::string& part, const Vec3& p, const PointJacobian<N>& jac,
+                  double radius) const {
+    // (field names appended, not concatenated with +: GCC 12 -Wrestrict misfires on the latter)
+    auto field = [&](const char* what) {
+      std::string f = part;
+      f.append(what);
+      return site(ctx, std::move(f));
+    };
+    if (!all_finite(p)) failbank::detail::throw_invalid(field(".position"), "must be finite");
+    if (!jac.allFinite()) failbank::detail::throw_invalid(field(".jacobian"), "must be finite");
+    if (!std::isfinite(radius) || !(radius >= 0.0)) failbank::detail::throw_invalid(field(".radius"), "must be finite and >= 0");
+  }
+
+  JacobianTeacherOptions options_;
+  Solver solver_;
+  Problem problem_{};
+  Solution solution_{};
+  std::vector<std::size_t> order_;
+};
+
+}  // namespace failbank::shield
