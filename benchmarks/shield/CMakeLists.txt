@@ -7,3 +7,10 @@ endif()
 add_executable(qp_instructions qp_instructions.cpp)
 target_link_libraries(qp_instructions PRIVATE failbank::failbank)
 failbank_target_warnings(qp_instructions)
+# N-dimensional CBF QPs: median/p99 ns per solve for N = 3, 6, 7, m = 1..16, against ALGLIB when
+# failbank::alglib exists (own main; table in dense_qp_results.txt).
+failbank_add_benchmark(bench_dense_qp SOURCES dense_qp_bench.cpp)
+if(TARGET failbank::alglib)
+  target_link_libraries(bench_dense_qp PRIVATE failbank::alglib)
+  target_compile_definitions(bench_dense_qp PRIVATE FAILBANK_BENCH_ALGLIB)
+endif()

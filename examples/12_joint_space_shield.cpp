@@ -1,0 +1,177 @@
+// 12: the observe-only CBF teacher in joint space. A 7-DoF arm (a kinematic chain of revolute
+// joints, its links as capsules, the tool tip as a point) sweeps its base joint from one side to
+// the other under a joint-velocity P-controller (the "policy"), past spherical obstacles placed on
+// its path. At every step the teacher builds one CBF row per (link capsule or tool, obstacle),
+// ∇h(p)ᵀ J_p(q) q̇ ≥ −α h(p), with J_p from the chain, and solves the 7-variable QP exactly
+// (shield::ActiveSetQp<7>). Observe-only: the nominal q̇ is executed, the teacher only logs what it
+// would have done and whether that counts as a correction (z_t). For comparison the same episode
+// is then run executing the teacher's q̇ (a runtime shield), which keeps every clearance ≥ 0.
+#include <CLI/CLI.hpp>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <string>
+
+#include <Eigen/Geometry>
+
+#include "failbank/core/rng.hpp"
+#include "failbank/shield/jacobian_teacher.hpp"
+#include "failbank/shield/sphere_barrier.hpp"
+
+using namespace failbank;
+using Joints = Eigen::Matrix<double, 7, 1>;
+
+namespace {
+
+// A 7-joint chain: joint i sits at offset[i] in the frame of joint i − 1 and turns about axis[i]
+// (local); the tool tip is `tool` in the last frame. Alternating z/y axes, ~1.1 m reach.
+struct Chain {
+  std::array<Vec3, 7> offset{Vec3(0, 0, 0.10), Vec3(0, 0, 0.23), Vec3(0, 0, 0.16), Vec3(0, 0, 0.16),
+                             Vec3(0, 0, 0.19), Vec3(0, 0, 0.19), Vec3(0, 0, 0.10)};
+  std::array<Vec3, 7> axis{Vec3::UnitZ(), Vec3::UnitY(), Vec3::UnitZ(), Vec3::UnitY(),
+                           Vec3::UnitZ(), Vec3::UnitY(), Vec3::UnitZ()};
+  Vec3 tool = Vec3(0, 0, 0.10);
+
+  struct Frames {
+    std::array<Vec3, 8> origin;  // joint origins, [7] = tool tip
+    std::array<Vec3, 7> axis;    // joint axes in the world
+  };
+
+  Frames forward(const Joints& q) const {
+    Frames f;
+    Mat3 r = Mat3::Identity();
+    Vec3 p = Vec3::Zero();
+    for (int i = 0; i < 7; ++i) {
+      const auto k = static_cast<std::size_t>(i);
+      p += r * offset[k];
+      f.origin[k] = p;
+      f.axis[k] = r * axis[k];
+      r = r * Eigen::AngleAxisd(q[i], axis[k]).toRotationMatrix();
+    }
+    f.origin[7] = p + r * tool;
+    return f;
+  }
+
+  /// Linear-velocity Jacobian of a point p rigidly attached after joint `last`: column j ≤ last
+  /// is z_j × (p − o_j), the rest zero.
+  static shield::PointJacobian<7> jacobian(const Frames& f, const Vec3& p, int last) {
+    shield::PointJacobian<7> j = shield::PointJacobian<7>::Zero();
+    for (int c = 0; c <= last; ++c) j.col(c) = f.axis[static_cast<std::size_t>(c)].cross(p - f.origin[static_cast<std::size_t>(c)]);
+    return j;
+  }
+};
+
+constexpr double kLinkRadius = 0.045;
+constexpr double kToolRadius = 0.03;
+
+// The teacher's view of the arm at q: capsules for links 1..6 (joint k to joint k + 1, moved by
+// joints 0..k) and the tool tip.
+shield::JointSpaceContext<7> context(const Chain& chain, const Joints& q, const std::vector<shield::NamedObstacle>& obstacles,
+                                     std::int64_t step) {
+  const Chain::Frames f = chain.forward(q);
+  shield::JointSpaceContext<7> ctx;
+  ctx.step = step;
+  ctx.obstacles = obstacles;
+  for (int k = 1; k < 7; ++k) {
+    const auto a = static_cast<std::size_t>(k), b = static_cast<std::size_t>(k + 1);
+    std::string name = "link";
+    name.append(std::to_string(k));
+    ctx.capsules.push_back({name, f.origin[a], f.origin[b], Chain::jacobian(f, f.origin[a], k),
+                            Chain::jacobian(f, f.origin[b], k), kLinkRadius});
+  }
+  ctx.points.push_back({"tool", f.origin[7], Chain::jacobian(f, f.origin[7], 6), kToolRadius});
+  return ctx;
+}
+
+struct Episode {
+  int triggers = 0;
+  int first_trigger = -1;
+  int infeasible = 0;
+  double min_clearance = std::numeric_limits<double>::infinity();  // m, over the executed path
+  double max_correction = 0.0;
+  Joints final_q = Joints::Zero();
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"12: a joint-space CBF teacher on a 7-DoF arm with capsule links, observe-only"};
+  int steps = 150;
+  double dt = 0.02, alpha = 3.0, gain = 2.0, speed = 1.0;
+  std::uint64_t seed = 12;
+  bool verbose = false;
+  app.add_option("--steps", steps, "control steps per episode")->check(CLI::PositiveNumber);
+  app.add_option("--dt", dt, "control period, s")->check(CLI::PositiveNumber);
+  app.add_option("--alpha", alpha, "CBF class-K gain α")->check(CLI::PositiveNumber);
+  app.add_option("--gain", gain, "P gain of the nominal joint-velocity controller")->check(CLI::PositiveNumber);
+  app.add_option("--max-speed", speed, "joint-velocity box |q̇_i| ≤ T, rad/s")->check(CLI::PositiveNumber);
+  app.add_option("--seed", seed, "seed of the obstacle placement jitter");
+  app.add_flag("--verbose", verbose, "print every triggered step");
+  CLI11_PARSE(app, argc, argv);
+
+  const Chain chain;
+  Joints q_start, q_goal;
+  q_start << -1.2, 0.6, 0.0, 1.1, 0.0, 0.5, 0.0;
+  q_goal << 1.2, 0.6, 0.0, 1.1, 0.0, 0.5, 0.0;
+  auto nominal_of = [&](const Joints& q) -> Joints { return (gain * (q_goal - q)).cwiseMax(-speed).cwiseMin(speed); };
+
+  // Obstacles on the nominal path: the elbow and the tool tip halfway through, jittered (seeded).
+  Rng rng(seed);
+  std::vector<shield::NamedObstacle> obstacles;
+  {
+    Joints q = q_start;
+    for (int t = 0; t < steps / 3; ++t) q += dt * nominal_of(q);
+    const Chain::Frames f = chain.forward(q);
+    auto jitter = [&] { return Vec3(rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02)); };
+    obstacles.push_back({"ball_elbow", shield::Ellipsoid::sphere(f.origin[4] + jitter(), 0.06)});
+    obstacles.push_back({"ball_tool", shield::Ellipsoid::sphere(f.origin[7] + jitter(), 0.05)});
+    obstacles.push_back({"ball_wrist", shield::Ellipsoid::sphere(0.5 * (f.origin[5] + f.origin[6]) + Vec3(0, 0, 0.08) + jitter(), 0.04)});
+  }
+
+  shield::JacobianTeacherOptions opt;
+  opt.config.alpha = alpha;
+  opt.config.max_translation = speed;  // the QP's box: the joint-velocity limit
+  opt.config.margin = 0.01;
+  opt.name = "joint_space_cbf";
+  // Distance-form barrier: h is the clearance in metres, so min_barrier reads as a distance.
+  shield::JacobianCbfTeacher<7, shield::SphereDistanceBarrier> teacher(opt);
+
+  auto run = [&](bool execute_teacher) {
+    Episode e;
+    Joints q = q_start;
+    for (int t = 0; t < steps; ++t) {
+      const Joints nominal = nominal_of(q);
+      const shield::JointSpaceProposal<7> p = teacher.propose(context(chain, q, obstacles, t), nominal);
+      e.min_clearance = std::min(e.min_clearance, p.min_barrier + opt.config.margin);
+      if (p.triggered) {
+        ++e.triggers;
+        if (e.first_trigger < 0) e.first_trigger = t;
+        e.max_correction = std::max(e.max_correction, p.norm);
+        if (verbose && !execute_teacher)
+          std::printf("  step %3d  z_t = 1  |q̇~ − q̇| = %.3f rad/s  active rows %d of %d  clearance %.3f m\n", t, p.norm,
+                      p.active_constraints, p.rows, p.min_barrier + opt.config.margin);
+      }
+      e.infeasible += p.status == QpStatus::infeasible ? 1 : 0;
+      q += dt * (execute_teacher ? p.action : nominal);  // observe-only: the nominal is what runs
+    }
+    e.final_q = q;
+    return e;
+  };
+
+  std::printf("7-DoF arm, %d steps of %.3f s, 6 link capsules + tool tip, %zu spherical obstacles, alpha %.2f\n", steps, dt,
+              obstacles.size(), alpha);
+  const Episode observe = run(false);
+  std::printf("observe-only (nominal executed): %d triggered steps (first at %d), max correction %.3f rad/s, "
+              "%d infeasible, min clearance %.3f m%s\n",
+              observe.triggers, observe.first_trigger, observe.max_correction, observe.infeasible, observe.min_clearance,
+              observe.min_clearance < 0.0 ? "  <- the nominal collides" : "");
+  const Episode shielded = run(true);
+  std::printf("teacher executed (runtime shield, for comparison): %d triggered steps, min clearance %.3f m, "
+              "final base joint %.3f rad (goal %.3f)\n",
+              shielded.triggers, shielded.min_clearance, shielded.final_q[0], q_goal[0]);
+  // Exit status: the teacher saw the collision coming and its corrections would have avoided it.
+  return observe.triggers > 0 && shielded.min_clearance > -1e-3 ? 0 : 1;
+}
