@@ -22,15 +22,28 @@
 namespace failbank {
 
 // ---- QpSolver (shield/) ---------------------------------------------------------------------
-/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T ≤ v ≤ T (shield's CBF QP).
-/// - `S::Problem` / `S::Solution`: the solver's problem and result types. The shield's exact
-///   projection uses shield::CbfQpProblem<N> / shield::CbfQpSolution<N> (see
-///   shield/exact_projection.hpp, concept shield::CbfQpSolver); an OSQP/proxsuite adapter reads the
-///   former and fills the latter (v, multipliers, violation, active_count).
+/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T ≤ v ≤ T (shield's CBF QP), in
+/// any dimension.
+/// - `S::Problem` / `S::Solution`: the solver's problem and result types. The shield's projections
+///   and teachers use shield::DenseCbfQpProblem<N> / shield::DenseCbfQpSolution<N>
+///   (shield/cbf_qp_problem.hpp; N = 3: CbfQpProblem, the paper's translation QP) and also need
+///   `S::max_constraints` (concept shield::CbfQpSolver, shield/exact_projection.hpp).
 /// - `solve(problem, solution)` fills the solution and returns a status; it never throws and never
 ///   writes NaN: an infeasible problem yields the least-violation point with QpStatus::infeasible,
 ///   non-finite data QpStatus::invalid_input with v = 0.
-/// Defaults: shield::ActiveSetQp3 (exact, allocation-free), shield::BruteForceQp3 (the oracle).
+/// Writing an adapter to an outside solver (shield/alglib_qp.hpp is a complete one, ~250 lines):
+///   1. `using Problem = shield::DenseCbfQpProblem<N, M>; using Solution = ...Solution<N, M>;
+///      static constexpr int max_constraints = M;`
+///   2. check u, every row, b and T for NaN/Inf (and T > 0): else invalid_input, v = 0;
+///   3. hand the backend ½vᵀv − uᵀv, the rows G v ≥ b and the box; catch its exceptions;
+///   4. measure the returned point against every row yourself: only a point that meets them (to
+///      your tolerance) is "optimal", whatever the backend's return code says;
+///   5. otherwise find the least uniform relaxation δ* of the unit-normalised rows (an LP) and
+///      project on the relaxed set: QpStatus::infeasible, violation = δ*.
+///   Fill v, status, violation, active_count and iterations (multipliers if the backend has them).
+/// Defaults: shield::ActiveSetQp<N> (exact, allocation-free: ActiveSetQp3 for N = 3,
+/// DenseActiveSetQp<N> otherwise), shield::BruteForceQp3 (the R³ oracle); optional
+/// shield::AlglibQp<N> (failbank::alglib).
 template <class S>
 concept QpSolver = requires(S& solver, const typename S::Problem& problem, typename S::Solution& out) {
   { solver.solve(problem, out) } -> std::same_as<QpStatus>;

@@ -1,7 +1,9 @@
 #pragma once
 // The paper's joint projection (App. E.1.1): ã[:3] = argmin_v ½‖v − u‖² s.t. ∇h_jᵀv ≥ −α h_j ∀j
 // and |v_i| ≤ max_translation, solved exactly by a QpSolver (ActiveSetQp3 by default; plug in
-// another solver that reads CbfQpProblem and fills CbfQpSolution, e.g. an OSQP/proxsuite adapter).
+// another solver that reads CbfQpProblem and fills CbfQpSolution: DenseActiveSetQp<3>, or an
+// outside solver such as AlglibQp<3> from shield/alglib_qp.hpp). For N-dimensional actions
+// (joint velocities, twists) see shield/jacobian_teacher.hpp.
 // The solver and its problem/solution workspace live inside the object, so project() allocates
 // nothing; keep one ExactProjection per thread.
 #include <span>

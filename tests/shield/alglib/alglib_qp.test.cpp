@@ -11,6 +11,8 @@
 #include "failbank/shield/cbf_qp_instances.hpp"
 #include "failbank/shield/dense_qp.hpp"
 #include "failbank/shield/exact_projection.hpp"
+#include "failbank/shield/jacobian_teacher.hpp"
+#include "failbank/shield/sphere_barrier.hpp"
 
 using namespace failbank;
 using namespace failbank::shield;
@@ -123,4 +125,34 @@ TEST_CASE("ExactProjection runs on the ALGLIB adapter", "[shield][qp][alglib]") 
   REQUIRE(a.status == b.status);
   REQUIRE((a.translation - b.translation).norm() <= 1e-6);
   REQUIRE(a.active_constraints == b.active_constraints);
+}
+
+TEST_CASE("JacobianCbfTeacher runs on the ALGLIB adapter and agrees with the exact teacher", "[shield][qp][alglib]") {
+  Rng rng(19);
+  shield::JacobianCbfTeacher<7, SphereDistanceBarrier> exact;
+  shield::JacobianCbfTeacher<7, SphereDistanceBarrier, AlglibQp<7, 64>> outside;
+  int corrected = 0;
+  for (int trial = 0; trial < 200; ++trial) {
+    JointSpaceContext<7> ctx;
+    auto vec = [&](double r) { return Vec3(rng.uniform(-r, r), rng.uniform(-r, r), rng.uniform(-r, r)); };
+    auto jac = [&] {
+      PointJacobian<7> j;
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 7; ++c) j(r, c) = rng.uniform(-0.5, 0.5);
+      return j;
+    };
+    ctx.points.push_back({"tool", vec(0.3), jac(), 0.03});
+    ctx.capsules.push_back({"link", vec(0.3), vec(0.3), jac(), jac(), 0.04});
+    ctx.obstacles.push_back({"a", Ellipsoid::sphere(vec(0.4), 0.05)});
+    ctx.obstacles.push_back({"b", Ellipsoid::sphere(vec(0.4), 0.05)});
+    Eigen::Matrix<double, 7, 1> u;
+    for (int i = 0; i < 7; ++i) u[i] = rng.uniform(-1.2, 1.2);
+    const auto a = exact.propose(ctx, u);
+    const auto b = outside.propose(ctx, u);
+    REQUIRE(a.status == b.status);
+    if (a.status == QpStatus::optimal) REQUIRE((a.action - b.action).norm() <= 1e-6);
+    else REQUIRE(std::abs(a.violation - b.violation) <= 1e-6);
+    corrected += a.triggered ? 1 : 0;
+  }
+  REQUIRE(corrected >= 20);
 }
