@@ -8,7 +8,6 @@
 #include "failbank/core/concepts.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/active_set_qp.hpp"
-#include "failbank/shield/brute_force_qp.hpp"
 #include "failbank/shield/cbf_qp_instances.hpp"
 #include "failbank/shield/dense_qp.hpp"
 #include "failbank/shield/exact_projection.hpp"
@@ -101,9 +100,8 @@ TEST_CASE("ActiveSetQp<3> reproduces ActiveSetQp3 bit for bit and the generic co
   ActiveSetQp3<kMax> today;
   ActiveSetQp<3, kMax> via_generic_name;
   DenseActiveSetQp<3, kMax> generic;
-  BruteForceQp3<kMax> oracle;
   CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b, c, o;
+  CbfQpSolution<kMax> a, b, c;
   int identical = 0, close = 0, infeasible = 0;
   for (int trial = 0; trial < 10000; ++trial) {
     const int m = 1 + static_cast<int>(rng.uniform_index(16));
@@ -119,9 +117,7 @@ TEST_CASE("ActiveSetQp<3> reproduces ActiveSetQp3 bit for bit and the generic co
     if (sa == QpStatus::optimal) {
       agree = agree && (c.v - a.v).norm() <= 1e-9;
     } else {
-      ++infeasible;
-      (void)oracle.solve(p, o);
-      agree = agree && std::abs(c.violation - o.violation) <= 1e-9;
+      ++infeasible;  // δ is compared above; qp.test.cpp checks ActiveSetQp3's δ against BruteForceQp3 on this same set
     }
     if (!agree) FAIL_CHECK("trial " << trial << " m " << m << " " << to_string(sa) << "/" << to_string(sc) << " v "
                                     << a.v.transpose() << " vs " << c.v.transpose() << " violation " << a.violation
