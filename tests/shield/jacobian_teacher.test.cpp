@@ -180,3 +180,36 @@ TEST_CASE("JacobianCbfTeacher refuses NaN parts and too many rows with named err
   bad[5] = std::numeric_limits<double>::infinity();
   REQUIRE_THROWS_AS(teacher.propose(ctx, bad), failbank::invalid_argument);
 }
+
+TEST_CASE("Caller-evaluated barriers give the same rows as the teacher's own points", "[shield][teacher][jacobian]") {
+  // A barrier evaluated by the caller at a point (as a geometry::ShapeBarrier would be) with that
+  // point's Jacobian must give the same proposal as the teacher evaluating the point itself.
+  Rng rng(23);
+  JacobianCbfTeacher<6, SphereDistanceBarrier> teacher;
+  const CbfConfig& cfg = teacher.options().config;
+  for (int trial = 0; trial < 300; ++trial) {
+    JointSpaceContext<6> own, given;
+    const Vec3 p = random_vec(rng, 0.3);
+    const PointJacobian<6> jac = random_jacobian<6>(rng);
+    own.points.push_back({"finger", p, jac, 0.02});
+    for (int k = 0; k < 3; ++k) {
+      const Ellipsoid e = Ellipsoid::sphere(random_vec(rng, 0.4), 0.05);
+      own.obstacles.push_back({named("o", static_cast<std::size_t>(k)), e});
+      CbfConfig c = cfg;
+      c.eef_radius = 0.02;
+      given.barriers.push_back({named("o", static_cast<std::size_t>(k)), SphereDistanceBarrier::make(e, c).evaluate(p), jac});
+    }
+    Eigen::Matrix<double, 6, 1> u;
+    for (int i = 0; i < 6; ++i) u[i] = rng.uniform(-1.2, 1.2);
+    const JointSpaceProposal<6> a = teacher.propose(own, u);
+    const JointSpaceProposal<6> b = teacher.propose(given, u);
+    REQUIRE(a.rows == 3);
+    REQUIRE(b.rows == 3);
+    REQUIRE(a.action == b.action);
+    REQUIRE(a.status == b.status);
+    REQUIRE(a.min_barrier == b.min_barrier);
+  }
+  JointSpaceContext<6> bad;
+  bad.barriers.push_back({"mesh", {std::numeric_limits<double>::quiet_NaN(), Vec3::UnitX()}, PointJacobian<6>::Zero()});
+  REQUIRE_THROWS_AS(teacher.propose(bad, Eigen::Matrix<double, 6, 1>::Zero()), failbank::invalid_argument);
+}

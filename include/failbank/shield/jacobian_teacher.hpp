@@ -68,11 +68,22 @@ struct RobotCapsule {
   double radius = 0.05;
 };
 
+/// A barrier the caller evaluated itself at a robot point — any shape, e.g. a
+/// geometry::ShapeBarrier (FCL box, mesh, cylinder; target failbank::fcl) evaluated at a fingertip
+/// — with the 3×N Jacobian of that point. It becomes the row (Jᵀ∇h)ᵀ v ≥ −α h as it is.
+template <int N>
+struct JointSpaceBarrier {
+  std::string name;
+  BarrierValue value;
+  PointJacobian<N> jacobian = PointJacobian<N>::Zero();
+};
+
 /// What the joint-space teacher sees at one step (filled by the user's robot adapter).
 template <int N>
 struct JointSpaceContext {
   std::vector<RobotPoint<N>> points;
   std::vector<RobotCapsule<N>> capsules;
+  std::vector<JointSpaceBarrier<N>> barriers;  ///< caller-evaluated rows, used in name order after the others
   std::vector<NamedObstacle> obstacles;  ///< any order; processed in name order
   std::int64_t step = 0;
   std::string episode_label;
@@ -125,9 +136,9 @@ class JacobianCbfTeacher {
     std::stable_sort(order_.begin(), order_.end(),
                      [&](std::size_t a, std::size_t b) { return ctx.obstacles[a].name < ctx.obstacles[b].name; });
     for (std::size_t i : order_) validate(ctx.obstacles[i].shape, ErrorSite{"", ctx.obstacles[i].name, "obstacles"});
-    const std::size_t rows = (ctx.points.size() + ctx.capsules.size()) * ctx.obstacles.size();
+    const std::size_t rows = (ctx.points.size() + ctx.capsules.size()) * ctx.obstacles.size() + ctx.barriers.size();
     if (rows > static_cast<std::size_t>(max_rows))
-      throw dimension_error(site(ctx, "rows"), "parts × obstacles = " + std::to_string(rows) +
+      throw dimension_error(site(ctx, "rows"), "parts × obstacles + barriers = " + std::to_string(rows) +
                                                    " CBF rows exceed the QP solver's capacity " + std::to_string(max_rows));
     problem_.clear();
     problem_.u = nominal;
@@ -155,6 +166,24 @@ class JacobianCbfTeacher {
         const PointJacobian<N> jac = (1.0 - s) * c.jacobian_a + s * c.jacobian_b;
         add_row(p, jac, c.radius, ctx.obstacles[i]);
       }
+    }
+    barrier_order_.resize(ctx.barriers.size());
+    std::iota(barrier_order_.begin(), barrier_order_.end(), std::size_t{0});
+    std::stable_sort(barrier_order_.begin(), barrier_order_.end(),
+                     [&](std::size_t a, std::size_t b) { return ctx.barriers[a].name < ctx.barriers[b].name; });
+    for (std::size_t i : barrier_order_) {
+      const JointSpaceBarrier<N>& bar = ctx.barriers[i];
+      auto field = [&](const char* what) {
+        std::string f = bar.name;
+        f.append(what);
+        return site(ctx, std::move(f));
+      };
+      if (!std::isfinite(bar.value.h)) failbank::detail::throw_invalid(field(".h"), "must be finite");
+      if (!all_finite(bar.value.grad)) failbank::detail::throw_invalid(field(".grad"), "must be finite");
+      if (!bar.jacobian.allFinite()) failbank::detail::throw_invalid(field(".jacobian"), "must be finite");
+      const Action g = bar.jacobian.transpose() * bar.value.grad;
+      problem_.add(g, -cfg.alpha * bar.value.h);
+      out.min_barrier = std::min(out.min_barrier, bar.value.h);
     }
     out.rows = problem_.count;
     if (out.rows == 0) {
@@ -212,6 +241,7 @@ class JacobianCbfTeacher {
   Problem problem_{};
   Solution solution_{};
   std::vector<std::size_t> order_;
+  std::vector<std::size_t> barrier_order_;
 };
 
 }  // namespace failbank::shield
