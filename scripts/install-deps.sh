@@ -3,7 +3,7 @@
 set -euo pipefail
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-PKGS=(build-essential cmake pkg-config git
+PKGS=(build-essential cmake pkg-config git ccache
       libeigen3-dev catch2 libfcl-dev libccd-dev libmujoco-dev nlohmann-json3-dev
       libbenchmark-dev libssl-dev libcli11-dev libalglib-dev
       python3 python3-numpy python3-matplotlib python3-torch)
