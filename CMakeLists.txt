@@ -13,7 +13,9 @@ endif()
 
 option(FAILBANK_BUILD_TESTS "Build the Catch2 test suite" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_BUILD_EXAMPLES "Build the numbered examples and the main demo" ${PROJECT_IS_TOP_LEVEL})
-option(FAILBANK_BUILD_BENCHMARKS "Build Google Benchmark programs (not run by ctest)" ${PROJECT_IS_TOP_LEVEL})
+# Benchmarks are opt-in: they are a third of a fresh build's compile time and no test runs them.
+# .ci/run builds them (warnings are errors there too); benchmarks/build/RESULTS.md has the figures.
+option(FAILBANK_BUILD_BENCHMARKS "Build Google Benchmark programs (not run by ctest)" OFF)
 option(FAILBANK_BUILD_TOOLS "Build the failbank command-line tool" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_WITH_FCL "Provide the failbank::fcl target (needs libfcl-dev)" ON)
 option(FAILBANK_WITH_ALGLIB "Provide the failbank::alglib target (needs libalglib-dev)" ON)
