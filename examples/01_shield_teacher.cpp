@@ -1,7 +1,7 @@
 // 01: the observe-only CBF teacher of Stage 1. The policy's nominal action heads straight into
 // an obstacle; the teacher says what it would do instead (ã_t) and whether that counts as a
 // correction (z_t). Nothing is executed here: in observe-only collection the env runs the nominal.
-#include <failbank/failbank.hpp>
+#include <failbank/shield/teacher.hpp>  // what it uses: a third of the umbrella header's compile time
 
 #include <cstdio>
 
