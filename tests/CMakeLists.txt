@@ -6,11 +6,18 @@ add_library(failbank_catch_main STATIC main.cpp)
 target_link_libraries(failbank_catch_main PUBLIC Catch2::Catch2)
 target_compile_features(failbank_catch_main PUBLIC cxx_std_20)
 
-# failbank_add_test(<name> SOURCES a.test.cpp ... [LIBS lib ...] [PROPERTIES ...])
+# failbank_add_test(<name> [UNITY] SOURCES a.test.cpp ... [LIBS lib ...])
 # One executable per area; every TEST_CASE becomes a ctest entry via catch_discover_tests.
+# UNITY compiles the sources as one translation unit (CMake's unity build): files that include the
+# same heavy headers then parse and instantiate them once (benchmarks/build/RESULTS.md). Their
+# file-local helpers must then have distinct names; FAILBANK_UNITY_TESTS=OFF turns it off.
+option(FAILBANK_UNITY_TESTS "Unity-build the test executables marked UNITY" ON)
 function(failbank_add_test name)
-  cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "UNITY" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
+  if(ARG_UNITY AND FAILBANK_UNITY_TESTS)
+    set_target_properties(${name} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
+  endif()
   target_link_libraries(${name} PRIVATE failbank::failbank failbank_catch_main ${ARG_LIBS})
   target_compile_definitions(${name} PRIVATE
     FAILBANK_TEST_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
