@@ -51,6 +51,23 @@ expect_contains("${OUT}" "merged 2 rounds")
 run(TRUE ${FAILBANK} admit ${WORK}/bank ${WORK}/bank_round)
 expect_contains("${OUT}" "self-check ok")
 run(TRUE ${FAILBANK} inspect ${WORK}/bank_round/derived/folds/offset_0/train.jsonl)
+# The public path with derived/ outside the store carries the blobs (issue 12: it gave 0 blobs).
+run(TRUE ${FAILBANK} derive ${WORK}/r1 --out ${WORK}/r1_out)
+run(TRUE ${FAILBANK} admit ${WORK}/r1_out ${WORK}/r1_out_round)
+run(TRUE ${FAILBANK} merge --out ${WORK}/bank_out --round r1=${WORK}/r1_out_round)
+string(REGEX MATCH "blobs ([0-9]+)" _m "${OUT}")
+if(NOT CMAKE_MATCH_1 OR CMAKE_MATCH_1 EQUAL 0)
+  message(FATAL_ERROR "merge of the public path gave no blobs:\n${OUT}")
+endif()
+# A round whose records reference blobs it does not provide is refused, naming the blob.
+file(MAKE_DIRECTORY ${WORK}/r1_noblobs)
+file(COPY ${WORK}/r1_out/derived DESTINATION ${WORK}/r1_noblobs)
+run(FALSE ${FAILBANK} merge --out ${WORK}/bank_noblobs --round r1=${WORK}/r1_noblobs)
+expect_contains("${ERR}" "no round's blobs/ provides")
+expect_contains("${ERR}" ".npy")
+if(EXISTS ${WORK}/bank_noblobs)
+  message(FATAL_ERROR "a refused merge left a bank")
+endif()
 # Merging the same round twice is a duplicate-tag misuse error.
 run(FALSE ${FAILBANK} merge --out ${WORK}/bank2 --round r1=${WORK}/r1 --round r1=${WORK}/r1)
 # Errors: message and a non-zero exit.

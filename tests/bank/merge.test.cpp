@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <iterator>
 #include <map>
 #include <string>
 #include <vector>
@@ -216,4 +217,89 @@ TEST_CASE("write read derive merge admit twice gives the same bank bitwise", "[b
       in += ids_and_rounds(banks[0] / r / "derived/folds/offset_0" / s).size();
   CHECK(in == (s1.episodes + s2.episodes) * s1.steps_per_episode);
   CHECK(m0["train"]["records"].get<std::size_t>() + m0["validation"]["records"].get<std::size_t>() == in);
+}
+
+namespace {
+/// Every blob a bank's records reference, by sha256, with the field that names it.
+std::map<std::string, std::string> referenced_blobs(const fs::path& file) {
+  std::map<std::string, std::string> out;
+  admit::for_each_derived(file, [&](DerivedRecord&& d) {
+    for (const auto& [k, r] : d.observation_refs) out.emplace(r.sha256, "observation_refs." + k);
+    for (const auto& [k, r] : d.raw_observation_refs) out.emplace(r.sha256, "raw_observation_refs." + k);
+    out.emplace(d.nominal_action_chunk_ref.sha256, "nominal_action_chunk_ref");
+  });
+  return out;
+}
+}  // namespace
+
+// Issue 12 item 3: derive_store(--out elsewhere) -> admit_store -> merge_bank, called directly,
+// used to give a bank with 0 blobs and no error (only loop::StoreStages linked the blobs in).
+TEST_CASE("the public derive admit merge path carries every blob the bank references", "[bank][merge][blobs]") {
+  const auto base = failbank::test::fresh_dir("public_path_blobs");
+  records::synthetic::StoreSpec s;
+  s.episodes = 12;
+  s.steps_per_episode = 70;
+  s.distinct_blobs_per_episode = 2;
+  s.seed = 11;
+  records::synthetic::write_store(base / "store", s);
+  admit::derive_store(base / "store", {}, base / "derived");   // derived/ outside the store
+  admit::admit_store(base / "derived", base / "admitted");
+  const auto rep = bank::merge_bank({{"r1", base / "admitted"}}, base / "bank");
+  const auto refs = referenced_blobs(base / "bank/derived/folds/offset_0/train.jsonl");
+  REQUIRE(!refs.empty());
+  CHECK(rep.blobs >= refs.size());
+  const records::BlobStore bank_blobs(base / "bank" / "blobs");
+  for (const auto& [sha, field] : refs) {
+    INFO(field << " " << sha);
+    CHECK(fs::is_regular_file(bank_blobs.path_of(sha)));
+  }
+}
+
+TEST_CASE("merge refuses records whose blobs no round provides, naming the first missing blob", "[bank][merge][blobs]") {
+  const auto base = failbank::test::fresh_dir("missing_blobs");
+  records::synthetic::StoreSpec s;
+  s.episodes = 12;
+  s.steps_per_episode = 70;
+  s.distinct_blobs_per_episode = 2;
+  s.seed = 12;
+  records::synthetic::write_store(base / "store", s);
+  admit::derive_store(base / "store");
+  // A round root that has the fold files but no blobs/ (what a hand-assembled path produces).
+  fs::create_directories(base / "round" / "derived" / "folds");
+  fs::copy(base / "store" / "derived", base / "round" / "derived", fs::copy_options::recursive | fs::copy_options::overwrite_existing);
+  const fs::path train = base / "round/derived/folds/offset_0/train.jsonl";
+  // The first reference in file order is the one the error must name.
+  std::string first_sha, first_id;
+  admit::for_each_derived(train, [&](DerivedRecord&& d) {
+    if (!first_sha.empty()) return;
+    first_id = d.record_id;
+    first_sha = d.observation_refs.empty() ? d.nominal_action_chunk_ref.sha256 : d.observation_refs.begin()->second.sha256;
+  });
+  REQUIRE(!first_sha.empty());
+  try {
+    bank::merge_bank({{"r1", base / "round"}}, base / "bank");
+    FAIL("merge_bank accepted records whose blobs are unreachable");
+  } catch (const failbank::format_error& e) {
+    const std::string msg = e.what();
+    INFO(msg);
+    CHECK(msg.find(first_sha) != std::string::npos);
+    CHECK(msg.find(first_id) != std::string::npos);
+    CHECK(msg.find("train.jsonl") != std::string::npos);
+  }
+  CHECK(!fs::exists(base / "bank"));
+  // Only one blob missing: still refused, and that blob is named.
+  fs::copy(base / "store" / "blobs", base / "round" / "blobs", fs::copy_options::recursive);
+  const auto refs = referenced_blobs(train);
+  const std::string victim = std::prev(refs.end())->first;
+  fs::remove(records::BlobStore(base / "round" / "blobs").path_of(victim));
+  try {
+    bank::merge_bank({{"r1", base / "round"}}, base / "bank");
+    FAIL("merge_bank accepted a record whose blob is missing");
+  } catch (const failbank::format_error& e) {
+    CHECK(std::string(e.what()).find(victim) != std::string::npos);
+  }
+  // verify_blobs = false is the explicit opt-out (records only, as the release's merge).
+  bank::MergeOptions mo;
+  mo.verify_blobs = false;
+  CHECK_NOTHROW(bank::merge_bank({{"r1", base / "round"}}, base / "bank", mo));
 }

@@ -23,13 +23,6 @@ struct AdmitStoreSummary {
 };
 
 namespace detail {
-inline void link_if_present(const fs::path& src, const fs::path& dst) {
-  std::error_code ec;
-  if (!fs::exists(src, ec) || fs::exists(fs::symlink_status(dst, ec))) return;
-  fs::create_directory_symlink(fs::absolute(src), dst, ec);
-  if (ec) throw io_error(ErrorSite{dst.string(), "", ""}, "cannot symlink to " + src.string() + ": " + ec.message());
-}
-
 inline fs::path fold_path(const fs::path& root, const std::string& fold) { return root / "derived" / "folds" / fold; }
 }  // namespace detail
 
@@ -51,8 +44,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   for (const auto& e : fs::directory_iterator(in_dir))
     if (e.is_regular_file() && e.path().filename() != "train.jsonl")
       copy_file_atomic(e.path(), out_dir / e.path().filename());
-  detail::link_if_present(src / "blobs", dst / "blobs");
-  detail::link_if_present(src / "episodes", dst / "episodes");
+  link_store_data(src, dst);
 
   AdmitStoreSummary out;
   AdmitStats& st = out.stats;

@@ -98,6 +98,27 @@ struct PipelineSummary {
 };
 
 namespace detail {
+inline void link_if_present(const fs::path& src, const fs::path& dst) {
+  std::error_code ec;
+  if (!fs::exists(src, ec) || fs::exists(fs::symlink_status(dst, ec))) return;
+  fs::create_directory_symlink(fs::absolute(src), dst, ec);
+  if (ec) throw io_error(ErrorSite{dst.string(), "", ""}, "cannot symlink to " + src.string() + ": " + ec.message());
+}
+}  // namespace detail
+
+/// Make `dst` reach the blobs/ and episodes/ of the store (or round) at `src`: each is symlinked
+/// (absolute) unless `dst` already has one, and skipped when `src` has none or `dst` is `src`.
+/// derive_store (with an out_root), admit_store and the loop's stages call it, so the records a
+/// later stage reads always come with the blobs they reference (merge_bank refuses a record
+/// whose blob no round provides).
+inline void link_store_data(const fs::path& src, const fs::path& dst) {
+  std::error_code ec;
+  if (fs::exists(dst, ec) && fs::equivalent(src, dst, ec)) return;
+  detail::link_if_present(src / "blobs", dst / "blobs");
+  detail::link_if_present(src / "episodes", dst / "episodes");
+}
+
+namespace detail {
 
 /// One episode's share of the output, computed by any worker: its derived lines (each ending
 /// in '\n'; the same bytes go to a fold's train or validation file) and, with admission, its
@@ -236,7 +257,8 @@ inline void add_stats(AdmitStats& to, const AdmitStats& from) {
 }  // namespace detail
 
 /// Derive `root`'s store and write the folds under `out_root` (default: `root` itself, as the
-/// release does); optionally gate the train folds in the same pass. Refused episodes (reader
+/// release does); optionally gate the train folds in the same pass. An `out_root` (or round root)
+/// other than `root` gets symlinks to the store's blobs/ and episodes/ (link_store_data). Refused episodes (reader
 /// refusal or unknown outcome) are listed, not fatal.
 ///
 /// Episodes are read (as step views), derived, gated and serialised on `opt.threads` workers,
@@ -415,6 +437,8 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
     records::detail::make_dirs(r / "derived");
     records::detail::atomic_write_file(r / "derived" / "schema_version.txt",
                                        std::string(records::kDerivedSchemaVersion) + "\n", false);
+    // The records reference the store's blobs: a derived root outside the store links them in.
+    link_store_data(root, r);
   }
   return result;
 }

@@ -12,7 +12,9 @@
 // addressing means equal names are equal bytes, which `verify_blobs` checks), `episodes/<tag>` is
 // a symlink to each round's episodes/ (provenance only), and derived/* top-level files are copied
 // from round 1. Asserts: every round has the fold's train.jsonl and contributed ≥ 1 train record,
-// and the merged train set has ≥ 1 triggered S1_early record.
+// and the merged train set has ≥ 1 triggered S1_early record. Added here (with `verify_blobs`):
+// every blob a bank record references must come from some round's blobs/, else the merge fails
+// naming the first missing blob, never a bank with records but no observations.
 //
 // Added here: `bank_manifest.json`, the provenance of the merge (rounds in order with their
 // source paths and the sha256/size of every fold file read, records in/added/duplicate per
@@ -76,7 +78,9 @@ struct MergeOptions {
   DedupScope dedup = DedupScope::shared_across_splits;
   bool require_round_train = true;     ///< release assert: each round adds ≥ 1 train record
   bool require_triggered_s1 = true;    ///< release assert: the bank has a triggered S1_early record
-  bool verify_blobs = true;            ///< hash every blob while unioning (refuse a misnamed one)
+  /// Hash every blob while unioning (refuse a misnamed one) and refuse a bank record that
+  /// references a blob no round provides (the error names the first such blob).
+  bool verify_blobs = true;
   bool replace_existing = true;        ///< the release wipes the output directory
   bool durable = false;                ///< fsync the written files before the final rename
   /// Threads that parse and re-serialise lines (0 = hardware concurrency); the bank's bytes do
@@ -240,8 +244,10 @@ inline nlohmann::json counts_json(const SplitCounts& c) {
   return nlohmann::json{{"records", c.records}, {"triggered", c.triggered}, {"quiet", c.quiet}, {"stage_counts", stages}};
 }
 
-/// Hard-link (or copy) every blob of `src` into `dst` without overwriting.
-inline void union_blobs(const fs::path& src, const fs::path& dst, bool verify, RoundReport& rep) {
+/// Hard-link (or copy) every blob of `src` into `dst` without overwriting; the sha256 of every
+/// blob now in `dst` from `src` is added to `names`.
+inline void union_blobs(const fs::path& src, const fs::path& dst, bool verify, RoundReport& rep,
+                        std::unordered_set<std::string>& names) {
   std::error_code ec;
   if (!fs::is_directory(src, ec)) return;
   std::vector<fs::path> files;
@@ -260,6 +266,7 @@ inline void union_blobs(const fs::path& src, const fs::path& dst, bool verify, R
     if (verify && records::sha256_hex(records::detail::read_file(f)) != sha)
       throw format_error(ErrorSite{f.string(), "", ""}, "blob content does not match its sha256 name (corrupt round)");
     const fs::path target = dst / sha.substr(0, 2) / (sha + ".npy");
+    names.insert(sha);
     if (fs::exists(target, ec)) {
       ++rep.blobs_present;
       continue;
@@ -281,6 +288,25 @@ inline void union_blobs(const fs::path& src, const fs::path& dst, bool verify, R
     }
     ++rep.blobs_linked;
   }
+}
+
+/// With verify_blobs: every blob a bank record references must be one the rounds provided, or
+/// the bank would silently lose its observations and chunks. A reference with an empty sha256
+/// and path is "no blob" (a record of an env that stores none) and is not checked. Throws
+/// naming the source file, the record, the field and the blob.
+inline void check_blob_refs(const records::DerivedRecord& d, const std::unordered_set<std::string>& names,
+                            const fs::path& src) {
+  auto check = [&](const records::BlobRef& r, const std::string& field) {
+    if (r.sha256.empty() && r.path.empty()) return;
+    if (names.count(r.sha256)) return;
+    throw format_error(ErrorSite{src.string(), d.record_id, field},
+                       "references blob " + (r.path.empty() ? r.sha256 : r.path) + " (sha256 " + r.sha256 +
+                           "), which no round's blobs/ provides (the first missing blob; link or copy the store's "
+                           "blobs/ into the round root, e.g. admit::link_store_data)");
+  };
+  for (const auto& [k, r] : d.observation_refs) check(r, std::string(records::keys::observation_refs) + "." + k);
+  for (const auto& [k, r] : d.raw_observation_refs) check(r, std::string(records::keys::raw_observation_refs) + "." + k);
+  check(d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
 }
 
 }  // namespace detail
@@ -338,8 +364,9 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
   const fs::path blobs = work / "blobs";
   records::detail::make_dirs(blobs);
   records::detail::make_dirs(work / "episodes");
+  std::unordered_set<std::string> blob_names;
   for (std::size_t i = 0; i < rounds.size(); ++i) {
-    detail::union_blobs(rounds[i].root / "blobs", blobs, opt.verify_blobs, rep.rounds[i]);
+    detail::union_blobs(rounds[i].root / "blobs", blobs, opt.verify_blobs, rep.rounds[i], blob_names);
     std::error_code ec;
     if (fs::exists(rounds[i].root / "episodes", ec)) {
       fs::create_directory_symlink(fs::absolute(rounds[i].root / "episodes"), work / "episodes" / rounds[i].tag, ec);
@@ -383,6 +410,7 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
             ++split.duplicates;
             continue;
           }
+          if (opt.verify_blobs) detail::check_blob_refs(pl.record, blob_names, src);
           split.added_counts.add(pl.record);
           rep.splits[s].add(pl.record);
           ++split.added;

@@ -96,10 +96,8 @@ struct StoreStages {
 
   nlohmann::json collect(const StageContext& c) { return collect_fn(c); }
   nlohmann::json derive(const StageContext& c) {
-    nlohmann::json j = derive_summary_json(admit::derive_store(c.dir(Stage::collect), options.derive, c.stage_dir));
-    admit::detail::link_if_present(c.dir(Stage::collect) / "blobs", c.stage_dir / "blobs");
-    admit::detail::link_if_present(c.dir(Stage::collect) / "episodes", c.stage_dir / "episodes");
-    return j;
+    // derive_store links the collect dir's blobs/ and episodes/ into the stage dir.
+    return derive_summary_json(admit::derive_store(c.dir(Stage::collect), options.derive, c.stage_dir));
   }
   nlohmann::json admit(const StageContext& c) {
     return admit_summary_json(admit::admit_store(c.dir(Stage::derive), c.stage_dir, options.fold, options.admit));
