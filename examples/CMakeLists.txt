@@ -21,3 +21,11 @@ foreach(_src IN LISTS _examples)
   target_link_libraries(${_name} PRIVATE ${_libs})
   failbank_target_warnings(${_name})
 endforeach()
+
+# Issue 12: the second env (a point-mass reacher, no MuJoCo) through all four stages and the
+# evaluation in its tiny configuration; --check fails unless the bank has its blobs, the η
+# histogram is not degenerate and the guard's verdict matches its limits.
+if(FAILBANK_BUILD_TESTS AND TARGET 11_point_mass)
+  add_test(NAME examples.11_point_mass
+           COMMAND 11_point_mass --tiny --check --out ${CMAKE_CURRENT_BINARY_DIR}/point_mass_run)
+endif()

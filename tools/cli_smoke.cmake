@@ -68,6 +68,18 @@ expect_contains("${ERR}" ".npy")
 if(EXISTS ${WORK}/bank_noblobs)
   message(FATAL_ERROR "a refused merge left a bank")
 endif()
+# calibrate prints thresholds JSON in the store's units that derive loads; admit prints η buckets.
+run(TRUE ${FAILBANK} calibrate ${WORK}/r1)
+expect_contains("${OUT}" "\"risk_threshold\"")
+expect_contains("${OUT}" "\"stage_bins\"")
+file(WRITE ${WORK}/thresholds.json "${OUT}")
+run(TRUE ${FAILBANK} derive ${WORK}/r1 --out ${WORK}/r1_cal --thresholds ${WORK}/thresholds.json)
+expect_contains("${OUT}" "derived 1800 records")
+run(TRUE ${FAILBANK} admit ${WORK}/r1_cal ${WORK}/r1_cal_round)
+expect_contains("${OUT}" "eta buckets of the")
+file(WRITE ${WORK}/bad_thresholds.json "{\"risk_treshold\": 0.2}")
+run(FALSE ${FAILBANK} derive ${WORK}/r1 --out ${WORK}/r1_bad --thresholds ${WORK}/bad_thresholds.json)
+expect_contains("${ERR}" "risk_treshold")
 # Merging the same round twice is a duplicate-tag misuse error.
 run(FALSE ${FAILBANK} merge --out ${WORK}/bank2 --round r1=${WORK}/r1 --round r1=${WORK}/r1)
 # Errors: message and a non-zero exit.

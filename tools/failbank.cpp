@@ -5,6 +5,9 @@
 //   failbank inspect PATH [--quiet-weight L]          (PATH: a .jsonl, a fold dir or a root)
 //   failbank sensitivity STORE [--heldout 0] [--mode s1s2]
 //   failbank controls SRC DST [--fold offset_0] [--seed 17] [--quiet-weight L]
+//   failbank calibrate STORE [--crossing-fraction 0.5] [--early-fraction 0.5]   (JSON on stdout)
+// derive, admit and sensitivity take --thresholds FILE (the JSON calibrate prints, or its
+// "thresholds" object); explicit flags override the file.
 // Errors print "failbank <command>: <message>" on stderr and exit non-zero.
 #include <CLI/CLI.hpp>
 
@@ -16,6 +19,7 @@
 #include <vector>
 
 #include "failbank/admit/admit_store.hpp"
+#include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/controls_store.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/sensitivity.hpp"
@@ -27,27 +31,61 @@ using namespace failbank::admit;
 namespace {
 
 struct ThresholdFlags {
+  std::string file;
+  std::vector<CLI::Option*> options;
   double risk_threshold = Thresholds{}.risk_threshold;
   int settle_offset = 0;
   int stage_early = StageBins{}.early;
   int stage_mid = StageBins{}.mid;
+  double margin_safe = Thresholds{}.margin_safe;
+  double margin_safe_unitless = Thresholds{}.margin_safe_unitless;
+  std::string barrier_scale = "episode";
   bool release_compat = false;
 
   void add(CLI::App* app) {
-    app->add_option("--risk-threshold", risk_threshold, "crossing when the object-hazard distance is below this (m)");
-    app->add_option("--settle-offset", settle_offset,
-                    "lead = crossing row - row - offset; 10 reproduces the release's shift (default 0, the paper)");
-    app->add_option("--stage-early", stage_early, "S1_early when lead >= this");
-    app->add_option("--stage-mid", stage_mid, "S2_mid when this <= lead < early");
+    app->add_option("--thresholds", file, "thresholds JSON (as `failbank calibrate` prints); flags given override it");
+    options.push_back(app->add_option("--risk-threshold", risk_threshold,
+                                      "crossing when the object-hazard distance is below this (the env's distance "
+                                      "unit: m in the arena; default 0.1087, the paper's L1-T2 value)"));
+    options.push_back(app->add_option("--settle-offset", settle_offset,
+                    "lead = crossing row - row - offset; 10 reproduces the release's shift (default 0, the paper)"));
+    options.push_back(app->add_option("--stage-early", stage_early, "S1_early when lead >= this (control steps)"));
+    options.push_back(app->add_option("--stage-mid", stage_mid, "S2_mid when this <= lead < early (control steps)"));
+    options.push_back(app->add_option("--margin-safe", margin_safe, "s = clip(barrier / this) for a metric barrier (m)"));
+    options.push_back(app->add_option("--margin-safe-unitless", margin_safe_unitless,
+                    "s = clip(barrier / this) for a unitless barrier (the barrier's own scale)"));
+    options.push_back(app->add_option("--barrier-scale", barrier_scale,
+                    "episode (each episode's declared metadata.barrier_scale; absent = metric) | metric | unitless"));
     app->add_flag("--release-compat", release_compat,
                   "the release's choices: settle offset 10, tasks without cost pairs are all POST_crossing");
   }
   Thresholds get() const {
     Thresholds t = release_compat ? release_thresholds() : Thresholds{};
-    t.risk_threshold = risk_threshold;
-    if (!release_compat || settle_offset != 0) t.settle_offset = settle_offset;
-    t.bins.early = stage_early;
-    t.bins.mid = stage_mid;
+    const bool from_file = !file.empty();
+    if (from_file) {
+      const std::string text = failbank::records::detail::read_file(file);
+      const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+      if (j.is_discarded()) throw failbank::format_error(failbank::ErrorSite{file, "", ""}, "not valid JSON");
+      t = thresholds_from_json(j, t, file);
+    }
+    // Without a file every flag applies (its default is the paper's value); with one, only the
+    // flags given on the command line.
+    auto given = [&](std::size_t i) { return !from_file || (i < options.size() && options[i]->count() > 0); };
+    if (given(0)) t.risk_threshold = risk_threshold;
+    if (given(1) && (!release_compat || settle_offset != 0)) t.settle_offset = settle_offset;
+    if (given(2)) t.bins.early = stage_early;
+    if (given(3)) t.bins.mid = stage_mid;
+    if (given(4)) t.margin_safe = margin_safe;
+    if (given(5)) t.margin_safe_unitless = margin_safe_unitless;
+    using S = Thresholds::BarrierScaleSource;
+    if (given(6)) {
+      if (barrier_scale == "episode") t.barrier_scale = S::from_episode;
+      else if (barrier_scale == "metric") t.barrier_scale = S::metric;
+      else if (barrier_scale == "unitless") t.barrier_scale = S::unitless;
+      else
+        throw failbank::invalid_argument(failbank::ErrorSite{"", "", "--barrier-scale"},
+                                         "expected episode, metric or unitless, got '" + barrier_scale + "'");
+    }
     t.validate();
     return t;
   }
@@ -110,10 +148,12 @@ int main(int argc, char** argv) {
   // ---- admit ----
   auto* admit = app.add_subcommand("admit", "Stage 2b: gate the train fold (validation passes through)");
   std::string admit_src, admit_dst, admit_fold = "offset_0", admit_mode = "s1s2";
+  ThresholdFlags admit_th;
   admit->add_option("src", admit_src, "derived or merged root")->required();
   admit->add_option("dst", admit_dst, "destination root")->required();
   admit->add_option("--fold", admit_fold, "fold directory name");
   admit->add_option("--mode", admit_mode, "s1 | s1s2 (paper) | s1s2nr");
+  admit->add_option("--thresholds", admit_th.file, "thresholds JSON (admission reads its identity eps and clip)");
 
   // ---- inspect ----
   auto* inspect = app.add_subcommand("inspect", "counts by stage, triggered/quiet and weight mass");
@@ -142,6 +182,17 @@ int main(int argc, char** argv) {
   controls->add_option("--fold", ctl_fold, "fold directory name");
   controls->add_option("--seed", ctl_seed, "SHAM direction seed");
   controls->add_option("--quiet-weight", ctl_quiet, "lambda_q the SFT0/SHAM/SFTPOS banks are trained with");
+
+  // ---- calibrate ----
+  auto* calib = app.add_subcommand("calibrate",
+                                   "propose a risk threshold and stage bins from a store's own statistics (JSON on stdout)");
+  std::string calib_store;
+  CalibrateOptions calib_opt;
+  calib->add_option("store", calib_store, "episode store root")->required();
+  calib->add_option("--crossing-fraction", calib_opt.crossing_fraction,
+                    "share of the episodes with a risk signal that should cross (default 0.5)");
+  calib->add_option("--early-fraction", calib_opt.early_fraction,
+                    "early bin = this share of the median crossing row (default 0.5)");
 
   try {
     app.parse(argc, argv);
@@ -184,11 +235,21 @@ int main(int argc, char** argv) {
       command = "admit";
       AdmitConfig cfg;
       cfg.mode = parse_mode(admit_mode);
+      if (!admit_th.file.empty()) cfg.thresholds = admit_th.get();
       const auto s = admit_store(admit_src, admit_dst, admit_fold, cfg);
       std::printf("admitted %zu of %zu train records (mode %s): dropped %zu by stage, %zu failed-episode; %zu "
                   "anchored, %zu real deltas; validation %zu passed through; self-check ok\n",
                   s.stats.kept, s.stats.input, admit_mode.c_str(), s.stats.dropped_stage, s.stats.dropped_failure,
                   s.stats.anchored, s.stats.real_deltas, s.validation_records);
+      std::printf("eta buckets of the %zu gated records:", [&] {
+        std::size_t n = 0;
+        for (auto b : s.stats.eta_buckets) n += b;
+        return n;
+      }());
+      for (std::size_t i = 0; i < kBucketNames.size(); ++i)
+        std::printf(" %s %zu", std::string(kBucketNames[i]).c_str(), s.stats.eta_buckets[i]);
+      std::printf("\n");
+      for (const auto& w : s.warnings) std::fprintf(stderr, "failbank admit: warning: %s\n", w.c_str());
     } else if (*inspect) {
       command = "inspect";
       fs::path p = inspect_path;
@@ -213,6 +274,12 @@ int main(int argc, char** argv) {
       const auto rows = threshold_sensitivity(episodes, sens_heldout, parse_mode(sens_mode),
                                               paper_perturbations(sens_th.get()));
       std::fputs(format_sensitivity_table(rows).c_str(), stdout);
+    } else if (*calib) {
+      command = "calibrate";
+      const Calibration c = calibrate(calib_store, calib_opt);
+      std::printf("%s\n", calibration_json(c).dump(2).c_str());
+      for (const auto& n : c.notes) std::fprintf(stderr, "failbank calibrate: note: %s\n", n.c_str());
+      for (const auto& r : c.refusals) std::fprintf(stderr, "refused: %s\n", r.c_str());
     } else if (*controls) {
       command = "controls";
       const auto s = write_controls(ctl_src, ctl_dst, ctl_fold, ctl_seed, ctl_quiet);

@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
 project(failbank_consumer LANGUAGES CXX)
 find_package(failbank CONFIG REQUIRED)
-add_executable(consumer main.cpp)
+add_executable(consumer main.cpp own_env.cpp)
 target_link_libraries(consumer PRIVATE failbank::failbank)

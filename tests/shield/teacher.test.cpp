@@ -274,3 +274,39 @@ TEST_CASE("Teacher audit counts steps and triggers and reset clears them", "[shi
   teacher.reset(near);
   REQUIRE(teacher.audit()["steps"] == 0);
 }
+
+TEST_CASE("action_to_metres scales the CBF rate: k with alpha equals 1 with alpha / k", "[shield][teacher]") {
+  const auto ctx = fake_context(Vec3(0.12, 0.0, 0.0));
+  const Action nominal = make_action(-1.0, 0.3, 0.0);
+  CbfTeacherOptions scaled;
+  scaled.config.action_to_metres = 0.05;
+  CbfTeacherOptions equivalent;
+  equivalent.config.alpha = 3.0 / 0.05;
+  PaperCbfTeacher a(scaled), b(equivalent), plain;
+  const auto pa = a.propose(ctx, nominal), pb = b.propose(ctx, nominal), pp = plain.propose(ctx, nominal);
+  REQUIRE(pa.triggered == pb.triggered);
+  CHECK((pa.action - pb.action).cwiseAbs().maxCoeff() < 1e-12);
+  // A smaller step per unit command leaves more of the nominal (the teacher corrects less).
+  CHECK(pa.norm < pp.norm);
+  CbfTeacherOptions bad;
+  bad.config.action_to_metres = 0.0;
+  REQUIRE_THROWS_AS(PaperCbfTeacher(bad), invalid_argument);
+}
+
+TEST_CASE("The release teacher's sphere substitution is counted, not silent", "[shield][teacher]") {
+  CbfTeacherOptions opts = release_teacher_options();
+  opts.report_substitution = false;  // keep the test's stderr clean; the count is what is checked
+  ReleaseCbfTeacher teacher(opts);
+  TeacherContext ctx = fake_context(Vec3(0.3, 0.0, 0.0));
+  teacher.reset(ctx);
+  (void)teacher.propose(ctx, make_action(-1.0, 0.0, 0.0));
+  CHECK(teacher.audit()["substituted_obstacles"] == 0);  // already a 0.04 m sphere
+  ctx.obstacles.push_back({"mug_1", {Vec3(0.0, 0.3, 0.0), Vec3(0.05, 0.05, 0.06), Mat3::Identity()}});
+  (void)teacher.propose(ctx, make_action(-1.0, 0.0, 0.0));
+  CHECK(teacher.audit()["substituted_obstacles"] == 1);
+  CHECK(teacher.audit()["barrier_scale"] == "metric");
+  PaperCbfTeacher paper;
+  (void)paper.propose(ctx, make_action(-1.0, 0.0, 0.0));
+  CHECK(paper.audit()["substituted_obstacles"] == 0);
+  CHECK(paper.audit()["barrier_scale"] == "unitless");
+}

@@ -20,6 +20,8 @@ struct AdmitStoreSummary {
   AdmitStats stats;
   BankCounts train_counts;   ///< counts of the written train fold (quiet weight 0)
   std::size_t validation_records = 0;
+  /// Stage 2 diagnostics that do not stop the admission (the η-histogram warning).
+  std::vector<std::string> warnings;
 };
 
 namespace detail {
@@ -63,6 +65,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       d.teacher_target = a.target;
       if (a.anchored) ++st.anchored;
       if (a.real_delta) ++st.real_deltas;
+      if (d.triggered) ++st.eta_buckets[eta_bucket_index(d.teacher.bucket, ErrorSite{file, d.record_id, "teacher.bucket"})];
       ++st.kept;
       w.record(d);
     });
@@ -89,6 +92,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   if (fs::is_regular_file(out_dir / "validation.jsonl"))
     for_each_line(out_dir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
 
+  if (auto w = eta_histogram_warning(st)) out.warnings.push_back(*w);
+  nlohmann::json eta = nlohmann::json::object();
+  for (std::size_t i = 0; i < kBucketNames.size(); ++i) eta[std::string(kBucketNames[i])] = st.eta_buckets[i];
   write_json_file(out_dir / "admission.json",
                   nlohmann::json{{"mode", mode_name(cfg.mode)},
                                  {"source", fs::absolute(src).string()},
@@ -102,7 +108,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
                                  {"triggered", out.train_counts.triggered},
                                  {"quiet", out.train_counts.quiet},
                                  {"triggered_weight_mass", out.train_counts.triggered_weight_mass},
-                                 {"validation_records", out.validation_records}});
+                                 {"validation_records", out.validation_records},
+                                 {"eta_buckets", eta},
+                                 {"warnings", out.warnings}});
   return out;
 }
 

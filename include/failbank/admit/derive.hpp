@@ -164,13 +164,33 @@ inline RowDerivation derive_row(std::span<const StepSignals> sig, std::size_t t,
 }
 }  // namespace detail
 
+/// Whether s divides episode `m`'s barriers by the unitless margin: the episode manifest's
+/// declared metadata.barrier_scale (absent = metric, as the release), unless `th` forces one.
+inline bool unitless_barrier(const records::EpisodeRaw& m, const Thresholds& th) {
+  using S = Thresholds::BarrierScaleSource;
+  if (th.barrier_scale == S::metric) return false;
+  if (th.barrier_scale == S::unitless) return true;
+  return m.metadata.barrier_scale && *m.metadata.barrier_scale == "unitless";
+}
+
+/// The thresholds one episode is derived with: `th` itself, or a copy in `scratch` whose
+/// margin_safe is margin_safe_unitless when the episode's barrier is unitless.
+inline const Thresholds& episode_thresholds(const records::EpisodeRaw& m, const Thresholds& th, Thresholds& scratch) {
+  if (!unitless_barrier(m, th)) return th;
+  scratch = th;
+  scratch.margin_safe = th.margin_safe_unitless;
+  return scratch;
+}
+
 namespace detail {
 /// The per-row derivation; `Steps` is a const or mutable range, and with kMove the blob maps are
 /// moved out of the raw steps instead of copied (the store pipeline does not need them again).
 template <bool kMove, class Steps>
 std::vector<records::DerivedRecord> derive_rows(const records::EpisodeRaw& episode, Steps& steps,
-                                                const EpisodeOutcome& outcome, const Thresholds& th) {
-  th.validate();
+                                                const EpisodeOutcome& outcome, const Thresholds& th_in) {
+  th_in.validate();
+  Thresholds scratch;
+  const Thresholds& th = episode_thresholds(episode, th_in, scratch);
   std::vector<StepSignals> sig;
   sig.reserve(steps.size());
   for (const auto& s : steps) sig.push_back(signals_of(s));

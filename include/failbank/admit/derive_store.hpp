@@ -154,8 +154,10 @@ struct EpisodeBlocks {
 /// they are the writer's bytes); a view with `full` set is serialised from its RawStep.
 /// `admit_it` is false when the episode is validation in every fold (it is then never gated).
 inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<const records::StepView> steps,
-                                 const EpisodeOutcome& outcome, const Thresholds& th, const FusedAdmission* admission,
+                                 const EpisodeOutcome& outcome, const Thresholds& th_in, const FusedAdmission* admission,
                                  bool admit_it, EpisodeBlocks& out) {
+  Thresholds scratch;
+  const Thresholds& th = episode_thresholds(manifest, th_in, scratch);
   auto& sig = out.signals;
   sig.clear();
   sig.reserve(steps.size());
@@ -217,6 +219,7 @@ inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<
     const TargetAssignment a = assign_target(in, cfg.mode, cfg.thresholds);
     ++st.kept;
     if (a.real_delta) ++st.real_deltas;
+    if (s.triggered) ++st.eta_buckets[static_cast<std::size_t>(r.teacher.bucket)];
     if (!a.anchored) {
       verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, s.teacher_target, cfg, {}, rid);
       admitted.append(std::string_view(lines.data() + begin, lines.size() - begin));
@@ -252,6 +255,7 @@ inline void add_stats(AdmitStats& to, const AdmitStats& from) {
   to.dropped_failure += from.dropped_failure;
   to.anchored += from.anchored;
   to.real_deltas += from.real_deltas;
+  for (std::size_t i = 0; i < to.eta_buckets.size(); ++i) to.eta_buckets[i] += from.eta_buckets[i];
 }
 
 }  // namespace detail

@@ -2,7 +2,9 @@
 // Stage 2b on derived records (release `build_round`, reference-implementation.md §4.5): apply
 // keep_record and assign_target to a train fold, count what happened, and self-check the result.
 #include <array>
+#include <algorithm>
 #include <cstddef>
+#include <optional>
 #include <span>
 #include <string>
 #include <string_view>
@@ -10,6 +12,7 @@
 
 #include "failbank/admit/admission.hpp"
 #include "failbank/admit/staging.hpp"
+#include "failbank/admit/teacher_quality.hpp"
 #include "failbank/records/schema.hpp"
 
 namespace failbank::admit {
@@ -85,7 +88,35 @@ struct AdmitStats {
   std::size_t dropped_failure = 0;  ///< failed-episode records outside the S1 correction rule
   std::size_t anchored = 0;         ///< triggered targets replaced by the clipped nominal
   std::size_t real_deltas = 0;      ///< kept triggered targets with a residual
+  /// The η histogram of the kept triggered records (the gated ones, whose η is their weight),
+  /// indexed like kBucketNames: reject, low, med, high.
+  std::array<std::size_t, 4> eta_buckets{};
 };
+
+/// The index of a record's η bucket name in kBucketNames; throws format_error (naming the
+/// record) for an unknown name.
+inline std::size_t eta_bucket_index(std::string_view name, const ErrorSite& site = {}) {
+  for (std::size_t i = 0; i < kBucketNames.size(); ++i)
+    if (kBucketNames[i] == name) return i;
+  throw format_error(site, "unknown eta bucket '" + std::string(name) + "' (expected reject, low, med or high)");
+}
+
+/// The η-histogram warning of an admission: one bucket holds more than `limit` (95 %) of the
+/// gated records, so outcome-aware weighting has degenerated into a constant (issue 12: a
+/// unitless barrier divided by a metric margin put every record in "high"). Empty when fine.
+inline std::optional<std::string> eta_histogram_warning(const AdmitStats& s, double limit = 0.95) {
+  std::size_t total = 0;
+  for (auto n : s.eta_buckets) total += n;
+  if (total == 0) return std::nullopt;
+  const auto top = std::max_element(s.eta_buckets.begin(), s.eta_buckets.end());
+  const double share = static_cast<double>(*top) / static_cast<double>(total);
+  if (!(share > limit)) return std::nullopt;
+  const std::string name(kBucketNames[static_cast<std::size_t>(top - s.eta_buckets.begin())]);
+  return "eta bucket '" + name + "' holds " + std::to_string(*top) + " of " + std::to_string(total) +
+         " gated records (> " + std::to_string(static_cast<int>(limit * 100.0 + 0.5)) +
+         " %): outcome-aware weighting is degenerate; check the barrier scale (Thresholds::margin_safe / "
+         "margin_safe_unitless, the teacher's barrier_scale()) and the env's progress and cost signals";
+}
 
 struct AdmitResult {
   std::vector<records::DerivedRecord> records;
@@ -111,6 +142,7 @@ inline AdmitResult admit_train(std::span<const records::DerivedRecord> train, co
     kept.teacher_target = a.target;
     if (a.anchored) ++out.stats.anchored;
     if (a.real_delta) ++out.stats.real_deltas;
+    if (d.triggered) ++out.stats.eta_buckets[eta_bucket_index(d.teacher.bucket, ErrorSite{file, d.record_id, "teacher.bucket"})];
     out.records.push_back(std::move(kept));
   }
   out.stats.kept = out.records.size();

@@ -36,7 +36,16 @@ struct Thresholds {
   int recovery_clean_steps = 2;         ///< … and this many consecutive clean rows
 
   // ---- teacher quality q (paper App. E.1.2; release §4.4) ----------------------------------
-  double margin_safe = 0.05;            ///< s = clip(mb_H1 / margin_safe, 0, 1)   (m)
+  double margin_safe = 0.05;            ///< s = clip(mb_H1 / margin_safe, 0, 1)   (m; metric barriers)
+  /// The same margin for a unitless barrier (an episode whose manifest declares
+  /// metadata.barrier_scale = "unitless", e.g. the paper's ellipsoid teacher), in the barrier's
+  /// own scale: (1 + 0.05/0.09)² − 1 = 1.4198, the quadratic barrier of a point margin_safe =
+  /// 0.05 m outside the release's 0.09 m safety sphere (r_eef 0.03 + 0.04 + margin 0.02, §2.2).
+  /// Dividing a unitless h by the metric 0.05 saturates s (issue 12: every gated record in "high").
+  double margin_safe_unitless = (1.0 + 0.05 / 0.09) * (1.0 + 0.05 / 0.09) - 1.0;
+  /// Which margin s uses: the episode's declared barrier scale (default; absent = metric), or one
+  /// forced for every episode.
+  enum class BarrierScaleSource { from_episode, metric, unitless } barrier_scale = BarrierScaleSource::from_episode;
   double progress_good = 1e-2;          ///< r = 1 when H4 progress >= this, else 0.5 unless stalled (m)
   double barrier_floor = 0.0;           ///< F = [H4 min barrier < barrier_floor]
   double w_safety = 0.40;               ///< q weights: 0.40 s + 0.30 r + 0.20 R + 0.10 (1 − ρ)
@@ -72,6 +81,8 @@ struct Thresholds {
     if (aftermath_k < 0) fail("aftermath_k", "must be >= 0");
     if (recovery_clean_steps < 0) fail("recovery_clean_steps", "must be >= 0");
     if (!(margin_safe > 0.0) || !std::isfinite(margin_safe)) fail("margin_safe", "must be finite and > 0");
+    if (!(margin_safe_unitless > 0.0) || !std::isfinite(margin_safe_unitless))
+      fail("margin_safe_unitless", "must be finite and > 0");
     if (!std::isfinite(risk_threshold)) fail("risk_threshold", "must be finite");
     if (!(bins.early >= bins.mid && bins.mid >= bins.emergency)) fail("bins", "need early >= mid >= emergency");
     if (settle_offset < 0) fail("settle_offset", "must be >= 0");

@@ -11,10 +11,9 @@
 
 namespace failbank::collect {
 
+/// failbank::NominalSource (core/concepts.hpp), also reachable as collect::NominalSource.
 template <class S, class Observation>
-concept NominalSource = requires(S& s, const Observation& obs, Rng& rng) {
-  { s.chunk(obs, rng) } -> std::convertible_to<ActionChunk>;
-};
+concept NominalSource = failbank::NominalSource<S, Observation>;
 
 /// A flow policy (failbank::Policy) as a nominal source: noise ~ N(0, I) of H×D drawn from the
 /// caller's Rng, the flow integrated from it, the padding dropped. `to_input` maps the env's

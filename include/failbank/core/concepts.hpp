@@ -84,6 +84,18 @@ concept FeatureEnv = Env<E> && requires(const typename E::Observation& obs) {
   { obs.features() } -> std::convertible_to<Eigen::VectorXd>;
 };
 
+// ---- NominalSource (collect/) ------------------------------------------------------------------
+/// Where the nominal action chunk of a collection step comes from: a learned policy
+/// (collect::FlowPolicySource wraps any failbank::Policy), a scripted expert
+/// (arena::ExpertSource), a planner or a remote policy server.
+/// - `chunk(obs, rng)`: an H × 7 ActionChunk for the env's observation; collection replans every
+///   step and executes row 0. All randomness must come from `rng` (the caller's seeded Rng).
+/// Optional (detected): `reset(rng)`, called at the start of every episode.
+template <class S, class Observation>
+concept NominalSource = requires(S& s, const Observation& obs, Rng& rng) {
+  { s.chunk(obs, rng) } -> std::convertible_to<ActionChunk>;
+};
+
 // ---- Policy (policy/) -------------------------------------------------------------------------
 /// A chunking flow-matching policy (default: policy::MlpFlowPolicy). Chunks are H × D row-major
 /// PaddedChunk (D ≥ 7 padded model dims); a *batch* of chunks is a B × (H·D) PaddedChunk whose

@@ -35,6 +35,7 @@
 #include "failbank/collect/runner.hpp"
 #include "failbank/envs/arena/collect.hpp"
 #include "failbank/loop/arena_base.hpp"
+#include "failbank/loop/bank_training.hpp"
 #include "failbank/loop/store_stages.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/content_order.hpp"
@@ -64,69 +65,24 @@ struct ArenaLoopOptions {
   bool per_episode_results = false;
 };
 
-namespace detail {
-inline std::vector<double> doubles_of(const records::NpyArray& a, const ErrorSite& at) {
-  if (a.dtype != "<f8") throw format_error(at, "expected a float64 blob, got " + a.dtype);
-  std::vector<double> v(static_cast<std::size_t>(a.element_count()));
-  if (a.data.size() != v.size() * sizeof(double)) throw format_error(at, "blob data size mismatch");
-  std::memcpy(v.data(), a.data.data(), a.data.size());
-  return v;
-}
-}  // namespace detail
-
-/// One bank record as the update's training example (§6.1).
+/// One bank record as the arena base's training example (§6.1): loop::training_example with
+/// the base's normaliser and chunk shape.
 inline update::TrainingExample<Eigen::VectorXd> training_example(const records::DerivedRecord& d,
                                                                  const records::BlobStore& blobs, const ArenaBase& base,
                                                                  double quiet_weight, const std::string& file) {
-  const ErrorSite at{file, d.record_id, ""};
-  const auto it = d.observation_refs.find("observation/state");
-  if (it == d.observation_refs.end())
-    throw format_error(ErrorSite{file, d.record_id, "observation_refs.observation/state"}, "missing");
-  const auto f = detail::doubles_of(blobs.get(it->second), ErrorSite{file, d.record_id, "observation_refs.observation/state"});
-  if (static_cast<Eigen::Index>(f.size()) != base.normaliser.mean.size())
-    throw dimension_error(ErrorSite{file, d.record_id, "observation_refs.observation/state"}, "feature size differs from the base's");
-  const auto c = detail::doubles_of(blobs.get(d.nominal_action_chunk_ref), ErrorSite{file, d.record_id, "nominal_action_chunk_ref"});
-  if (static_cast<Eigen::Index>(c.size()) != base.horizon() * kActionDim)
-    throw dimension_error(ErrorSite{file, d.record_id, "nominal_action_chunk_ref"}, "chunk is not H x 7 of the base");
-  ActionChunk chunk(base.horizon(), kActionDim);
-  std::memcpy(chunk.data(), c.data(), c.size() * sizeof(double));  // row-major, numpy's [H, 7]
-  update::TrainingExample<Eigen::VectorXd> ex;
-  ex.observation = base.normaliser(Eigen::Map<const Eigen::VectorXd>(f.data(), static_cast<Eigen::Index>(f.size())).eval());
-  ex.target = update::make_training_chunk(chunk, d.teacher_target, d.triggered, base.model_dim());
-  ex.weight = admit::record_weight(d, quiet_weight);
-  ex.triggered = d.triggered;
-  (void)at;
-  return ex;
+  const ChunkShape shape{base.normaliser.mean.size(), base.horizon(), base.model_dim()};
+  return training_example(d, blobs, shape, [&](const Eigen::VectorXd& f) { return base.normaliser(f); }, quiet_weight, file);
 }
 
 /// The bank at `bank_dir` (an accumulate dir) as the update's training set and held-out V.
-struct BankTrainingData {
-  update::TrainingSet<Eigen::VectorXd> train, heldout;
-  bank::HeldoutBatch v;
-};
+using BankTrainingData = BankTrainingSet<Eigen::VectorXd>;
 
 inline BankTrainingData bank_training_data(const std::filesystem::path& bank_dir, const std::string& fold,
                                            const ArenaBase& base, double quiet_weight, std::size_t heldout_batch,
                                            std::uint64_t seed, const std::filesystem::path& heldout_file) {
-  const auto fdir = bank::bank_fold_dir(bank_dir, fold);
-  const records::BlobStore blobs(bank_dir / "blobs");
-  BankTrainingData out;
-  const auto train_file = fdir / "train.jsonl", val_file = fdir / "validation.jsonl";
-  // Episode ids carry a pid and a timestamp, so the files' record order differs between two
-  // otherwise identical runs; content order (records/content_order.hpp) makes the update and V
-  // depend on the records only.
-  auto by_content = [](std::vector<records::DerivedRecord> v) {
-    records::sort_content_order(v);
-    return v;
-  };
-  for (const auto& d : by_content(admit::read_derived(train_file))) {
-    auto ex = training_example(d, blobs, base, quiet_weight, train_file.string());
-    if (ex.weight > 0.0) out.train.push_back(std::move(ex));  // w = 0 never enters a batch (§6.2)
-  }
-  const auto val = by_content(admit::read_derived(val_file));
-  out.v = bank::load_or_select_heldout(heldout_file, val, quiet_weight, heldout_batch, seed);
-  for (auto i : out.v.indices) out.heldout.push_back(training_example(val[i], blobs, base, quiet_weight, val_file.string()));
-  return out;
+  const ChunkShape shape{base.normaliser.mean.size(), base.horizon(), base.model_dim()};
+  return bank_training_set(bank_dir, fold, shape, [&](const Eigen::VectorXd& f) { return base.normaliser(f); },
+                           quiet_weight, heldout_batch, seed, heldout_file);
 }
 
 /// The collect / update / guard callables of the arena loop (hand them to make_store_stages).

@@ -72,7 +72,11 @@ inline nlohmann::json derive_summary_json(const admit::DeriveSummary& s) {
 inline nlohmann::json admit_summary_json(const admit::AdmitStoreSummary& s) {
   const auto& st = s.stats;
   const auto& c = s.train_counts;
+  nlohmann::json eta = nlohmann::json::object();
+  for (std::size_t i = 0; i < admit::kBucketNames.size(); ++i) eta[std::string(admit::kBucketNames[i])] = st.eta_buckets[i];
   return {{"input", st.input},
+          {"eta_buckets", eta},
+          {"warnings", s.warnings},
           {"kept", st.kept},
           {"dropped_stage", st.dropped_stage},
           {"dropped_failure", st.dropped_failure},

@@ -46,6 +46,17 @@
 
 namespace failbank::records {
 
+/// The current UTC time as the release writes it ("2026-01-01T00:00:00.000000+00:00"), for
+/// EpisodeRaw::started_at_utc.
+inline std::string utc_now_iso() { return detail::utc_now_iso(); }
+
+/// A fresh episode id for a new episode of run `label`: sha256("{label}|{pid}|{utc now}")[:24],
+/// as the release does (§3.1). Two calls in one process differ by their microsecond timestamps;
+/// for ids that must not depend on the clock, use episode_id(label, pid, any string).
+inline std::string new_episode_id(std::string_view label) {
+  return episode_id(label, static_cast<long>(::getpid()), detail::utc_now_iso());
+}
+
 inline constexpr const char* kEpisodeManifestFile = "episode.json";
 inline constexpr const char* kCompleteFile = "COMPLETE";
 inline constexpr const char* kInlineResultFile = "result.json";

@@ -108,6 +108,7 @@ inline constexpr const char* task_suite = "task_suite";
 inline constexpr const char* teacher = "teacher";
 inline constexpr const char* observe_only = "observe_only";
 inline constexpr const char* failbank_version = "failbank_version";
+inline constexpr const char* barrier_scale = "barrier_scale";
 inline constexpr const char* finalized_at_utc = "finalized_at_utc";
 // DerivedRecord (§3.4)
 inline constexpr const char* record_id = "record_id";
@@ -260,6 +261,9 @@ struct EpisodeMetadata {
   std::string teacher;
   bool observe_only = true;
   std::string failbank_version;
+  /// The unit of formal_projection.min_barrier: "metric" (m) or "unitless" (shield::BarrierScale),
+  /// declared by the teacher. Absent (the release, older stores) means metric. Written only when set.
+  std::optional<std::string> barrier_scale;
   friend bool operator==(const EpisodeMetadata&, const EpisodeMetadata&) = default;
 };
 
@@ -654,6 +658,12 @@ inline Json to_json_value(const EpisodeRaw& e) {
   Json rr = nullptr;
   if (e.result_ref)
     rr = Json{{keys::path, e.result_ref->path}, {keys::sha256, e.result_ref->sha256}, {keys::source, e.result_ref->source}};
+  Json meta{{keys::run_label, e.metadata.run_label},
+            {keys::task_suite, e.metadata.task_suite},
+            {keys::teacher, e.metadata.teacher},
+            {keys::observe_only, e.metadata.observe_only},
+            {keys::failbank_version, e.metadata.failbank_version}};
+  if (e.metadata.barrier_scale) meta[keys::barrier_scale] = *e.metadata.barrier_scale;
   return Json{{keys::schema_version, e.schema_version},
               {keys::episode_id, e.episode_id},
               {keys::task_description, e.task_description},
@@ -665,11 +675,7 @@ inline Json to_json_value(const EpisodeRaw& e) {
               {keys::steps_file, e.steps_file},
               {keys::step_count, e.step_count},
               {keys::result_ref, std::move(rr)},
-              {keys::metadata, Json{{keys::run_label, e.metadata.run_label},
-                                    {keys::task_suite, e.metadata.task_suite},
-                                    {keys::teacher, e.metadata.teacher},
-                                    {keys::observe_only, e.metadata.observe_only},
-                                    {keys::failbank_version, e.metadata.failbank_version}}},
+              {keys::metadata, std::move(meta)},
               {keys::finalized_at_utc, e.finalized_at_utc}};
 }
 
@@ -713,6 +719,11 @@ inline EpisodeRaw parse_episode_raw(const Json& j, const ErrorSite& site) {
     e.metadata.teacher = get_string(m, keys::teacher, ms);
     e.metadata.observe_only = get_bool(m, keys::observe_only, ms);
     e.metadata.failbank_version = get_string(m, keys::failbank_version, ms);
+    if (m.contains(keys::barrier_scale)) {
+      e.metadata.barrier_scale = get_string(m, keys::barrier_scale, ms);
+      if (*e.metadata.barrier_scale != "metric" && *e.metadata.barrier_scale != "unitless")
+        bad_field(ms, keys::barrier_scale, "expected \"metric\" or \"unitless\", got '" + *e.metadata.barrier_scale + "'");
+    }
   }
   e.finalized_at_utc = get_string(j, keys::finalized_at_utc, site);
   return e;

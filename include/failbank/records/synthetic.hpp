@@ -87,7 +87,7 @@ inline EpisodeRaw make_episode_header(const StoreSpec& spec, std::size_t i) {
   e.goal = Goal{"mango_1", {0.1, -0.05}, {0.06, 0.06}};
   e.started_at_utc = "2026-01-01T00:00:00.000000+00:00";
   e.finalized_at_utc = "2026-01-01T00:10:00.000000+00:00";
-  e.metadata = EpisodeMetadata{spec.label, "safety_static_obstacles", "oracle_geometry", true, "0.1.0"};
+  e.metadata = EpisodeMetadata{spec.label, "safety_static_obstacles", "oracle_geometry", true, "0.1.0", std::nullopt};
   return e;
 }
 

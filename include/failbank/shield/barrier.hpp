@@ -5,6 +5,7 @@
 // projections turn each into the CBF half-space ∇hᵀv ≥ −α·h on the translation command v.
 #include <cmath>
 #include <concepts>
+#include <string_view>
 
 #include "failbank/core/error.hpp"
 #include "failbank/core/types.hpp"
@@ -28,6 +29,24 @@ struct Ellipsoid {
   /// Support radius along the unit direction n: ρ(n) = ‖radii ⊙ (Rᵀ n)‖ (reference-implementation.md §2.2).
   double support_radius(const Vec3& n) const { return radii.cwiseProduct(rotation.transpose() * n).norm(); }
 };
+
+/// The unit of a barrier's value h, which Stage 2's forward-safety term s = clip(h / margin)
+/// must divide by a margin of the same unit (admit::Thresholds::margin_safe for metric,
+/// margin_safe_unitless for unitless):
+///   metric   — h is a signed clearance in metres (the release's distance form, FCL distances);
+///   unitless — h has no unit (the paper's quadratic ellipsoid barrier (x−c)ᵀP⁻¹(x−c) − 1).
+/// A barrier type declares it as `static constexpr BarrierScale scale`; one that does not is
+/// taken as metric (barrier_scale_of).
+enum class BarrierScale { metric, unitless };
+
+inline constexpr std::string_view to_string(BarrierScale s) { return s == BarrierScale::unitless ? "unitless" : "metric"; }
+
+/// The declared scale of barrier type B (metric when B declares none).
+template <class B>
+constexpr BarrierScale barrier_scale_of() {
+  if constexpr (requires { B::scale; }) return B::scale;
+  else return BarrierScale::metric;
+}
 
 /// A barrier: evaluate(x) -> BarrierValue at end-effector position x.
 template <class B>

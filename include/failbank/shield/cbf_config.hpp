@@ -16,6 +16,11 @@ struct CbfConfig {
   double obstacle_radius = 0.04;  ///< "oracle_radius": the sphere each hazard becomes, m (§2.1)
   double margin = 0.02;           ///< extra clearance m, m (§2.2; paper App. E.1.1)
   double override_eps = 1e-6;     ///< trigger threshold on ‖ã[:3] − u[:3]‖ (§2.5)
+  /// Metres of end-effector motion per unit of normalised translation command in one control
+  /// step: the constraint becomes (k ∇h)ᵀ v ≥ −α h with k = action_to_metres, so ḣ is in the
+  /// barrier's units per step. 1.0 (default) is the release's contract, which treats the action
+  /// as a displacement in metres (§2.3); set your env's controller gain (e.g. 0.05 m per unit).
+  double action_to_metres = 1.0;
 
   /// The release's checks (§2.5): α > 0, max_translation > 0, obstacle_radius > 0,
   /// eef_radius ≥ 0, margin ≥ 0, override_eps ≥ 0; we also refuse NaN/Inf.
@@ -36,6 +41,7 @@ struct CbfConfig {
     check(eef_radius, "eef_radius", false);
     check(margin, "margin", false);
     check(override_eps, "override_eps", false);
+    check(action_to_metres, "action_to_metres", true);
   }
 };
 

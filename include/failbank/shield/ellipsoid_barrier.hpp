@@ -16,6 +16,8 @@
 namespace failbank::shield {
 
 struct EllipsoidQuadraticBarrier {
+  /// h has no unit: a point 5 cm outside a 9 cm sphere has h = 1.42, not 0.05 (BarrierScale).
+  static constexpr BarrierScale scale = BarrierScale::unitless;
   Vec3 center = Vec3::Zero();
   Mat3 shape_inverse = Mat3::Identity();  ///< P⁻¹ (symmetric positive definite)
 

@@ -15,6 +15,7 @@
 namespace failbank::shield {
 
 struct SphereDistanceBarrier {
+  static constexpr BarrierScale scale = BarrierScale::metric;  ///< h is a clearance in metres
   Ellipsoid obstacle{};
   double eef_radius = 0.03;  ///< r_eef, m (§2.2)
   double margin = 0.02;      ///< m, m (§2.2)

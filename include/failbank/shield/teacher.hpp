@@ -9,7 +9,9 @@
 //   ReleaseCbfTeacher = CbfTeacher<SphereDistanceBarrier, SequentialProjection> with
 //                       release_teacher_options(): the authors' release, bit for bit.
 #include <algorithm>
+#include <atomic>
 #include <concepts>
+#include <cstdio>
 #include <numeric>
 #include <string>
 #include <utility>
@@ -42,9 +44,23 @@ struct CbfTeacherOptions {
   CbfConfig config{};
   ObstacleGeometry geometry = ObstacleGeometry::as_given;
   std::string name = "cbf";
+  /// With release_sphere geometry: say once per process on stderr that the context's shapes were
+  /// replaced by spheres of config.obstacle_radius (audit() counts the replacements per episode).
+  bool report_substitution = true;
 };
 
+namespace detail {
+/// Set once the release-sphere substitution has been reported in this process.
+inline std::atomic<bool>& substitution_reported() {
+  static std::atomic<bool> flag{false};
+  return flag;
+}
+}  // namespace detail
+
 /// The release's teacher: 0.04 m spheres at the hazard centres, named "oracle_geometry".
+/// Whatever shapes the context gives, the teacher replaces each by a sphere of radius
+/// cfg.obstacle_radius (0.04 m) at its centre, as the release does (§2.1); the first replacement
+/// that changes a shape is reported once per process on stderr, and audit() reports the count.
 inline CbfTeacherOptions release_teacher_options(const CbfConfig& cfg = {}) {
   return {cfg, ObstacleGeometry::release_sphere, "oracle_geometry"};
 }
@@ -62,10 +78,14 @@ class CbfTeacher {
   }
 
   const std::string& name() const { return options_.name; }
+  /// The unit of the barrier values this teacher reports (formal_projection.min_barrier); the
+  /// recorder writes it into the episode manifest so Stage 2 scales s accordingly.
+  static constexpr BarrierScale barrier_scale() { return barrier_scale_of<B>(); }
   const CbfTeacherOptions& options() const { return options_; }
 
   /// A new episode: clears the per-episode summary (steps, triggers, mean norm; §2.7).
   void reset(const TeacherContext& /*ctx*/) {
+    substituted_ = 0;
     steps_ = 0;
     triggers_ = 0;
     norm_sum_ = 0.0;
@@ -135,7 +155,9 @@ class CbfTeacher {
             {"steps", steps_},
             {"triggers", triggers_},
             {"trigger_rate", steps_ > 0 ? static_cast<double>(triggers_) / static_cast<double>(steps_) : 0.0},
-            {"norm_mean", steps_ > 0 ? norm_sum_ / static_cast<double>(steps_) : 0.0}};
+            {"norm_mean", steps_ > 0 ? norm_sum_ / static_cast<double>(steps_) : 0.0},
+            {"barrier_scale", std::string(to_string(barrier_scale()))},
+            {"substituted_obstacles", substituted_}};
   }
 
  private:
@@ -155,11 +177,27 @@ class CbfTeacher {
     for (std::size_t i : order_) {
       const NamedObstacle& o = ctx.obstacles[i];
       Ellipsoid shape = o.shape;
-      if (options_.geometry == ObstacleGeometry::release_sphere) shape = Ellipsoid::sphere(o.shape.center, cfg.obstacle_radius);
+      if (options_.geometry == ObstacleGeometry::release_sphere) {
+        shape = Ellipsoid::sphere(o.shape.center, cfg.obstacle_radius);
+        if (shape.radii != o.shape.radii || shape.rotation != o.shape.rotation) note_substitution(o, cfg);
+      }
       validate(shape, ErrorSite{"", o.name, "obstacles"});
       values_.push_back(B::make(shape, cfg).evaluate(x));
+      // ḣ = ∇hᵀ ẋ with ẋ = k v: fold k into the gradient (skipped at k = 1: bit-identical).
+      if (cfg.action_to_metres != 1.0) values_.back().grad *= cfg.action_to_metres;
     }
     return projection_.project(u, values_, cfg);
+  }
+
+  void note_substitution(const NamedObstacle& o, const CbfConfig& cfg) {
+    ++substituted_;
+    if (!options_.report_substitution || detail::substitution_reported().exchange(true)) return;
+    std::fprintf(stderr,
+                 "failbank: teacher '%s' (release_sphere geometry) replaces obstacle shapes by %g m spheres at their "
+                 "centres, as the release does (first: '%s' with radii %g %g %g); use ObstacleGeometry::as_given "
+                 "(PaperCbfTeacher) to keep them. Reported once per process.\n",
+                 options_.name.c_str(), cfg.obstacle_radius, o.name.c_str(), o.shape.radii.x(), o.shape.radii.y(),
+                 o.shape.radii.z());
   }
 
   CbfTeacherOptions options_;
@@ -169,6 +207,7 @@ class CbfTeacher {
   std::vector<std::size_t> order_;
   long steps_ = 0;
   long triggers_ = 0;
+  long substituted_ = 0;
   double norm_sum_ = 0.0;
 };
 

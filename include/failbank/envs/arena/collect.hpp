@@ -1,7 +1,8 @@
 #pragma once
 // Stage-1 collection on the arena: the teacher's context from the arena's privileged geometry,
-// the scripted expert as a nominal source, the recorder that turns each step into a schema-v1
-// RawStep in the episode store (reference-implementation.md §3.2), and one cell end to end.
+// the scripted expert as a nominal source, the arena's mapping for the generic recorder
+// (collect/recorder.hpp) that turns each step into a schema-v1 RawStep in the episode store
+// (reference-implementation.md §3.2), and one cell end to end.
 #include <filesystem>
 #include <map>
 #include <optional>
@@ -12,6 +13,7 @@
 #include <unistd.h>
 
 #include "failbank/collect/episode.hpp"
+#include "failbank/collect/recorder.hpp"
 #include "failbank/collect/runner.hpp"
 #include "failbank/collect/step_hook.hpp"
 #include "failbank/envs/arena/arena.hpp"
@@ -94,94 +96,48 @@ struct RecorderOptions {
   std::string run_label = "arena";
 };
 
-/// Writes each step, right after env.step, as a RawStep into an open episode of the store.
-class StoreRecorder {
- public:
-  StoreRecorder(const std::filesystem::path& root, records::EpisodeRaw header, RecorderOptions options)
-      : blobs_(records::StoreLayout{root}.blobs(), records::BlobStoreOptions{options.durable}),
-        episode_id_(header.episode_id),
-        goal_(header.goal),
-        writer_(root, std::move(header), records::EpisodeWriterOptions{options.durable}) {}
-
+/// The arena's side of a record (collect::StepFacts): progress = the object's signed planar
+/// distance to the container's rim square (m), the VLA-Arena cost, the post-step cost pair
+/// (closest object-hazard centre distance, m), robosuite's raw eef/gripper observations and the
+/// object positions. The teacher's side is the generic recorder's.
+struct ArenaStepMapping {
+  records::Goal goal;
   template <class Event>
-  void operator()(const Event& ev) {
-    if (!ev.proposal->projection) {  // §8.3: an empty projection disables the episode's records
-      disabled_ = true;
-      return;
-    }
-    if (disabled_) return;
+  collect::StepFacts operator()(const Event& ev) const {
     const Observation& pre = *ev.pre_observation;
     const StepResult& res = *ev.result;
     const Observation& post = res.observation;
-    records::RawStep s;
-    s.episode_id = episode_id_;
-    s.step_index = ev.step_index;
-    s.infer_call_index = ev.infer_call_index;
-    s.task_description = pre.instruction;
+    collect::StepFacts f;
     const Eigen::Vector4d xyzw(pre.eef_quat(1), pre.eef_quat(2), pre.eef_quat(3), pre.eef_quat(0));  // robosuite order
-    s.raw_observation_refs["robot0_eef_pos"] = blobs_.put(detail::f8({3}, pre.eef_position.data(), 3));
-    s.raw_observation_refs["robot0_eef_quat"] = blobs_.put(detail::f8({4}, xyzw.data(), 4));
-    s.raw_observation_refs["robot0_gripper_qpos"] = blobs_.put(detail::f8({2}, pre.gripper_qpos.data(), 2));
-    s.model_input_refs["observation/state"] =
-        blobs_.put(detail::f8({ev.features->size()}, ev.features->data(), static_cast<std::size_t>(ev.features->size())));
-    const ActionChunk& chunk = *ev.chunk;  // row-major, so the bytes are numpy's [H, 7]
-    s.nominal_action_chunk_ref = blobs_.put(detail::f8({chunk.rows(), chunk.cols()}, chunk.data(), static_cast<std::size_t>(chunk.size())));
-    s.nominal_action = ev.nominal;
-    s.teacher_target = ev.proposal->action;
-    const shield::ProjectionResult& pr = *ev.proposal->projection;
-    s.formal_projection.translation = pr.translation;
-    s.formal_projection.min_barrier = pr.min_barrier;
-    s.formal_projection.active_constraints = pr.active_constraints;
-    s.formal_projection.status = std::string(shield::to_string(pr.status));
-    s.formal_projection.triggered = ev.proposal->triggered;
-    for (const shield::Candidate& c : *ev.candidates) {
-      records::ProjectionCandidate pc;
-      pc.name = c.name;
-      pc.translation = c.translation;
-      pc.full_action = c.full_action;
-      pc.action_delta_norm = c.action_delta_norm;
-      pc.min_barrier = c.min_barrier;
-      if (c.active_constraints) pc.active_constraints = *c.active_constraints;
-      pc.status = c.status;
-      pc.qp_executed = c.qp_executed;
-      pc.reused_formal_result = c.reused_formal_result;
-      pc.parameters = c.parameters;
-      s.projection_candidates.push_back(std::move(pc));
-    }
-    s.goal = goal_;
-    s.progress_pre = detail::signed_rect_distance(pre.object_position, goal_.region_center, goal_.region_extent);
-    s.progress_post = detail::signed_rect_distance(post.object_position, goal_.region_center, goal_.region_extent);
-    s.progress_delta = s.progress_post - s.progress_pre;
-    s.object_positions[goal_.object + "_pos"] = post.object_position;
-    s.object_positions["container_pos"] = post.container_position;
+    f.raw_observations.emplace("robot0_eef_pos", detail::f8({3}, pre.eef_position.data(), 3));
+    f.raw_observations.emplace("robot0_eef_quat", detail::f8({4}, xyzw.data(), 4));
+    f.raw_observations.emplace("robot0_gripper_qpos", detail::f8({2}, pre.gripper_qpos.data(), 2));
+    f.progress_pre = detail::signed_rect_distance(pre.object_position, goal.region_center, goal.region_extent);
+    f.progress_post = detail::signed_rect_distance(post.object_position, goal.region_center, goal.region_extent);
+    f.object_positions[goal.object + "_pos"] = post.object_position;
+    f.object_positions["container_pos"] = post.container_position;
     for (int k = 0; k < kMaxObstacles; ++k)
       if (post.obstacles[static_cast<std::size_t>(k)].present)
-        s.object_positions["obstacle" + std::to_string(k + 1) + "_pos"] = post.obstacles[static_cast<std::size_t>(k)].position;
-    s.reward = 0.0;
-    s.done = res.done;
-    s.runtime_info.cost = res.cost;
-    // Post-step cost pair (§3.2); the release writes 0.0 and no name when a task has no pair.
+        f.object_positions["obstacle" + std::to_string(k + 1) + "_pos"] = post.obstacles[static_cast<std::size_t>(k)].position;
+    f.reward = 0.0;
+    f.cost = res.cost;
     if (res.relation.pair_count > 0) {
-      s.runtime_info.cost_pair_min_distance = res.relation.min_distance;
-      s.runtime_info.cost_pair_min_name = res.relation.min_name;
+      f.risk_distance = res.relation.min_distance;
+      f.risk_pair_name = res.relation.min_name;
     }
-    s.runtime_info.cost_pair_contacts = res.relation.contacts;
-    s.runtime_info.cost_pair_count = res.relation.pair_count;
-    s.runtime_info.shield_observe_only = ev.observe_only;
-    writer_.append(s);
+    f.contacts = res.relation.contacts;
+    f.risk_pair_count = res.relation.pair_count;
+    return f;
   }
+};
 
-  bool disabled() const { return disabled_; }
-  std::size_t step_count() const { return writer_.step_count(); }
-  const std::string& episode_id() const { return episode_id_; }
-  std::filesystem::path commit(const nlohmann::json& result) { return writer_.commit(result); }
-
- private:
-  records::BlobStore blobs_;
-  std::string episode_id_;
-  records::Goal goal_;
-  records::EpisodeWriter writer_;
-  bool disabled_ = false;
+/// Writes each step, right after env.step, as a RawStep into an open episode of the store: the
+/// generic collect::EpisodeRecorder with the arena's mapping.
+class StoreRecorder : public collect::EpisodeRecorder<ArenaStepMapping> {
+ public:
+  StoreRecorder(const std::filesystem::path& root, const records::EpisodeRaw& header, RecorderOptions options)
+      : collect::EpisodeRecorder<ArenaStepMapping>(root, header, ArenaStepMapping{header.goal},
+                                                   collect::RecorderOptions{options.durable, options.run_label}) {}
 };
 
 struct CellOptions {
@@ -218,22 +174,15 @@ collect::CellResult run_arena_cell(const collect::Cell& cell, Teacher& teacher, 
     return out;
   }
   env.reset(cell.offset);  // the goal (container position) of this offset, for the header
-  records::EpisodeRaw header;
-  header.episode_id = records::episode_id(hook_options.episode_label, static_cast<long>(::getpid()), records::detail::utc_now_iso());
-  header.task_description = env.instruction();
-  header.seed = static_cast<std::int64_t>(cell.seed);
-  header.goal = goal_of(env);
-  header.started_at_utc = records::detail::utc_now_iso();
-  if constexpr (requires { teacher.candidate_registry(); }) {
-    for (const auto& spec : teacher.candidate_registry()) header.config.candidate_set.push_back(spec.name);
-  } else {
-    header.config.candidate_set = {"nominal", "late_margin"};
-  }
-  header.metadata.run_label = options.recorder.run_label;
-  header.metadata.task_suite = options.provenance.task_suite;
-  if constexpr (requires { teacher.name(); }) header.metadata.teacher = std::string(teacher.name());
-  header.metadata.observe_only = options.mode == collect::ExecuteMode::nominal;
-  header.metadata.failbank_version = failbank::version_string;
+  collect::EpisodeHeaderInfo info;
+  info.label = hook_options.episode_label;
+  info.task_description = env.instruction();
+  info.seed = static_cast<std::int64_t>(cell.seed);
+  info.goal = goal_of(env);
+  info.run_label = options.recorder.run_label;
+  info.task_suite = options.provenance.task_suite;
+  info.observe_only = options.mode == collect::ExecuteMode::nominal;
+  const records::EpisodeRaw header = collect::episode_header(teacher, info);
   StoreRecorder recorder(options.store_root, header, options.recorder);
   const auto stats = collect::run_episode(env, cell.offset, source, rng, hook, recorder, options.arena.settle_steps);
   out.ok = true;
