@@ -19,9 +19,9 @@
 #include <CLI/CLI.hpp>
 
 #include "failbank/eval/report.hpp"
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/arena_eval.hpp"
-#include "failbank/loop/arena_stages.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_eval.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "failbank/loop/loop.hpp"
 #include "support.hpp"
 

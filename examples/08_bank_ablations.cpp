@@ -23,9 +23,9 @@
 
 #include <CLI/CLI.hpp>
 
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/arena_stages.hpp"
-#include "failbank/loop/bank_ablations.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
+#include "paper/bank_ablations.hpp"
 #include "failbank/loop/loop.hpp"
 #include "support.hpp"
 

@@ -24,9 +24,9 @@
 #include <CLI/CLI.hpp>
 
 #include "failbank/eval/report.hpp"
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/collection_ablation.hpp"
-#include "failbank/loop/policy_comparison.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "paper/collection_ablation.hpp"
+#include "paper/policy_comparison.hpp"
 #include "support.hpp"
 
 using namespace failbank;

@@ -20,9 +20,9 @@
 #include <CLI/CLI.hpp>
 
 #include "failbank/eval/report.hpp"
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/policy_comparison.hpp"
-#include "failbank/loop/rounds_ablation.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "paper/policy_comparison.hpp"
+#include "paper/rounds_ablation.hpp"
 #include "support.hpp"
 
 using namespace failbank;

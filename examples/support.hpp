@@ -22,7 +22,7 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/eval/results.hpp"
-#include "failbank/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
 
 namespace failbank::examples::support {
 

@@ -46,7 +46,7 @@ admit_test::Episode ellipsoid_episode(std::string id) {
 std::array<std::size_t, 4> histogram(const std::vector<records::DerivedRecord>& recs) {
   std::array<std::size_t, 4> h{};
   for (const auto& d : recs)
-    if (d.triggered) ++h[eta_bucket_index(d.teacher.bucket)];
+    if (d.triggered) ++h[eta_bucket_index(d.teacher.bucket).value()];
   return h;
 }
 

@@ -10,7 +10,7 @@
 
 #include <nlohmann/json.hpp>
 
-#include "failbank/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/records/file_io.hpp"
 
 using namespace failbank;

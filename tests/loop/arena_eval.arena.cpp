@@ -16,7 +16,7 @@
 
 #include "failbank/envs/arena/arena.hpp"
 #include "failbank/envs/arena/layout.hpp"
-#include "failbank/loop/arena_eval.hpp"
+#include "failbank/envs/arena/loop/arena_eval.hpp"
 #include "tiny_arena.hpp"
 
 using namespace failbank;

@@ -8,9 +8,9 @@
 #include <stdexcept>
 #include <string>
 
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/arena_eval.hpp"
-#include "failbank/loop/arena_stages.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_eval.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "failbank/loop/loop.hpp"
 #include "tiny_arena.hpp"
 

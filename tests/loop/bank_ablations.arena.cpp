@@ -11,9 +11,9 @@
 #include <set>
 #include <string>
 
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/arena_stages.hpp"
-#include "failbank/loop/bank_ablations.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
+#include "../../examples/paper/bank_ablations.hpp"
 #include "failbank/loop/loop.hpp"
 #include "tiny_arena.hpp"
 

@@ -11,7 +11,7 @@
 #include <vector>
 
 #include "failbank/envs/arena/arena.hpp"
-#include "failbank/loop/collection_ablation.hpp"
+#include "../../examples/paper/collection_ablation.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/episode_store.hpp"
 #include "tiny_arena.hpp"

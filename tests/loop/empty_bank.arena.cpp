@@ -15,8 +15,8 @@
 #include <filesystem>
 #include <string>
 
-#include "failbank/loop/arena_stages.hpp"
-#include "failbank/loop/collection_ablation.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
+#include "../../examples/paper/collection_ablation.hpp"
 #include "failbank/loop/loop.hpp"
 #include "tiny_arena.hpp"
 

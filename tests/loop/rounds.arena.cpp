@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "failbank/loop/rounds_ablation.hpp"
+#include "../../examples/paper/rounds_ablation.hpp"
 #include "tiny_arena.hpp"
 
 using namespace failbank;

@@ -18,8 +18,8 @@
 #include <string>
 #include <system_error>
 
-#include "failbank/loop/arena_base.hpp"
-#include "failbank/loop/arena_stages.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
 
 namespace failbank::test {
 

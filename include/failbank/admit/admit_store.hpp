@@ -65,7 +65,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       d.teacher_target = a.target;
       if (a.anchored) ++st.anchored;
       if (a.real_delta) ++st.real_deltas;
-      if (d.triggered) ++st.eta_buckets[eta_bucket_index(d.teacher.bucket, ErrorSite{file, d.record_id, "teacher.bucket"})];
+      count_eta(st, d);
       ++st.kept;
       w.record(d);
     });

@@ -93,12 +93,18 @@ struct AdmitStats {
   std::array<std::size_t, 4> eta_buckets{};
 };
 
-/// The index of a record's η bucket name in kBucketNames; throws format_error (naming the
-/// record) for an unknown name.
-inline std::size_t eta_bucket_index(std::string_view name, const ErrorSite& site = {}) {
+/// The index of a record's η bucket name in kBucketNames; nullopt for another name (such a
+/// record is admitted as before, it only stays out of the histogram).
+inline std::optional<std::size_t> eta_bucket_index(std::string_view name) {
   for (std::size_t i = 0; i < kBucketNames.size(); ++i)
     if (kBucketNames[i] == name) return i;
-  throw format_error(site, "unknown eta bucket '" + std::string(name) + "' (expected reject, low, med or high)");
+  return std::nullopt;
+}
+
+/// Count a kept record into the η histogram (triggered records only).
+inline void count_eta(AdmitStats& s, const records::DerivedRecord& d) {
+  if (!d.triggered) return;
+  if (const auto i = eta_bucket_index(d.teacher.bucket)) ++s.eta_buckets[*i];
 }
 
 /// The η-histogram warning of an admission: one bucket holds more than `limit` (95 %) of the
@@ -142,7 +148,7 @@ inline AdmitResult admit_train(std::span<const records::DerivedRecord> train, co
     kept.teacher_target = a.target;
     if (a.anchored) ++out.stats.anchored;
     if (a.real_delta) ++out.stats.real_deltas;
-    if (d.triggered) ++out.stats.eta_buckets[eta_bucket_index(d.teacher.bucket, ErrorSite{file, d.record_id, "teacher.bucket"})];
+    count_eta(out.stats, d);
     out.records.push_back(std::move(kept));
   }
   out.stats.kept = out.records.size();

@@ -34,7 +34,7 @@
 #include "failbank/collect/nominal_source.hpp"
 #include "failbank/collect/runner.hpp"
 #include "failbank/envs/arena/collect.hpp"
-#include "failbank/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/loop/bank_training.hpp"
 #include "failbank/loop/store_stages.hpp"
 #include "failbank/records/blob_store.hpp"

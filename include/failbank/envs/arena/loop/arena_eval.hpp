@@ -30,7 +30,7 @@
 #include "failbank/eval/cost_rows.hpp"
 #include "failbank/eval/outcome.hpp"
 #include "failbank/eval/results.hpp"
-#include "failbank/loop/arena_base.hpp"
+#include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/shield/aegis_teacher.hpp"
 #include "failbank/shield/teacher.hpp"
 

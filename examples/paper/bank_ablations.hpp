@@ -43,8 +43,8 @@
 #include "failbank/eval/bootstrap.hpp"
 #include "failbank/eval/report.hpp"
 #include "failbank/eval/sign_test.hpp"
-#include "failbank/loop/arena_eval.hpp"
-#include "failbank/loop/arena_stages.hpp"
+#include "failbank/envs/arena/loop/arena_eval.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "failbank/records/content_order.hpp"
 #include "failbank/records/sha256.hpp"
 

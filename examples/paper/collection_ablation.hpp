@@ -42,9 +42,9 @@
 #include "failbank/core/error.hpp"
 #include "failbank/eval/atomic_file.hpp"
 #include "failbank/eval/sign_test.hpp"
-#include "failbank/loop/arena_stages.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "failbank/loop/loop.hpp"
-#include "failbank/loop/policy_comparison.hpp"
+#include "policy_comparison.hpp"
 
 namespace failbank::loop {
 

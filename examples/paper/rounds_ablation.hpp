@@ -17,9 +17,9 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/core/error.hpp"
-#include "failbank/loop/arena_stages.hpp"
+#include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "failbank/loop/loop.hpp"
-#include "failbank/loop/policy_comparison.hpp"
+#include "policy_comparison.hpp"
 
 namespace failbank::loop {
 
