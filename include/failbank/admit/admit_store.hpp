@@ -20,16 +20,11 @@ struct AdmitStoreSummary {
   AdmitStats stats;
   BankCounts train_counts;   ///< counts of the written train fold (quiet weight 0)
   std::size_t validation_records = 0;
+  /// Stage 2 diagnostics that do not stop the admission (the η-histogram warning).
+  std::vector<std::string> warnings;
 };
 
 namespace detail {
-inline void link_if_present(const fs::path& src, const fs::path& dst) {
-  std::error_code ec;
-  if (!fs::exists(src, ec) || fs::exists(fs::symlink_status(dst, ec))) return;
-  fs::create_directory_symlink(fs::absolute(src), dst, ec);
-  if (ec) throw io_error(ErrorSite{dst.string(), "", ""}, "cannot symlink to " + src.string() + ": " + ec.message());
-}
-
 inline fs::path fold_path(const fs::path& root, const std::string& fold) { return root / "derived" / "folds" / fold; }
 }  // namespace detail
 
@@ -51,8 +46,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   for (const auto& e : fs::directory_iterator(in_dir))
     if (e.is_regular_file() && e.path().filename() != "train.jsonl")
       copy_file_atomic(e.path(), out_dir / e.path().filename());
-  detail::link_if_present(src / "blobs", dst / "blobs");
-  detail::link_if_present(src / "episodes", dst / "episodes");
+  link_store_data(src, dst);
 
   AdmitStoreSummary out;
   AdmitStats& st = out.stats;
@@ -71,6 +65,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       d.teacher_target = a.target;
       if (a.anchored) ++st.anchored;
       if (a.real_delta) ++st.real_deltas;
+      count_eta(st, d);
       ++st.kept;
       w.record(d);
     });
@@ -97,6 +92,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   if (fs::is_regular_file(out_dir / "validation.jsonl"))
     for_each_line(out_dir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
 
+  if (auto w = eta_histogram_warning(st)) out.warnings.push_back(*w);
+  nlohmann::json eta = nlohmann::json::object();
+  for (std::size_t i = 0; i < kBucketNames.size(); ++i) eta[std::string(kBucketNames[i])] = st.eta_buckets[i];
   write_json_file(out_dir / "admission.json",
                   nlohmann::json{{"mode", mode_name(cfg.mode)},
                                  {"source", fs::absolute(src).string()},
@@ -110,7 +108,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
                                  {"triggered", out.train_counts.triggered},
                                  {"quiet", out.train_counts.quiet},
                                  {"triggered_weight_mass", out.train_counts.triggered_weight_mass},
-                                 {"validation_records", out.validation_records}});
+                                 {"validation_records", out.validation_records},
+                                 {"eta_buckets", eta},
+                                 {"warnings", out.warnings}});
   return out;
 }
 

@@ -72,7 +72,11 @@ inline nlohmann::json derive_summary_json(const admit::DeriveSummary& s) {
 inline nlohmann::json admit_summary_json(const admit::AdmitStoreSummary& s) {
   const auto& st = s.stats;
   const auto& c = s.train_counts;
+  nlohmann::json eta = nlohmann::json::object();
+  for (std::size_t i = 0; i < admit::kBucketNames.size(); ++i) eta[std::string(admit::kBucketNames[i])] = st.eta_buckets[i];
   return {{"input", st.input},
+          {"eta_buckets", eta},
+          {"warnings", s.warnings},
           {"kept", st.kept},
           {"dropped_stage", st.dropped_stage},
           {"dropped_failure", st.dropped_failure},
@@ -96,10 +100,8 @@ struct StoreStages {
 
   nlohmann::json collect(const StageContext& c) { return collect_fn(c); }
   nlohmann::json derive(const StageContext& c) {
-    nlohmann::json j = derive_summary_json(admit::derive_store(c.dir(Stage::collect), options.derive, c.stage_dir));
-    admit::detail::link_if_present(c.dir(Stage::collect) / "blobs", c.stage_dir / "blobs");
-    admit::detail::link_if_present(c.dir(Stage::collect) / "episodes", c.stage_dir / "episodes");
-    return j;
+    // derive_store links the collect dir's blobs/ and episodes/ into the stage dir.
+    return derive_summary_json(admit::derive_store(c.dir(Stage::collect), options.derive, c.stage_dir));
   }
   nlohmann::json admit(const StageContext& c) {
     return admit_summary_json(admit::admit_store(c.dir(Stage::derive), c.stage_dir, options.fold, options.admit));
