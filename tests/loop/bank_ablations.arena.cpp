@@ -23,13 +23,13 @@ namespace fs = std::filesystem;
 
 namespace {
 using test::tiny_base;
-fs::path test_dir(const std::string& name) { return test::process_dir("bank_ablations", name); }
+fs::path ablation_dir(const std::string& name) { return test::process_dir("bank_ablations", name); }
 
 /// One observe-only round on 10 offsets of L1-T2 with the tiny base: the source bank.
 const LoopBank& tiny_bank() {
   static const LoopBank b = [] {
     LoopConfig cfg;
-    cfg.run_dir = test_dir("loop");
+    cfg.run_dir = ablation_dir("loop");
     cfg.rounds = 1;
     auto stages = make_arena_stages(tiny_base(), test::tiny_loop_options(), test::tiny_store_options());
     run_loop(stages, cfg);
@@ -38,7 +38,7 @@ const LoopBank& tiny_bank() {
   return b;
 }
 
-BankAblationOptions tiny_options() {
+BankAblationOptions tiny_ablation_options() {
   BankAblationOptions o;
   o.seed = 5;
   o.recipe.num_steps = 20;
@@ -89,8 +89,8 @@ Vec3 residual(const records::DerivedRecord& d) {
 
 TEST_CASE("bank variants differ from FailBank exactly in the field under test", "[loop][arena][ablation]") {
   const LoopBank& lb = tiny_bank();
-  const auto o = tiny_options();
-  const fs::path out = test_dir("variants");
+  const auto o = tiny_ablation_options();
+  const fs::path out = ablation_dir("variants");
   const auto arms = build_bank_variants(lb.bank_dir, out / "banks", o);
   REQUIRE(arms.size() == 6);
   const auto fb = by_id(arm_of(arms, BankVariant::failbank).bank_dir);
@@ -186,8 +186,8 @@ TEST_CASE("bank variants differ from FailBank exactly in the field under test", 
 
 TEST_CASE("bank ablation records each arm guard decision resumes and pairs the evaluation", "[loop][arena][ablation]") {
   const LoopBank& lb = tiny_bank();
-  const auto o = tiny_options();
-  const fs::path out = test_dir("fits");
+  const auto o = tiny_ablation_options();
+  const fs::path out = ablation_dir("fits");
   const nlohmann::json fp = {{"test", 1}};
   const auto arms = run_bank_fits(lb, tiny_base(), o, out, fp);
   REQUIRE(arms.size() == 6);
@@ -237,7 +237,7 @@ TEST_CASE("bank ablation records each arm guard decision resumes and pairs the e
   auto strict = o;
   strict.variants = {BankVariant::sft0};
   strict.recipe.guard.drift_limit = -1.0;
-  const auto rejected = run_bank_fits(lb, tiny_base(), strict, test_dir("fits_reject"), fp);
+  const auto rejected = run_bank_fits(lb, tiny_base(), strict, ablation_dir("fits_reject"), fp);
   REQUIRE(rejected.size() == 1);
   CHECK_FALSE(rejected[0].accepted());
   CHECK(rejected[0].adapter == kNoCandidate);
