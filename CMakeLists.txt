@@ -17,6 +17,7 @@ option(FAILBANK_BUILD_BENCHMARKS "Build Google Benchmark programs (not run by ct
 option(FAILBANK_BUILD_TOOLS "Build the failbank command-line tool" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_WITH_FCL "Provide the failbank::fcl target (needs libfcl-dev)" ON)
 option(FAILBANK_WITH_ARENA "Provide the failbank::arena target (needs libmujoco-dev)" ON)
+option(FAILBANK_WITH_OPENPI "Provide the failbank::openpi target (needs libboost-dev, libmsgpack-cxx-dev)" ON)
 option(FAILBANK_WERROR "Warnings are errors on our own targets" ${PROJECT_IS_TOP_LEVEL})
 option(FAILBANK_SANITIZE "Build tests with AddressSanitizer + UBSan" OFF)
 option(FAILBANK_INSTALL "Generate the install target" ${PROJECT_IS_TOP_LEVEL})
@@ -50,6 +51,15 @@ if(FAILBANK_WITH_ARENA AND FAILBANK_HAVE_MUJOCO)
   set_target_properties(failbank_arena PROPERTIES EXPORT_NAME arena)
   target_link_libraries(failbank_arena INTERFACE failbank mujoco::mujoco)
   list(APPEND _failbank_export_targets failbank_arena)
+endif()
+
+# ---- failbank::openpi: client for openpi's websocket policy server -----------------------------
+if(FAILBANK_WITH_OPENPI AND FAILBANK_HAVE_OPENPI)
+  add_library(failbank_openpi INTERFACE)
+  add_library(failbank::openpi ALIAS failbank_openpi)
+  set_target_properties(failbank_openpi PROPERTIES EXPORT_NAME openpi)
+  target_link_libraries(failbank_openpi INTERFACE failbank Boost::headers msgpackc-cxx Threads::Threads)
+  list(APPEND _failbank_export_targets failbank_openpi)
 endif()
 
 # ---- subprojects -------------------------------------------------------------------------------

@@ -50,6 +50,16 @@ if(TARGET mujoco::mujoco)
   set(FAILBANK_HAVE_MUJOCO ON)
 endif()
 
+# openpi client: Boost.Beast (header-only, libboost-dev) + msgpack-cxx (libmsgpack-cxx-dev,
+# whose config is named msgpack and whose target is msgpackc-cxx) + threads.
+set(FAILBANK_HAVE_OPENPI OFF)
+find_package(Boost 1.74 QUIET)
+find_package(msgpack 4 CONFIG QUIET)
+find_package(Threads QUIET)
+if(TARGET Boost::headers AND TARGET msgpackc-cxx AND TARGET Threads::Threads)
+  set(FAILBANK_HAVE_OPENPI ON)
+endif()
+
 if(NOT failbank_FIND_QUIETLY)
-  message(STATUS "failbank deps: fcl=${FAILBANK_HAVE_FCL} mujoco=${FAILBANK_HAVE_MUJOCO}")
+  message(STATUS "failbank deps: fcl=${FAILBANK_HAVE_FCL} mujoco=${FAILBANK_HAVE_MUJOCO} openpi=${FAILBANK_HAVE_OPENPI}")
 endif()

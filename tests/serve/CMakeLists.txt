@@ -1,0 +1,8 @@
+# The openpi client against a real server process (tests/serve/openpi_server.py, Debian's
+# python3-websockets + python3-msgpack), and with the arena, observe-only collection through it.
+if(TARGET failbank::openpi)
+  failbank_add_test(test_serve SOURCES openpi_client.test.cpp LIBS failbank::openpi)
+  if(TARGET failbank::arena AND EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/openpi_collect.test.cpp")
+    failbank_add_test(test_serve_arena SOURCES openpi_collect.test.cpp LIBS failbank::openpi failbank::arena)
+  endif()
+endif()
