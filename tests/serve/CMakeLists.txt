@@ -2,7 +2,7 @@
 # python3-websockets + python3-msgpack), and with the arena, observe-only collection through it.
 if(TARGET failbank::openpi)
   failbank_add_test(test_serve SOURCES openpi_client.test.cpp LIBS failbank::openpi)
-  if(TARGET failbank::arena AND EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/openpi_collect.test.cpp")
+  if(TARGET failbank::arena)
     failbank_add_test(test_serve_arena SOURCES openpi_collect.test.cpp LIBS failbank::openpi failbank::arena)
   endif()
 endif()
