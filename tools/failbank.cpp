@@ -5,6 +5,8 @@
 //   failbank inspect PATH [--quiet-weight L]          (PATH: a .jsonl, a fold dir or a root)
 //   failbank sensitivity STORE [--heldout 0] [--mode s1s2]
 //   failbank controls SRC DST [--fold offset_0] [--seed 17] [--quiet-weight L]
+//   failbank export BANK OUT [--fold offset_0] [--quiet-weight L] [--model-dim 32] ...
+//   failbank guard EXPORT --candidate C.safetensors --reference R.safetensors
 // Errors print "failbank <command>: <message>" on stderr and exit non-zero.
 #include <CLI/CLI.hpp>
 
@@ -20,6 +22,8 @@
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/sensitivity.hpp"
 #include "failbank/bank/merge.hpp"
+#include "failbank/bank/export.hpp"
+#include "failbank/update/external_guard.hpp"
 
 namespace fs = std::filesystem;
 using namespace failbank::admit;
@@ -143,6 +147,34 @@ int main(int argc, char** argv) {
   controls->add_option("--seed", ctl_seed, "SHAM direction seed");
   controls->add_option("--quiet-weight", ctl_quiet, "lambda_q the SFT0/SHAM/SFTPOS banks are trained with");
 
+  // ---- export (the bank as a training set for an outside trainer) ----
+  auto* exp = app.add_subcommand("export", "the admitted bank as safetensors + .npy for a PyTorch/JAX trainer");
+  std::string exp_bank, exp_out, exp_normaliser = "bank";
+  failbank::bank::ExportOptions exp_opt;
+  exp->add_option("bank", exp_bank, "admitted (or merged) bank root")->required();
+  exp->add_option("out", exp_out, "output directory (must not exist)")->required();
+  exp->add_option("--fold", exp_opt.fold, "fold directory name");
+  exp->add_option("--quiet-weight", exp_opt.quiet_weight, "lambda_q: weight of quiet anchors");
+  exp->add_option("--model-dim", exp_opt.model_dim, "D: chunks padded to D action dims (openpi: 32)");
+  exp->add_option("--heldout-batch", exp_opt.heldout_batch, "size of the held-out batch V");
+  exp->add_option("--heldout-seed", exp_opt.heldout_seed, "seed selecting V");
+  exp->add_option("--heldout-file", exp_opt.heldout_file, "reuse a persisted V (heldout_batch.json)");
+  exp->add_option("--noise-seed", exp_opt.noise_seed, "seed of V's fixed loss noise, tau and sampling noise");
+  exp->add_option("--supervise-first-k", exp_opt.loss.supervise_first_k, "k of the weighted first-k loss");
+  exp->add_option("--normaliser", exp_normaliser, "bank (paper Eq. 4) or batch (release)");
+
+  // ---- guard (verdict from an outside trainer's outputs on V) ----
+  auto* grd = app.add_subcommand("guard", "paper App. E.7: accept/reject a candidate from its and the reference's outputs on V");
+  std::string grd_export, grd_cand, grd_ref;
+  failbank::update::GuardConfig grd_cfg;
+  int grd_k = 1;
+  grd->add_option("export", grd_export, "the directory written by `failbank export`")->required();
+  grd->add_option("--candidate", grd_cand, "candidate outputs (safetensors: flow_loss [B,H], first_actions [B,D])")->required();
+  grd->add_option("--reference", grd_ref, "reference (base) outputs, same format")->required();
+  grd->add_option("--flow-ratio-limit", grd_cfg.flow_ratio_limit, "tau_loss");
+  grd->add_option("--drift-limit", grd_cfg.drift_limit, "tau_drift");
+  grd->add_option("--supervise-first-k", grd_k, "k of the triggered loss on V");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -219,6 +251,22 @@ int main(int argc, char** argv) {
       for (const auto& b : s.banks)
         std::printf("  %-16s changed %zu, lambda_q %g -> %s\n", std::string(control_name(b.control)).c_str(), b.changed,
                     b.quiet_weight, (fs::path(ctl_dst) / std::string(control_name(b.control))).string().c_str());
+    } else if (*exp) {
+      command = "export";
+      if (exp_normaliser != "bank" && exp_normaliser != "batch")
+        throw failbank::invalid_argument(failbank::ErrorSite{"", "", "--normaliser"}, "expected bank or batch");
+      exp_opt.loss.normaliser = exp_normaliser == "bank" ? failbank::update::Normaliser::bank : failbank::update::Normaliser::batch;
+      const auto s = failbank::bank::export_training_set(exp_bank, exp_out, exp_opt);
+      std::printf("exported %zu train records (%zu with w = 0 left out) and V of %zu to %s: H %ld, D %ld, weight mass %.6g\n",
+                  s.train_records, s.train_dropped_zero_weight, s.heldout_records, exp_out.c_str(), static_cast<long>(s.horizon),
+                  static_cast<long>(s.model_dim), s.bank_weight_mass);
+    } else if (*grd) {
+      command = "guard";
+      failbank::update::WeightedLossConfig lc;
+      lc.supervise_first_k = grd_k;
+      const auto p = failbank::update::external_guard(grd_export, grd_cand, grd_ref, grd_cfg, lc);
+      std::printf("%s\n", failbank::update::guard_point_json(p, grd_cfg).dump(2).c_str());
+      return p.accepted ? 0 : 3;  // 3: a clean verdict of "rejected"
     }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "failbank %s: %s\n", command.c_str(), e.what());
