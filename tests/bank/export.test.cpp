@@ -17,31 +17,13 @@
 #include "failbank/policy/mlp_flow_policy.hpp"
 #include "failbank/records/synthetic.hpp"
 #include "failbank/update/external_guard.hpp"
+#include "export_fixture.hpp"
 #include "test_support.hpp"
 
 using namespace failbank;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path make_bank(const fs::path& base) {
-  records::synthetic::StoreSpec s1;
-  s1.episodes = 12;  // as merge.test's round trip: enough for a triggered S1_early record
-  s1.steps_per_episode = 70;
-  s1.distinct_blobs_per_episode = 2;
-  s1.seed = 11;
-  s1.label = "export_r1";
-  auto s2 = s1;
-  s2.seed = 12;
-  s2.label = "export_r2";
-  records::synthetic::write_store(base / "r1", s1);
-  records::synthetic::write_store(base / "r2", s2);
-  admit::derive_store(base / "r1");
-  admit::derive_store(base / "r2");
-  bank::merge_bank({{"r1", base / "r1"}, {"r2", base / "r2"}}, base / "merged");
-  admit::admit_store(base / "merged", base / "bank");
-  return base / "bank";
-}
-
 std::vector<nlohmann::json> read_lines(const fs::path& p) {
   std::vector<nlohmann::json> out;
   const std::string s = records::detail::read_file(p);
@@ -57,7 +39,7 @@ std::vector<nlohmann::json> read_lines(const fs::path& p) {
 
 TEST_CASE("export writes the bank's training set and V with the in-process target rule, weights and fixed noise", "[bank][export]") {
   const auto base = failbank::test::fresh_dir("export");
-  const fs::path bank_dir = make_bank(base);
+  const fs::path bank_dir = failbank::test::make_export_bank(base);
   bank::ExportOptions opt;
   opt.quiet_weight = 0.1;  // quiet anchors enter too
   opt.model_dim = 8;
@@ -159,7 +141,7 @@ TEST_CASE("export writes the bank's training set and V with the in-process targe
 
 TEST_CASE("guard verdict from written outputs on V equals the in-process guard's", "[bank][export][guard]") {
   const auto base = failbank::test::fresh_dir("export_guard");
-  const fs::path bank_dir = make_bank(base);
+  const fs::path bank_dir = failbank::test::make_export_bank(base);
   bank::ExportOptions opt;
   opt.quiet_weight = 0.1;
   opt.model_dim = 8;
