@@ -47,7 +47,7 @@ ExportedV exported_v(const fs::path& dir) {
 }
 }  // namespace
 
-TEST_CASE("torch trainer: loss and gradient norm equal the C++ weighted loss; guard verdicts equal", "[bank][export][torch]") {
+TEST_CASE("torch trainer: loss and gradient norm equal the C++ weighted loss, and guard verdicts equal", "[bank][export][torch]") {
   const auto base = failbank::test::fresh_dir("torch_parity");
   const fs::path bank_dir = failbank::test::make_export_bank(base);
   bank::ExportOptions opt;

@@ -65,7 +65,7 @@ collect::RunSummary collect_with(const std::vector<collect::Cell>& cells, std::u
 }
 }  // namespace
 
-TEST_CASE("observe-only arena collection through a served policy; a dead server commits nothing half-way and the run resumes") {
+TEST_CASE("observe-only arena collection through a served policy, a dead server commits nothing half-way, and the run resumes") {
   const auto cells = collect::make_cells({0}, {1}, 3, "openpi", 7);
   // The reference: one uninterrupted run.
   const auto ref_dir = temp_dir("openpi_collect_ref");

@@ -291,7 +291,15 @@ class OpenpiClient {
                                    timed_out);
     if (timed_out) fail<openpi_timeout>(ctx, "TCP connect timed out after " + ms(options_.connect_timeout));
     if (ec) fail<openpi_connection_error>(ctx, "cannot connect: " + ec.message());
-    ws_->read_message_max(0);  // openpi has no message size limit
+    // Without TCP_NODELAY, Nagle's algorithm and the peer's delayed ACK stall a large message's
+    // last segment by up to 40 ms (Python's asyncio sets it on every TCP transport).
+    boost::system::error_code nodelay_ec;
+    beast::get_lowest_layer(*ws_).socket().set_option(detail::tcp::no_delay(true), nodelay_ec);
+    ws_->read_message_max(0);   // openpi has no message size limit
+    ws_->auto_fragment(false);  // one frame per message, as openpi's own client sends
+    // A client masks what it sends through this buffer (Beast's default is 4 KiB): small chunks
+    // mean hundreds of writes per image pair, each waking the server's event loop.
+    ws_->write_buffer_bytes(std::size_t{1} << 20);
     if (options_.api_key) {
       const std::string key = *options_.api_key;
       ws_->set_option(websocket::stream_base::decorator(
