@@ -304,8 +304,16 @@ inline void check_blob_refs(const records::DerivedRecord& d, const std::unordere
                            "), which no round's blobs/ provides (the first missing blob; link or copy the store's "
                            "blobs/ into the round root, e.g. admit::link_store_data)");
   };
-  for (const auto& [k, r] : d.observation_refs) check(r, std::string(records::keys::observation_refs) + "." + k);
-  for (const auto& [k, r] : d.raw_observation_refs) check(r, std::string(records::keys::raw_observation_refs) + "." + k);
+  // The field name is appended in place: GCC 12 at -O2 reports a false -Warray-bounds for
+  // std::string(literal) + "." + k (its known basic_string operator+ false positive).
+  auto member = [](std::string_view map, const std::string& key) {
+    std::string field(map);
+    field += '.';
+    field += key;
+    return field;
+  };
+  for (const auto& [k, r] : d.observation_refs) check(r, member(records::keys::observation_refs, k));
+  for (const auto& [k, r] : d.raw_observation_refs) check(r, member(records::keys::raw_observation_refs, k));
   check(d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
 }
 
