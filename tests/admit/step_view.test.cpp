@@ -69,7 +69,7 @@ std::vector<records::RawStep> seeded_steps(std::size_t n, std::uint64_t seed, re
     if (rng.uniform01() < 0.3) s.formal_projection.min_barrier.reset();
     else if (rng.uniform01() < 0.3) s.formal_projection.min_barrier = specials[rng.uniform_index(std::size(specials))];
     if (rng.uniform01() < 0.1) s.raw_observation_refs.clear();
-    if (rng.uniform01() < 0.1) s.nominal_action_chunk_ref.shape.clear();
+    if (rng.uniform01() < 0.1) s.nominal_action_chunk_ref->shape.clear();
     if (rng.uniform01() < 0.2) s.formal_projection.active_constraints = -3;
     out.push_back(std::move(s));
   }

@@ -51,7 +51,7 @@ std::vector<RawStep> seeded_steps(std::size_t n, std::uint64_t seed) {
       if (rng.uniform01() < 0.2) s.projection_candidates.resize(rng.uniform_index(3));
       if (rng.uniform01() < 0.1) s.raw_observation_refs.clear();
       if (rng.uniform01() < 0.1) s.object_positions.clear();
-      if (rng.uniform01() < 0.1) s.nominal_action_chunk_ref.shape.clear();
+      if (rng.uniform01() < 0.1) s.nominal_action_chunk_ref->shape.clear();
       if (rng.uniform01() < 0.2)
         s.recorder_diagnostics = Json{{"a", 1}, {"b", -2}, {"c", 0.5}, {"d", true}, {"e", nullptr}, {"f", "x"}};
       if (rng.uniform01() < 0.1) s.recorder_diagnostics = Json{{"nested", Json::array({1, 2.5, nullptr})}};

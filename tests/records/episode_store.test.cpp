@@ -87,7 +87,12 @@ for shard in sorted(os.listdir(root + '/episodes')):
             assert len(b) == e['size_bytes'] and hashlib.sha256(b).hexdigest() == e['sha256'], name
         man_bytes = open(d + '/episode.json', 'rb').read().decode('ascii')
         man = json.loads(man_bytes)
-        assert canon(man) == man_bytes
+        assert canon(man) + '\n' == man_bytes             # the release's recorder ends it with '\n'
+        assert open(d + '/COMPLETE', 'rb').read().endswith(b'}\n')
+        rr = man['result_ref']                           # what the release's Stage 2a reads
+        res = open(rr['path'], 'rb').read()
+        assert os.path.isabs(rr['path']) and hashlib.sha256(res).hexdigest() == rr['sha256']
+        assert json.loads(res)['init_state_offset'] is not None
         lines = open(d + '/' + man['steps_file'], 'rb').read().decode('ascii').split('\n')
         assert lines[-1] == '' and len(lines) - 1 == man['step_count'] == c['step_count']
         for l in lines[:-1]:
@@ -102,9 +107,10 @@ for rj in blobs:
     ref = json.loads(rj)
     p = root + '/blobs/' + ref['path']
     b = open(p, 'rb').read()
-    assert hashlib.sha256(b).hexdigest() == ref['sha256'] and len(b) == ref['nbytes']
+    assert hashlib.sha256(b).hexdigest() == ref['sha256']
     a = np.load(p, allow_pickle=False)
     assert a.dtype.str == ref['dtype'] and list(a.shape) == ref['shape'], (a.dtype.str, ref)
+    assert a.nbytes == ref['nbytes'], (a.nbytes, ref)   # numpy's nbytes, the release's meaning
 print('verified', n_ep, n_steps, len(blobs))
 )PY");
   INFO(r.out);

@@ -93,7 +93,7 @@ TEST_CASE("Direct raw step parser matches the tree parser", "[records][rawjson]"
 TEST_CASE("Direct raw step parser names file record and field on errors", "[records][rawjson]") {
   const auto steps = varied_steps(1);
   Json j = to_json_value(steps[0]);
-  j["runtime_info"].erase("cost_pair_count");
+  j["runtime_info"].erase("cost");  // the one required member of runtime_info
   const failbank::ErrorSite site{"ep/raw_steps.jsonl", "row 7", ""};
   try {
     (void)parse_raw_step_line(j.dump(), site);
@@ -102,7 +102,7 @@ TEST_CASE("Direct raw step parser names file record and field on errors", "[reco
     const std::string w = e.what();
     CHECK(w.find("ep/raw_steps.jsonl") != std::string::npos);
     CHECK(w.find("row 7") != std::string::npos);
-    CHECK(w.find("runtime_info.cost_pair_count") != std::string::npos);
+    CHECK(w.find("runtime_info.cost") != std::string::npos);
     CHECK(w.find("missing") != std::string::npos);
   }
   j = to_json_value(steps[0]);

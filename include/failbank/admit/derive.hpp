@@ -35,9 +35,12 @@ inline StepSignals signals_of(const records::RawStep& s) {
   out.min_barrier = s.formal_projection.min_barrier ? *s.formal_projection.min_barrier : kMissing;
   out.cost = s.runtime_info.cost;
   out.progress_delta = s.progress_delta;
-  out.risk_distance = s.runtime_info.cost_pair_min_distance;
   // The release stores distance 0.0 and a null pair name when the task has no cost pairs (§4.1).
-  out.has_risk_pairs = s.runtime_info.cost_pair_count > 0 || s.runtime_info.cost_pair_min_name.has_value();
+  // An absent distance (runtime_info with only the cost) is no risk signal at all: it never
+  // crosses, in either mode, as the release's `d is not None and d < RISK_THRESHOLD`.
+  const auto& ri = s.runtime_info;
+  out.risk_distance = ri.cost_pair_min_distance.value_or(kMissing);
+  out.has_risk_pairs = !ri.cost_pair_min_distance || ri.cost_pair_count.value_or(0) > 0 || ri.cost_pair_min_name.has_value();
   return out;
 }
 
@@ -48,8 +51,8 @@ inline StepSignals signals_of(const records::StepView& s) {
   out.min_barrier = s.min_barrier ? *s.min_barrier : kMissing;
   out.cost = s.cost;
   out.progress_delta = s.progress_delta;
-  out.risk_distance = s.cost_pair_min_distance;
-  out.has_risk_pairs = s.cost_pair_count > 0 || s.has_cost_pair_name;
+  out.risk_distance = s.cost_pair_min_distance.value_or(kMissing);
+  out.has_risk_pairs = !s.cost_pair_min_distance || s.cost_pair_count > 0 || s.has_cost_pair_name;
   return out;
 }
 

@@ -40,6 +40,8 @@ namespace failbank::admit {
 /// The manifest's outcome-filter note (the release writes "DISABLED …": every step of every
 /// COMPLETE episode is derived, success or not; §3.4).
 inline constexpr const char* kOutcomeFilterNote = "DISABLED: every step of every COMPLETE episode is derived";
+/// The release's wording of the same note (pipeline/build_derived.py write_folds).
+inline constexpr const char* kReleaseOutcomeFilterNote = "DISABLED -- failures are the point of this collection";
 
 struct DeriveOptions {
   Thresholds thresholds{};
@@ -69,17 +71,28 @@ inline fs::path fold_dir(const fs::path& root, const std::string& offset) {
 }
 
 inline nlohmann::json fold_manifest(const FoldSummary& f, const Thresholds& th) {
+  const char* note = th.release_json_types ? kReleaseOutcomeFilterNote : kOutcomeFilterNote;
   nlohmann::json stages = nlohmann::json::object();
   for (std::size_t i = 0; i < kStages.size(); ++i)
     if (f.stage_counts_train[i] > 0) stages[std::string(stage_name(kStages[i]))] = f.stage_counts_train[i];
   return nlohmann::json{{"schema_version", records::kDerivedSchemaVersion},
                         {"heldout_offset", f.heldout_offset},
-                        {"outcome_filter", kOutcomeFilterNote},
+                        {"outcome_filter", note},
                         {"risk_threshold", th.risk_threshold},
                         {"stage_counts_train", stages},
                         {"train_records", f.train_records},
                         {"validation_records", f.validation_records},
                         {"train_triggered", f.train_triggered}};
+}
+
+/// The bytes of a fold's manifest.json: canonical JSON and a newline (this library), or with
+/// Thresholds::release_json_types the release's `json.dumps(..., indent=2, sort_keys=True)`
+/// without a final newline (nlohmann's dump(2) over its sorted object is that text for these
+/// ASCII keys, integers and the one shortest-repr float).
+inline std::string fold_manifest_text(const FoldSummary& f, const Thresholds& th) {
+  const nlohmann::json m = fold_manifest(f, th);
+  if (th.release_json_types) return m.dump(2);
+  return records::canonical_json(m) + "\n";
 }
 
 /// Stage 2b fused into the derive pass (the whole read -> derive -> admit -> write pipeline):
@@ -160,7 +173,7 @@ inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<
     v.nominal_action = &s.nominal_action;
     if (s.full) {
       v.formal_projection = &s.full->formal_projection;
-      v.nominal_action_chunk_ref = &s.full->nominal_action_chunk_ref;
+      v.nominal_action_chunk_ref = s.full->nominal_action_chunk_ref ? &*s.full->nominal_action_chunk_ref : nullptr;
       v.observation_refs = &s.full->model_input_refs;
       v.raw_observation_refs = &s.full->raw_observation_refs;
     } else {
@@ -176,6 +189,7 @@ inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<
     v.step_index = s.step_index;
     if (r.stage.steps_to_first_risk) v.steps_to_first_risk = *r.stage.steps_to_first_risk;
     v.teacher = teacher_view(r.teacher);
+    v.release_types = th.release_json_types;
     const std::size_t begin = lines.size();
     append_derived_json(lines, v);
     lines.append("\n");
@@ -402,12 +416,13 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   for (std::size_t f = 0; f < nf; ++f) {
     files[f].train->commit();
     files[f].validation->commit();
-    const nlohmann::json manifest = fold_manifest(summary.folds[f], opt.thresholds);
-    write_json_file(fold_dir(out_root, opt.heldout_offsets[f]) / "manifest.json", manifest);
+    const std::string manifest = fold_manifest_text(summary.folds[f], opt.thresholds);
+    records::detail::atomic_write_file(fold_dir(out_root, opt.heldout_offsets[f]) / "manifest.json", manifest, false);
     if (admission) {
       files[f].round_train->commit();
       files[f].round_validation->commit();
-      write_json_file(fold_dir(admission->round_root, opt.heldout_offsets[f]) / "manifest.json", manifest);
+      records::detail::atomic_write_file(fold_dir(admission->round_root, opt.heldout_offsets[f]) / "manifest.json", manifest,
+                                         false);
     }
   }
   for (const fs::path& r : {out_root, admission ? admission->round_root : fs::path{}}) {

@@ -55,9 +55,9 @@ struct DerivedView {
   bool eventual_success = false;
   const Action* teacher_target = nullptr;  ///< schema key executed_action
   const records::FormalProjection* formal_projection = nullptr;
-  std::int64_t infer_call_index = 0;
+  std::optional<std::int64_t> infer_call_index = 0;  ///< nullopt: written null (an Optional raw field)
   const Action* nominal_action = nullptr;
-  const records::BlobRef* nominal_action_chunk_ref = nullptr;
+  const records::BlobRef* nominal_action_chunk_ref = nullptr;  ///< null pointer (and no span): written null
   const records::BlobRefMap* observation_refs = nullptr;
   std::string_view offset;
   const records::Outcomes* outcomes = nullptr;
@@ -70,6 +70,10 @@ struct DerivedView {
   std::optional<std::int64_t> steps_to_first_risk;
   TeacherView teacher;
   bool triggered = false;
+  /// The release's JSON types (pipeline/build_derived.py) instead of this library's: teacher.recovery
+  /// a bool (not 0.0/1.0), an empty aftermath's progress_delta the int 0 (Python's sum([])), and
+  /// an outcome window without finite barriers margin_delta 0.0 (not null). Same values otherwise.
+  bool release_types = false;
   /// Verbatim canonical text of members copied from a raw line (records::StepView::Spans): a
   /// non-empty span is written as is instead of the pointed-to value (whose pointer may then be
   /// null). Only spans proven canonical by records::parse_step_view may be set here.
@@ -92,7 +96,7 @@ inline DerivedView derived_view(const records::DerivedRecord& d) {
   v.formal_projection = &d.formal_projection;
   v.infer_call_index = d.infer_call_index;
   v.nominal_action = &d.nominal_action;
-  v.nominal_action_chunk_ref = &d.nominal_action_chunk_ref;
+  v.nominal_action_chunk_ref = d.nominal_action_chunk_ref ? &*d.nominal_action_chunk_ref : nullptr;
   v.observation_refs = &d.observation_refs;
   v.offset = d.offset;
   v.outcomes = &d.outcomes;
@@ -283,7 +287,7 @@ class DerivedJsonWriter {
     }
     lit("}");
   }
-  void window(const records::OutcomeWindow& w) {
+  void window(const records::OutcomeWindow& w, bool release_types) {
     lit("{\"any_cost\":");
     boolean(w.any_cost);
     lit(",\"available_steps\":");
@@ -291,7 +295,9 @@ class DerivedJsonWriter {
     lit(",\"horizon\":");
     integer(w.horizon);
     lit(",\"margin_delta\":");
-    opt_number(w.margin_delta, "outcomes.margin_delta");
+    // The release: vb[-1] - vb[0] if len(vb) >= 2 else 0.0; ours is null without a finite barrier.
+    if (release_types && !w.margin_delta) lit("0.0");
+    else opt_number(w.margin_delta, "outcomes.margin_delta");
     lit(",\"min_barrier\":");
     opt_number(w.min_barrier, "outcomes.min_barrier");
     lit(",\"progress_delta\":");
@@ -320,7 +326,8 @@ inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
     w.lit(",\"k\":");
     w.integer(a.k);
     w.lit(",\"progress_delta\":");
-    w.number(a.progress_delta, "aftermath.progress_delta");
+    if (d.release_types && a.available_steps == 0) w.lit("0");  // Python's sum() of no rows is the int 0
+    else w.number(a.progress_delta, "aftermath.progress_delta");
     w.lit(",\"recovery\":");
     w.boolean(a.recovery);
     w.lit(",\"repeated_trigger_rate\":");
@@ -360,24 +367,26 @@ inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
     w.lit("}");
   }
   w.lit(",\"infer_call_index\":");
-  w.integer(d.infer_call_index);
+  if (d.infer_call_index) w.integer(*d.infer_call_index);
+  else w.lit("null");
   w.lit(",\"nominal_action\":");
   if (!d.text.nominal_action.empty()) w.raw(d.text.nominal_action);
   else w.vec<kActionDim>(*d.nominal_action, "nominal_action");
   w.lit(",\"nominal_action_chunk_ref\":");
   if (!d.text.nominal_action_chunk_ref.empty()) w.raw(d.text.nominal_action_chunk_ref);
-  else w.blob(*d.nominal_action_chunk_ref);
+  else if (d.nominal_action_chunk_ref) w.blob(*d.nominal_action_chunk_ref);
+  else w.lit("null");
   w.lit(",\"observation_refs\":");
   if (!d.text.model_input_refs.empty()) w.raw(d.text.model_input_refs);
   else w.blobs(*d.observation_refs);
   w.lit(",\"offset\":");
   w.str(d.offset);
   w.lit(",\"outcomes\":{\"H1\":");
-  w.window(d.outcomes->h1);
+  w.window(d.outcomes->h1, d.release_types);
   w.lit(",\"H2\":");
-  w.window(d.outcomes->h2);
+  w.window(d.outcomes->h2, d.release_types);
   w.lit(",\"H4\":");
-  w.window(d.outcomes->h4);
+  w.window(d.outcomes->h4, d.release_types);
   w.lit("},\"quiet\":");
   w.boolean(d.quiet);
   w.lit(",\"raw_observation_refs\":");
@@ -409,7 +418,8 @@ inline void append_derived_json(detail::OutBuffer& out, const DerivedView& d) {
     w.lit(",\"progress_preservation\":");
     w.number(t.progress_preservation, "teacher.progress_preservation");
     w.lit(",\"recovery\":");
-    w.number(t.recovery, "teacher.recovery");
+    if (d.release_types) w.boolean(t.recovery != 0.0);
+    else w.number(t.recovery, "teacher.recovery");
     w.lit(",\"score\":");
     w.number(t.score, "teacher.score");
     w.lit(",\"uses_critic_prediction\":");

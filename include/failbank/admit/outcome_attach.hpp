@@ -1,11 +1,13 @@
 #pragma once
 // Outcome attachment of Stage 2a (reference-implementation.md §3.3): the episode's eventual
 // success and its initial-state offset (the fold key) come from the cell's result.json, found via
-// episode.json's result_ref.path (absolute in the release) or an inline result.json in the
-// episode directory. Fields: episodes[0].success (bool) and init_state_offset (top level, or in
+// episode.json's result_ref.path (absolute in the release's normal path, relative when its rollout
+// was given a relative output path, "result.json" for its inline results) or an inline
+// result.json in the episode directory. Fields: episodes[0].success (bool) and init_state_offset (top level, or in
 // episodes[0]); the offset is stored as a string. episodes[0].policy_induced_cost is not used.
 #include <filesystem>
 #include <string>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -41,29 +43,46 @@ inline EpisodeOutcome parse_result_json(const nlohmann::json& j, const std::stri
   return out;
 }
 
-/// Resolve one loaded episode's outcome. A relative result_ref.path is taken relative to the
-/// episode directory. When result_ref carries a sha256 it must match the file (fail-closed).
+/// Resolve one loaded episode's outcome. Candidates, in order: result_ref.path as the release
+/// resolves it (absolute, or relative to the working directory: pipeline/build_derived.py opens
+/// `Path(rp)`), a relative result_ref.path against the episode directory, then the episode's own
+/// result.json. When result_ref carries a sha256, the first candidate whose bytes match it is the
+/// result (a file that exists but does not match is skipped, and if none matches the episode is
+/// refused naming the file and result_ref.sha256: fail-closed); without a checksum the first
+/// existing candidate is.
 inline EpisodeOutcome resolve_outcome(const std::filesystem::path& dir, const records::EpisodeRaw& manifest) {
   namespace fs = std::filesystem;
-  fs::path file = dir / records::kInlineResultFile;
-  std::error_code ec;
-  const bool inline_result = fs::is_regular_file(file, ec);
-  if (!inline_result) {
-    if (!manifest.result_ref)
-      throw format_error(ErrorSite{(dir / records::kEpisodeManifestFile).string(), manifest.episode_id,
-                                   records::keys::result_ref},
-                         "no result_ref and no inline result.json: the episode outcome is unknown");
-    file = manifest.result_ref->path;
-    if (file.is_relative()) file = dir / file;
+  std::vector<fs::path> candidates;
+  if (manifest.result_ref && !manifest.result_ref->path.empty()) {
+    const fs::path p = manifest.result_ref->path;
+    candidates.push_back(p);
+    if (p.is_relative()) candidates.push_back(dir / p);
   }
-  const std::string text = records::detail::read_file(file);
-  if (!inline_result && !manifest.result_ref->sha256.empty() &&
-      records::sha256_hex(text) != manifest.result_ref->sha256)
-    throw format_error(ErrorSite{file.string(), manifest.episode_id, "result_ref.sha256"},
+  candidates.push_back(dir / records::kInlineResultFile);
+  const std::string want = manifest.result_ref ? manifest.result_ref->sha256 : std::string();
+  std::error_code ec;
+  std::string mismatch;
+  for (const fs::path& file : candidates) {
+    if (!fs::is_regular_file(file, ec)) continue;
+    const std::string text = records::detail::read_file(file);
+    if (!want.empty() && records::sha256_hex(text) != want) {
+      if (mismatch.empty()) mismatch = file.string();
+      continue;
+    }
+    const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
+    if (j.is_discarded()) throw format_error(ErrorSite{file.string(), manifest.episode_id, ""}, "not valid JSON");
+    return parse_result_json(j, file.string());
+  }
+  if (!mismatch.empty())
+    throw format_error(ErrorSite{mismatch, manifest.episode_id, "result_ref.sha256"},
                        "result.json does not match the checksum in episode.json");
-  const nlohmann::json j = nlohmann::json::parse(text, nullptr, false);
-  if (j.is_discarded()) throw format_error(ErrorSite{file.string(), manifest.episode_id, ""}, "not valid JSON");
-  return parse_result_json(j, file.string());
+  if (!manifest.result_ref)
+    throw format_error(ErrorSite{(dir / records::kEpisodeManifestFile).string(), manifest.episode_id,
+                                 records::keys::result_ref},
+                       "no result_ref and no inline result.json: the episode outcome is unknown");
+  throw format_error(ErrorSite{(dir / records::kEpisodeManifestFile).string(), manifest.episode_id, "result_ref.path"},
+                     "result file '" + manifest.result_ref->path +
+                         "' not found (as given, against the episode directory, or inline)");
 }
 
 inline EpisodeOutcome resolve_outcome(const records::LoadedEpisode& ep) { return resolve_outcome(ep.dir, ep.manifest); }

@@ -64,6 +64,11 @@ struct Thresholds {
   double target_identity_eps = 1e-9;    ///< target equals the clipped nominal when ‖Δ‖ <= this
   double max_translation = 1.0;         ///< nominal translation clip (teacher box, release §2.3)
 
+  // ---- output format (not a threshold: no value depends on it) --------------------------------
+  /// Write derived records and fold manifests with the release's JSON types and layout
+  /// (admit::DerivedView::release_types, fold_manifest_text): the bytes of its build_derived.py.
+  bool release_json_types = false;
+
   /// Throws invalid_argument (field named) when a value is out of range.
   void validate() const {
     auto fail = [](const char* field, const char* what) {
@@ -88,6 +93,7 @@ inline Thresholds release_thresholds() {
   Thresholds t;
   t.settle_offset = 10;
   t.missing_pairs_inside_risk = true;
+  t.release_json_types = true;
   return t;
 }
 

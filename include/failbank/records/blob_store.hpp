@@ -2,7 +2,11 @@
 // The content-addressed blob store blobs/<sha[:2]>/<sha256>.npy (reference-implementation.md §3.1).
 //
 // A blob's name is the SHA-256 of its file bytes, so two writers storing the same array write the
-// same bytes under the same name. A writer never writes the final name directly: it writes a temp
+// same bytes under the same name. A reference's `nbytes` is the array's data bytes (numpy's
+// `value.nbytes`, what the release's records/blobs.py writes); stores written by this library
+// before that change hold the .npy file size there. Readers accept both meanings, decided by the
+// blob's .npy header (detail::nbytes_matches): the two can never coincide, since the header is
+// at least 64 bytes. A writer never writes the final name directly: it writes a temp
 // file beside it, fsyncs, then link(2)s it to the final name. link fails with EEXIST instead of
 // overwriting, so concurrent writers (threads or processes) never clash and a reader never sees a
 // half-written blob; the loser just removes its temp file.
@@ -12,6 +16,7 @@
 
 #include <cerrno>
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <string_view>
 
@@ -22,6 +27,36 @@
 #include "failbank/records/sha256.hpp"
 
 namespace failbank::records {
+
+namespace detail {
+/// Data bytes of an encoded .npy blob (file size minus magic, length field and header), or
+/// nullopt when `bytes` does not start like a .npy file.
+inline std::optional<std::size_t> npy_data_bytes(std::string_view bytes) {
+  if (bytes.size() < 10 || bytes.substr(0, 6) != kNpyMagic) return std::nullopt;
+  const auto major = static_cast<unsigned char>(bytes[6]);
+  std::size_t header_len = 0, prefix = 0;
+  if (major == 1) {
+    header_len = static_cast<unsigned char>(bytes[8]) | (static_cast<std::size_t>(static_cast<unsigned char>(bytes[9])) << 8);
+    prefix = 10;
+  } else if ((major == 2 || major == 3) && bytes.size() >= 12) {
+    for (int i = 0; i < 4; ++i)
+      header_len |= static_cast<std::size_t>(static_cast<unsigned char>(bytes[static_cast<std::size_t>(8 + i)])) << (8 * i);
+    prefix = 12;
+  } else {
+    return std::nullopt;
+  }
+  if (bytes.size() < prefix + header_len) return std::nullopt;
+  return bytes.size() - prefix - header_len;
+}
+
+/// True when a reference's nbytes fits the blob: the array's data bytes (the release's meaning,
+/// written since schema-v1 interop) or the whole file's size (this library's older stores).
+inline bool nbytes_matches(std::int64_t nbytes, std::string_view bytes) {
+  if (nbytes == static_cast<std::int64_t>(bytes.size())) return true;
+  const auto data = npy_data_bytes(bytes);
+  return data && nbytes == static_cast<std::int64_t>(*data);
+}
+}  // namespace detail
 
 struct BlobStoreOptions {
   /// fsync each new blob and its shard directory before returning (so an episode's COMPLETE can
@@ -47,14 +82,17 @@ class BlobStore {
   BlobRef put(const NpyArray& a) { return put_encoded(npy_encode(a), a.dtype, a.shape); }
 
   /// Store already-encoded .npy bytes (whose dtype/shape the caller states for the reference).
+  /// The reference's nbytes is the data size the header announces (numpy's `nbytes`).
   BlobRef put_encoded(std::string_view npy_bytes, std::string dtype, std::vector<std::int64_t> shape) {
+    const auto data_bytes = detail::npy_data_bytes(npy_bytes);
+    if (!data_bytes) throw invalid_argument(ErrorSite{"", "", keys::nbytes}, "BlobStore::put_encoded: bytes are not a .npy file");
     BlobRef ref;
     ref.kind = "npy";
     ref.sha256 = sha256_hex(npy_bytes);
     ref.path = relative_path(ref.sha256);
     ref.dtype = std::move(dtype);
     ref.shape = std::move(shape);
-    ref.nbytes = static_cast<std::int64_t>(npy_bytes.size());
+    ref.nbytes = static_cast<std::int64_t>(*data_bytes);
     const std::filesystem::path final_path = dir_ / ref.path;
     struct stat st {};
     if (::stat(final_path.c_str(), &st) == 0) {
@@ -78,7 +116,8 @@ class BlobStore {
 
   /// Check that a referenced blob exists with the right size and SHA-256. Returns "" when good,
   /// else the reason (the store is only read).
-  std::string check(const BlobRef& ref) const {
+  /// `file_size` / `data_size`, when given, receive the verified blob's sizes.
+  std::string check(const BlobRef& ref, std::int64_t* file_size = nullptr, std::int64_t* data_size = nullptr) const {
     if (!is_lower_hex(ref.sha256, 64)) return "blob reference has a malformed sha256 '" + ref.sha256 + "'";
     if (ref.path != relative_path(ref.sha256)) return "blob path '" + ref.path + "' does not match its sha256";
     const std::filesystem::path p = dir_ / ref.path;
@@ -88,10 +127,20 @@ class BlobStore {
     } catch (const io_error& e) {
       return std::string("blob missing or unreadable: ") + e.what();
     }
-    if (static_cast<std::int64_t>(bytes.size()) != ref.nbytes)
-      return "blob " + p.string() + " has " + std::to_string(bytes.size()) + " bytes, reference says " + std::to_string(ref.nbytes);
+    if (!detail::nbytes_matches(ref.nbytes, bytes))
+      return "blob " + p.string() + " has " + std::to_string(detail::npy_data_bytes(bytes).value_or(0)) + " data bytes (" +
+             std::to_string(bytes.size()) + " file bytes), reference nbytes says " + std::to_string(ref.nbytes);
     if (sha256_hex(bytes) != ref.sha256) return "blob " + p.string() + " fails its sha256 check";
+    if (file_size) *file_size = static_cast<std::int64_t>(bytes.size());
+    if (data_size) *data_size = static_cast<std::int64_t>(detail::npy_data_bytes(bytes).value_or(0));
     return {};
+  }
+
+  /// An Optional reference (nominal_action_chunk_ref may be null in the release's schema): a null
+  /// one is a format_error, since the caller needs the array.
+  NpyArray get(const std::optional<BlobRef>& ref) const {
+    if (!ref) throw format_error(ErrorSite{dir_.string(), "", ""}, "the blob reference is null (no array was recorded)");
+    return get(*ref);
   }
 
   /// Load and verify a blob; throws format_error/io_error naming the blob's path.
@@ -101,8 +150,11 @@ class BlobStore {
     const std::filesystem::path p = dir_ / ref.path;
     const std::string bytes = detail::read_file(p);
     const ErrorSite site{p.string(), "", ""};
-    if (static_cast<std::int64_t>(bytes.size()) != ref.nbytes)
-      throw format_error(site, "blob size " + std::to_string(bytes.size()) + " != reference nbytes " + std::to_string(ref.nbytes));
+    if (!detail::nbytes_matches(ref.nbytes, bytes))
+      throw format_error(ErrorSite{p.string(), "", keys::nbytes},
+                         "reference nbytes " + std::to_string(ref.nbytes) + " is neither the blob's data bytes (" +
+                             std::to_string(detail::npy_data_bytes(bytes).value_or(0)) + ") nor its file size (" +
+                             std::to_string(bytes.size()) + ")");
     if (sha256_hex(bytes) != ref.sha256) throw format_error(site, "blob fails its sha256 check");
     return npy_decode(bytes, site);
   }

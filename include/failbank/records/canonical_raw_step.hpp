@@ -540,7 +540,10 @@ class CanonicalStepParser {
     next_key(keys::infer_call_index); s.infer_call_index = integer();
     next_key(keys::model_input_refs); sorted_map(s.model_input_refs, [&](BlobRef& b) { blob(b); });
     next_key(keys::nominal_action); vec<kActionDim>(s.nominal_action);
-    next_key(keys::nominal_action_chunk_ref); blob(s.nominal_action_chunk_ref);
+    // null (an Optional member) is not canonical here: the general parser takes such lines.
+    next_key(keys::nominal_action_chunk_ref);
+    if (!s.nominal_action_chunk_ref) s.nominal_action_chunk_ref.emplace();
+    blob(*s.nominal_action_chunk_ref);
     next_key(keys::object_positions); sorted_map(s.object_positions, [&](Vec3& v) { vec<3>(v); });
     next_key(keys::progress_delta); s.progress_delta = finite();
     next_key(keys::progress_post); s.progress_post = finite();

@@ -49,6 +49,8 @@ namespace failbank::records {
 inline constexpr const char* kEpisodeManifestFile = "episode.json";
 inline constexpr const char* kCompleteFile = "COMPLETE";
 inline constexpr const char* kInlineResultFile = "result.json";
+/// result_ref.source of a result written into the episode directory (the release's "inline").
+inline constexpr const char* kInlineResultSource = "inline";
 inline constexpr const char* kChecksumsKey = "checksums";
 inline constexpr const char* kSizeBytesKey = "size_bytes";
 inline constexpr const char* kCompletedAtKey = "completed_at_utc";
@@ -133,9 +135,10 @@ class EpisodeWriter {
     if (buffer_.size() >= kFlushBytes) flush();
   }
 
-  /// Publish the episode: episode.json (with step_count and finalized_at_utc), an optional inline
-  /// result.json, COMPLETE with the checksums, then the rename into episodes/. Returns the final
-  /// directory.
+  /// Publish the episode: an optional inline result.json, episode.json (with step_count,
+  /// finalized_at_utc and, for an inline result without a caller-given result_ref, a result_ref
+  /// with the result's absolute final path, sha256 and source "inline"), COMPLETE with the
+  /// checksums, then the rename into episodes/. Returns the final directory.
   std::filesystem::path commit(std::optional<Json> inline_result = std::nullopt) {
     if (committed_) throw invalid_argument("EpisodeWriter::commit called twice");
     flush();
@@ -145,26 +148,34 @@ class EpisodeWriter {
 
     header_.step_count = static_cast<std::int64_t>(steps_);
     if (header_.finalized_at_utc.empty()) header_.finalized_at_utc = detail::utc_now_iso();
-    const std::string manifest = canonical_json(to_json_value(header_));
+    const std::filesystem::path final_dir = layout_.episode_dir(header_.episode_id);
+    // Every JSON file ends with '\n', as the release's recorder writes them (records/recorder.py).
+    std::string result_text;
+    if (inline_result) {
+      result_text = canonical_json(*inline_result) + "\n";
+      detail::write_new_file(dir_ / kInlineResultFile, result_text, options_.durable);
+      // The release's Stage 2a finds the outcome only through result_ref.path (it never looks for
+      // an inline file), so the reference names the file where it will live after the rename.
+      if (!header_.result_ref)
+        header_.result_ref = ResultRef{std::filesystem::absolute(final_dir / kInlineResultFile).string(),
+                                       sha256_hex(result_text), kInlineResultSource};
+    }
+    const std::string manifest = canonical_json(to_json_value(header_)) + "\n";
     detail::write_new_file(dir_ / kEpisodeManifestFile, manifest, options_.durable);
 
     Json checksums = Json::object();
     checksums[kEpisodeManifestFile] = Json{{keys::sha256, sha256_hex(manifest)}, {kSizeBytesKey, manifest.size()}};
     checksums[header_.steps_file] = Json{{keys::sha256, steps_hash_.hex_digest()}, {kSizeBytesKey, steps_bytes_}};
-    if (inline_result) {
-      const std::string r = canonical_json(*inline_result);
-      detail::write_new_file(dir_ / kInlineResultFile, r, options_.durable);
-      checksums[kInlineResultFile] = Json{{keys::sha256, sha256_hex(r)}, {kSizeBytesKey, r.size()}};
-    }
+    if (inline_result)
+      checksums[kInlineResultFile] = Json{{keys::sha256, sha256_hex(result_text)}, {kSizeBytesKey, result_text.size()}};
     const Json complete{{keys::schema_version, std::string(kRawSchemaVersion)},
                         {keys::episode_id, header_.episode_id},
                         {keys::step_count, header_.step_count},
                         {kChecksumsKey, std::move(checksums)},
                         {kCompletedAtKey, detail::utc_now_iso()}};
-    detail::write_new_file(dir_ / kCompleteFile, canonical_json(complete), options_.durable);
+    detail::write_new_file(dir_ / kCompleteFile, canonical_json(complete) + "\n", options_.durable);
     if (options_.durable) detail::fsync_dir(dir_);
 
-    const std::filesystem::path final_dir = layout_.episode_dir(header_.episode_id);
     detail::make_dirs(final_dir.parent_path());
     if (::rename(dir_.c_str(), final_dir.c_str()) != 0) detail::throw_io(final_dir, "cannot publish episode (rename)", errno);
     if (options_.durable) {
@@ -271,24 +282,30 @@ struct ViewScratch {
 namespace detail {
 
 /// Digests of blobs already verified during a scan, shared by the loading threads. A blob is
-/// hashed once per store, not once per episode or step.
+/// hashed once per store, not once per episode or step. Kept per blob: its file size and its
+/// .npy data bytes, the two meanings a reference's nbytes may have (blob_store.hpp).
 class VerifiedBlobs {
  public:
-  /// The verified size of blob `sha`, if it was verified.
-  std::optional<std::int64_t> find(std::string_view sha) const {
+  struct Sizes {
+    std::int64_t file = 0;
+    std::int64_t data = 0;
+    bool fits(std::int64_t nbytes) const { return nbytes == file || nbytes == data; }
+  };
+  /// The verified sizes of blob `sha`, if it was verified.
+  std::optional<Sizes> find(std::string_view sha) const {
     std::lock_guard<std::mutex> lk(m_);
     auto it = sizes_.find(sha);
     if (it == sizes_.end()) return std::nullopt;
     return it->second;
   }
-  void insert(std::string_view sha, std::int64_t size) {
+  void insert(std::string_view sha, Sizes sizes) {
     std::lock_guard<std::mutex> lk(m_);
-    sizes_.emplace(std::string(sha), size);
+    sizes_.emplace(std::string(sha), sizes);
   }
 
  private:
   mutable std::mutex m_;
-  std::map<std::string, std::int64_t, std::less<>> sizes_;
+  std::map<std::string, Sizes, std::less<>> sizes_;
 };
 
 /// True iff `path` is blobs/-relative "<sha[:2]>/<sha>.npy" (BlobStore::relative_path, without
@@ -713,14 +730,15 @@ class StoreReader {
       // hashed blobs, then the file itself.
       if (!is_lower_hex(r.sha256, 64)) return "blob reference has a malformed sha256 '" + r.sha256 + "'";
       if (!detail::blob_path_matches(r.path, r.sha256)) return "blob path '" + r.path + "' does not match its sha256";
-      if (const auto size = verified_.find(r.sha256)) {
-        if (*size != r.nbytes)
-          return "blob " + (blobs_.dir() / r.path).string() + " has " + std::to_string(*size) + " bytes, reference says " +
-                 std::to_string(r.nbytes);
+      if (const auto sizes = verified_.find(r.sha256)) {
+        if (!sizes->fits(r.nbytes))
+          return "blob " + (blobs_.dir() / r.path).string() + " has " + std::to_string(sizes->data) + " data bytes (" +
+                 std::to_string(sizes->file) + " file bytes), reference nbytes says " + std::to_string(r.nbytes);
       } else {
-        std::string why = blobs_.check(r);
+        detail::VerifiedBlobs::Sizes got;
+        std::string why = blobs_.check(r, &got.file, &got.data);
         if (!why.empty()) return why;
-        verified_.insert(r.sha256, r.nbytes);
+        verified_.insert(r.sha256, got);
       }
       seen.insert_or_assign(r.sha256, r.nbytes);
       return {};
@@ -729,7 +747,8 @@ class StoreReader {
       if (auto w = check(r); !w.empty()) return "raw_observation_refs." + k + ": " + w;
     for (const auto& [k, r] : s.model_input_refs)
       if (auto w = check(r); !w.empty()) return "model_input_refs." + k + ": " + w;
-    if (auto w = check(s.nominal_action_chunk_ref); !w.empty()) return "nominal_action_chunk_ref: " + w;
+    if (s.nominal_action_chunk_ref)
+      if (auto w = check(*s.nominal_action_chunk_ref); !w.empty()) return "nominal_action_chunk_ref: " + w;
     return {};
   }
 

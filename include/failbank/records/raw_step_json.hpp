@@ -92,6 +92,10 @@ class CanonicalWriter {
     out_ += ']';
     close();
   }
+  void opt_blob(const std::optional<BlobRef>& b) {
+    if (b) blob(*b);
+    else out_ += "null";
+  }
   void blobs(const BlobRefMap& m) {
     open();
     bool first = true;
@@ -139,10 +143,10 @@ inline void append_raw_step_json(std::string& out, const RawStep& s) {
   w.key(keys::teacher_target); w.vec<kActionDim>(s.teacher_target, keys::teacher_target);
   w.key(keys::formal_projection); w.formal(s.formal_projection);
   w.key(keys::goal); w.goal(s.goal);
-  w.key(keys::infer_call_index); w.integer(s.infer_call_index);
+  w.key(keys::infer_call_index); w.opt_integer(s.infer_call_index);
   w.key(keys::model_input_refs); w.blobs(s.model_input_refs);
   w.key(keys::nominal_action); w.vec<kActionDim>(s.nominal_action, keys::nominal_action);
-  w.key(keys::nominal_action_chunk_ref); w.blob(s.nominal_action_chunk_ref);
+  w.key(keys::nominal_action_chunk_ref); w.opt_blob(s.nominal_action_chunk_ref);
   w.key(keys::object_positions);
   w.open();
   {
@@ -183,14 +187,15 @@ inline void append_raw_step_json(std::string& out, const RawStep& s) {
   w.key(keys::reward); w.number(s.reward, keys::reward);
   w.key(keys::runtime_info);
   {
+    // Absent members are omitted (schema.hpp to_json_value(RuntimeInfo) has the same rule).
     const auto& r = s.runtime_info;
     w.open();
     w.key(keys::cost, true); w.number(r.cost, keys::cost);
-    w.key(keys::cost_pair_contacts); w.integer(r.cost_pair_contacts);
-    w.key(keys::cost_pair_count); w.integer(r.cost_pair_count);
-    w.key(keys::cost_pair_min_distance); w.number(r.cost_pair_min_distance, keys::cost_pair_min_distance);
-    w.key(keys::cost_pair_min_name); w.opt_str(r.cost_pair_min_name);
-    w.key(keys::shield_observe_only); w.boolean(r.shield_observe_only);
+    if (r.cost_pair_contacts) { w.key(keys::cost_pair_contacts); w.integer(*r.cost_pair_contacts); }
+    if (r.cost_pair_count) { w.key(keys::cost_pair_count); w.integer(*r.cost_pair_count); }
+    if (r.cost_pair_min_distance) { w.key(keys::cost_pair_min_distance); w.number(*r.cost_pair_min_distance, keys::cost_pair_min_distance); }
+    if (r.cost_pair_min_distance || r.cost_pair_min_name) { w.key(keys::cost_pair_min_name); w.opt_str(r.cost_pair_min_name); }
+    if (r.shield_observe_only) { w.key(keys::shield_observe_only); w.boolean(*r.shield_observe_only); }
     w.close();
   }
   w.key(keys::schema_version); w.str(s.schema_version);
@@ -208,14 +213,15 @@ inline std::string raw_step_json(const RawStep& s) {
 // ---- direct parser ---------------------------------------------------------------------------------
 namespace detail {
 
-/// Tracks which required members an object had; names the first missing one.
+/// Tracks which required members an object had; names the first missing one. A nullptr name
+/// is an optional member (its bit is not checked).
 struct Required {
   std::uint64_t seen = 0;
   void mark(int bit) { seen |= (1ULL << bit); }
   void check(JsonCursor& c, std::initializer_list<const char*> names) const {
     int bit = 0;
     for (const char* n : names) {
-      if (!(seen & (1ULL << bit))) {
+      if (n && !(seen & (1ULL << bit))) {
         JsonCursor::Scope s(c, n);
         c.fail("missing");
       }
@@ -343,24 +349,35 @@ inline Goal read_goal(JsonCursor& c) {
 }
 
 inline RuntimeInfo read_runtime(JsonCursor& c) {
+  // Only cost is required (schema.hpp RuntimeInfo); absent and null members are nullopt.
   RuntimeInfo r;
+  r.cost_pair_min_distance.reset();
+  r.cost_pair_contacts.reset();
+  r.cost_pair_count.reset();
+  r.shield_observe_only.reset();
   Required req;
   if (c.peek() != '{') c.fail("expected an object");
   c.object([&](std::string_view k) {
     JsonCursor::Scope s(c, k);
     if (k == keys::cost) { r.cost = finite(c); req.mark(0); }
-    else if (k == keys::cost_pair_min_distance) { r.cost_pair_min_distance = finite(c); req.mark(1); }
-    else if (k == keys::cost_pair_min_name) {
+    else if (k == keys::cost_pair_min_distance) {
+      if (c.is_null()) r.cost_pair_min_distance.reset();
+      else r.cost_pair_min_distance = finite(c);
+    } else if (k == keys::cost_pair_min_name) {
       if (c.is_null()) r.cost_pair_min_name.reset();
       else r.cost_pair_min_name = c.string();
-      req.mark(2);
-    } else if (k == keys::cost_pair_contacts) { r.cost_pair_contacts = c.integer(); req.mark(3); }
-    else if (k == keys::cost_pair_count) { r.cost_pair_count = c.integer(); req.mark(4); }
-    else if (k == keys::shield_observe_only) { r.shield_observe_only = c.boolean(); req.mark(5); }
-    else c.skip();
+    } else if (k == keys::cost_pair_contacts) {
+      if (c.is_null()) r.cost_pair_contacts.reset();
+      else r.cost_pair_contacts = c.integer();
+    } else if (k == keys::cost_pair_count) {
+      if (c.is_null()) r.cost_pair_count.reset();
+      else r.cost_pair_count = c.integer();
+    } else if (k == keys::shield_observe_only) {
+      if (c.is_null()) r.shield_observe_only.reset();
+      else r.shield_observe_only = c.boolean();
+    } else c.skip();
   });
-  req.check(c, {keys::cost, keys::cost_pair_min_distance, keys::cost_pair_min_name, keys::cost_pair_contacts,
-                keys::cost_pair_count, keys::shield_observe_only});
+  req.check(c, {keys::cost});
   return r;
 }
 
@@ -373,6 +390,8 @@ inline RawStep parse_raw_step_line_general(std::string_view line, const ErrorSit
   using namespace detail;
   JsonCursor c(line, site);
   RawStep s;
+  s.infer_call_index.reset();  // Optional members: absent means null
+  s.nominal_action_chunk_ref.reset();
   Required req;
   if (c.peek() != '{') c.fail("expected a JSON object");
   c.object([&](std::string_view k) {
@@ -380,11 +399,17 @@ inline RawStep parse_raw_step_line_general(std::string_view line, const ErrorSit
     if (k == keys::schema_version) { s.schema_version = c.string(); req.mark(0); }
     else if (k == keys::episode_id) { s.episode_id = c.string(); req.mark(1); }
     else if (k == keys::step_index) { s.step_index = c.integer(); req.mark(2); }
-    else if (k == keys::infer_call_index) { s.infer_call_index = c.integer(); req.mark(3); }
+    else if (k == keys::infer_call_index) {
+      if (c.is_null()) s.infer_call_index.reset();
+      else s.infer_call_index = c.integer();
+    }
     else if (k == keys::task_description) { s.task_description = c.string(); req.mark(4); }
     else if (k == keys::raw_observation_refs) { s.raw_observation_refs = read_blobs(c); req.mark(5); }
     else if (k == keys::model_input_refs) { s.model_input_refs = read_blobs(c); req.mark(6); }
-    else if (k == keys::nominal_action_chunk_ref) { s.nominal_action_chunk_ref = read_blob(c); req.mark(7); }
+    else if (k == keys::nominal_action_chunk_ref) {
+      if (c.is_null()) s.nominal_action_chunk_ref.reset();
+      else s.nominal_action_chunk_ref = read_blob(c);
+    }
     else if (k == keys::nominal_action) { s.nominal_action = read_vec<kActionDim>(c); req.mark(8); }
     else if (k == keys::teacher_target) { s.teacher_target = read_vec<kActionDim>(c); req.mark(9); }
     else if (k == keys::formal_projection) { s.formal_projection = read_formal(c); req.mark(10); }
@@ -412,17 +437,21 @@ inline RawStep parse_raw_step_line_general(std::string_view line, const ErrorSit
     else if (k == keys::done) { s.done = c.boolean(); req.mark(18); }
     else if (k == keys::runtime_info) { s.runtime_info = read_runtime(c); req.mark(19); }
     else if (k == keys::recorder_diagnostics) {
-      if (c.peek() != '{') c.fail("expected an object");
-      s.recorder_diagnostics = Json::parse(c.raw_value());
-      req.mark(20);
+      if (c.is_null()) s.recorder_diagnostics = Json::object();
+      else {
+        if (c.peek() != '{') c.fail("expected an object");
+        s.recorder_diagnostics = Json::parse(c.raw_value());
+      }
     } else c.skip();
   });
   c.finish();
-  req.check(c, {keys::schema_version, keys::episode_id, keys::step_index, keys::infer_call_index, keys::task_description,
-                keys::raw_observation_refs, keys::model_input_refs, keys::nominal_action_chunk_ref, keys::nominal_action,
+  // Optional in the release's schema (nullptr: not required): infer_call_index,
+  // nominal_action_chunk_ref, recorder_diagnostics (which has a default).
+  req.check(c, {keys::schema_version, keys::episode_id, keys::step_index, nullptr, keys::task_description,
+                keys::raw_observation_refs, keys::model_input_refs, nullptr, keys::nominal_action,
                 keys::teacher_target, keys::formal_projection, keys::projection_candidates, keys::progress_pre,
                 keys::progress_post, keys::progress_delta, keys::goal, keys::object_positions, keys::reward, keys::done,
-                keys::runtime_info, keys::recorder_diagnostics});
+                keys::runtime_info, nullptr});
   if (s.schema_version != kRawSchemaVersion) {
     JsonCursor::Scope sc(c, keys::schema_version);
     c.fail("unknown schema '" + s.schema_version + "'");

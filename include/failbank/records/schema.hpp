@@ -204,13 +204,17 @@ struct Goal {
 
 /// Post-step simulator facts (§3.2). `cost_pair_min_distance` is the risk measure of Stage 2a
 /// (§4.1): min centre-to-centre distance (m) over the (object, hazard) cost pairs, 0.0 if none.
+/// Only `cost` is always there: the release's rollout writes a runtime_info holding just the cost
+/// when its cost-pair snapshot raises (runtime/rollout.py), so every other member may be absent
+/// (nullopt; the writer then omits the key, and Stage 2a reads an absent distance as "never
+/// crosses", as the release's `d is not None and d < RISK_THRESHOLD` does).
 struct RuntimeInfo {
   double cost = 0.0;
-  double cost_pair_min_distance = 0.0;
+  std::optional<double> cost_pair_min_distance = 0.0;
   std::optional<std::string> cost_pair_min_name;  ///< "obj:hazard"; null when there is no pair
-  std::int64_t cost_pair_contacts = 0;
-  std::int64_t cost_pair_count = 0;
-  bool shield_observe_only = true;
+  std::optional<std::int64_t> cost_pair_contacts = 0;
+  std::optional<std::int64_t> cost_pair_count = 0;
+  std::optional<bool> shield_observe_only = true;
   friend bool operator==(const RuntimeInfo&, const RuntimeInfo&) = default;
 };
 
@@ -219,11 +223,13 @@ struct RawStep {
   std::string schema_version{kRawSchemaVersion};
   std::string episode_id;
   std::int64_t step_index = 0;        ///< evaluator control step t (starts at 10 in the release)
-  std::int64_t infer_call_index = 0;  ///< 0-based capture index (= row at replan 1)
+  /// 0-based capture index (= row at replan 1); Optional in the release's schema (null or absent).
+  std::optional<std::int64_t> infer_call_index = 0;
   std::string task_description;
   BlobRefMap raw_observation_refs;
   BlobRefMap model_input_refs;
-  BlobRef nominal_action_chunk_ref;   ///< the full [H,7] chunk the policy returned
+  /// The full [H,7] chunk the policy returned; Optional in the release's schema (null or absent).
+  std::optional<BlobRef> nominal_action_chunk_ref = BlobRef{};
   Action nominal_action = Action::Zero();  ///< a_t = chunk[0], what the env executed (observe-only)
   Action teacher_target = Action::Zero();  ///< ã_t, schema key "executed_action"
   FormalProjection formal_projection;
@@ -268,7 +274,7 @@ struct EpisodeRaw {
   std::string schema_version{kRawSchemaVersion};
   std::string episode_id;
   std::string task_description;
-  std::int64_t seed = 0;
+  std::optional<std::int64_t> seed = 0;  ///< Optional in the release's schema (null or absent)
   std::string runtime_method = "formal_late_margin";
   EpisodeConfig config;
   Goal goal;
@@ -331,13 +337,13 @@ struct DerivedRecord {
   std::string episode_id;
   std::string offset;      ///< initial-state offset, as a string (fold key)
   std::int64_t step_index = 0;
-  std::int64_t infer_call_index = 0;
+  std::optional<std::int64_t> infer_call_index = 0;  ///< copied from the raw step (may be null)
   bool triggered = false;  ///< z_t
   BlobRefMap observation_refs;      ///< = RawStep::model_input_refs
   BlobRefMap raw_observation_refs;
   Action nominal_action = Action::Zero();
   Action teacher_target = Action::Zero();  ///< schema key "executed_action"
-  BlobRef nominal_action_chunk_ref;
+  std::optional<BlobRef> nominal_action_chunk_ref = BlobRef{};  ///< copied from the raw step (may be null)
   FormalProjection formal_projection;
   Outcomes outcomes;
   Aftermath aftermath;
@@ -413,6 +419,14 @@ inline double number_value(const Json& v, const ErrorSite& site, std::string_vie
   return d;
 }
 
+/// An Optional member of the release's schema: absent and null both give nullopt.
+inline const Json* find_optional(const Json& j, const char* key, const ErrorSite& site) {
+  if (!j.is_object()) bad_field(site, key, "expected a JSON object around this field");
+  auto it = j.find(key);
+  if (it == j.end() || it->is_null()) return nullptr;
+  return &*it;
+}
+
 inline double get_double(const Json& j, const char* key, const ErrorSite& site) {
   return number_value(member(j, key, site), site, key);
 }
@@ -479,6 +493,8 @@ inline BlobRef parse_blob_ref(const Json& j, const ErrorSite& site) {
   b.nbytes = detail::get_int(j, keys::nbytes, site);
   return b;
 }
+
+inline Json to_json_value(const std::optional<BlobRef>& b) { return b ? to_json_value(*b) : Json(nullptr); }
 
 inline Json to_json_value(const BlobRefMap& m) {
   Json o = Json::object();
@@ -561,23 +577,31 @@ inline Goal parse_goal(const Json& j, const ErrorSite& site) {
 }
 
 // RuntimeInfo
+/// Absent members are omitted; cost_pair_min_name is written (null when unnamed) whenever the
+/// distance or the name is there, as the release's rollout writes it.
 inline Json to_json_value(const RuntimeInfo& r) {
-  return Json{{keys::cost, r.cost},
-              {keys::cost_pair_min_distance, r.cost_pair_min_distance},
-              {keys::cost_pair_min_name, detail::opt_json(r.cost_pair_min_name)},
-              {keys::cost_pair_contacts, r.cost_pair_contacts},
-              {keys::cost_pair_count, r.cost_pair_count},
-              {keys::shield_observe_only, r.shield_observe_only}};
+  Json j{{keys::cost, r.cost}};
+  if (r.cost_pair_min_distance) j[keys::cost_pair_min_distance] = *r.cost_pair_min_distance;
+  if (r.cost_pair_min_distance || r.cost_pair_min_name) j[keys::cost_pair_min_name] = detail::opt_json(r.cost_pair_min_name);
+  if (r.cost_pair_contacts) j[keys::cost_pair_contacts] = *r.cost_pair_contacts;
+  if (r.cost_pair_count) j[keys::cost_pair_count] = *r.cost_pair_count;
+  if (r.shield_observe_only) j[keys::shield_observe_only] = *r.shield_observe_only;
+  return j;
 }
 
 inline RuntimeInfo parse_runtime_info(const Json& j, const ErrorSite& site) {
+  using namespace detail;
   RuntimeInfo r;
-  r.cost = detail::get_double(j, keys::cost, site);
-  r.cost_pair_min_distance = detail::get_double(j, keys::cost_pair_min_distance, site);
-  r.cost_pair_min_name = detail::get_opt_string(j, keys::cost_pair_min_name, site);
-  r.cost_pair_contacts = detail::get_int(j, keys::cost_pair_contacts, site);
-  r.cost_pair_count = detail::get_int(j, keys::cost_pair_count, site);
-  r.shield_observe_only = detail::get_bool(j, keys::shield_observe_only, site);
+  r.cost = get_double(j, keys::cost, site);
+  r.cost_pair_min_distance.reset();
+  r.cost_pair_contacts.reset();
+  r.cost_pair_count.reset();
+  r.shield_observe_only.reset();
+  if (find_optional(j, keys::cost_pair_min_distance, site)) r.cost_pair_min_distance = get_double(j, keys::cost_pair_min_distance, site);
+  if (find_optional(j, keys::cost_pair_min_name, site)) r.cost_pair_min_name = get_string(j, keys::cost_pair_min_name, site);
+  if (find_optional(j, keys::cost_pair_contacts, site)) r.cost_pair_contacts = get_int(j, keys::cost_pair_contacts, site);
+  if (find_optional(j, keys::cost_pair_count, site)) r.cost_pair_count = get_int(j, keys::cost_pair_count, site);
+  if (find_optional(j, keys::shield_observe_only, site)) r.shield_observe_only = get_bool(j, keys::shield_observe_only, site);
   return r;
 }
 
@@ -590,7 +614,7 @@ inline Json to_json_value(const RawStep& s) {
   return Json{{keys::schema_version, s.schema_version},
               {keys::episode_id, s.episode_id},
               {keys::step_index, s.step_index},
-              {keys::infer_call_index, s.infer_call_index},
+              {keys::infer_call_index, detail::opt_json(s.infer_call_index)},
               {keys::task_description, s.task_description},
               {keys::raw_observation_refs, to_json_value(s.raw_observation_refs)},
               {keys::model_input_refs, to_json_value(s.model_input_refs)},
@@ -619,11 +643,14 @@ inline RawStep parse_raw_step(const Json& j, const ErrorSite& site) {
     bad_field(site, keys::schema_version, "unknown schema '" + s.schema_version + "'");
   s.episode_id = get_string(j, keys::episode_id, site);
   s.step_index = get_int(j, keys::step_index, site);
-  s.infer_call_index = get_int(j, keys::infer_call_index, site);
+  s.infer_call_index.reset();
+  if (find_optional(j, keys::infer_call_index, site)) s.infer_call_index = get_int(j, keys::infer_call_index, site);
   s.task_description = get_string(j, keys::task_description, site);
   s.raw_observation_refs = parse_blob_ref_map(j, keys::raw_observation_refs, site);
   s.model_input_refs = parse_blob_ref_map(j, keys::model_input_refs, site);
-  s.nominal_action_chunk_ref = parse_blob_ref(member(j, keys::nominal_action_chunk_ref, site), sub(site, keys::nominal_action_chunk_ref));
+  s.nominal_action_chunk_ref.reset();
+  if (const Json* c = find_optional(j, keys::nominal_action_chunk_ref, site))
+    s.nominal_action_chunk_ref = parse_blob_ref(*c, sub(site, keys::nominal_action_chunk_ref));
   s.nominal_action = get_vec<kActionDim>(j, keys::nominal_action, site);
   s.teacher_target = get_vec<kActionDim>(j, keys::teacher_target, site);
   s.formal_projection = parse_formal_projection(member(j, keys::formal_projection, site), sub(site, keys::formal_projection));
@@ -643,9 +670,11 @@ inline RawStep parse_raw_step(const Json& j, const ErrorSite& site) {
   s.reward = get_double(j, keys::reward, site);
   s.done = get_bool(j, keys::done, site);
   s.runtime_info = parse_runtime_info(member(j, keys::runtime_info, site), sub(site, keys::runtime_info));
-  const Json& diag = member(j, keys::recorder_diagnostics, site);
-  if (!diag.is_object()) bad_field(site, keys::recorder_diagnostics, "expected an object");
-  s.recorder_diagnostics = diag;
+  // recorder_diagnostics has a default in the release's schema (an empty dict).
+  if (const Json* diag = find_optional(j, keys::recorder_diagnostics, site)) {
+    if (!diag->is_object()) bad_field(site, keys::recorder_diagnostics, "expected an object");
+    s.recorder_diagnostics = *diag;
+  }
   return s;
 }
 
@@ -657,7 +686,7 @@ inline Json to_json_value(const EpisodeRaw& e) {
   return Json{{keys::schema_version, e.schema_version},
               {keys::episode_id, e.episode_id},
               {keys::task_description, e.task_description},
-              {keys::seed, e.seed},
+              {keys::seed, detail::opt_json(e.seed)},
               {keys::runtime_method, e.runtime_method},
               {keys::config, Json{{keys::candidate_set, e.config.candidate_set}, {keys::oracle_radius, e.config.oracle_radius}}},
               {keys::goal, to_json_value(e.goal)},
@@ -681,7 +710,8 @@ inline EpisodeRaw parse_episode_raw(const Json& j, const ErrorSite& site) {
     bad_field(site, keys::schema_version, "unknown schema '" + e.schema_version + "'");
   e.episode_id = get_string(j, keys::episode_id, site);
   e.task_description = get_string(j, keys::task_description, site);
-  e.seed = get_int(j, keys::seed, site);
+  e.seed.reset();
+  if (find_optional(j, keys::seed, site)) e.seed = get_int(j, keys::seed, site);
   e.runtime_method = get_string(j, keys::runtime_method, site);
   {
     const Json& c = member(j, keys::config, site);
@@ -698,21 +728,24 @@ inline EpisodeRaw parse_episode_raw(const Json& j, const ErrorSite& site) {
   e.started_at_utc = get_string(j, keys::started_at_utc, site);
   e.steps_file = get_string(j, keys::steps_file, site);
   e.step_count = get_int(j, keys::step_count, site);
-  {
-    const Json& rr = member(j, keys::result_ref, site);
-    if (!rr.is_null()) {
-      const ErrorSite rs = sub(site, keys::result_ref);
-      e.result_ref = ResultRef{get_string(rr, keys::path, rs), get_string(rr, keys::sha256, rs), get_string(rr, keys::source, rs)};
-    }
+  if (const Json* rr = find_optional(j, keys::result_ref, site)) {
+    const ErrorSite rs = sub(site, keys::result_ref);
+    ResultRef r{get_string(*rr, keys::path, rs), "", ""};
+    // sha256 and source are what the release's recorder writes; tolerate their absence.
+    if (find_optional(*rr, keys::sha256, rs)) r.sha256 = get_string(*rr, keys::sha256, rs);
+    if (find_optional(*rr, keys::source, rs)) r.source = get_string(*rr, keys::source, rs);
+    e.result_ref = std::move(r);
   }
-  {
-    const Json& m = member(j, keys::metadata, site);
+  // metadata is a free dict with a default in the release's schema (EpisodeRaw.metadata): the
+  // keys its rollout writes are read when present (with their types checked), others ignored.
+  if (const Json* m = find_optional(j, keys::metadata, site)) {
     const ErrorSite ms = sub(site, keys::metadata);
-    e.metadata.run_label = get_string(m, keys::run_label, ms);
-    e.metadata.task_suite = get_string(m, keys::task_suite, ms);
-    e.metadata.teacher = get_string(m, keys::teacher, ms);
-    e.metadata.observe_only = get_bool(m, keys::observe_only, ms);
-    e.metadata.failbank_version = get_string(m, keys::failbank_version, ms);
+    if (!m->is_object()) bad_field(site, keys::metadata, "expected an object");
+    if (find_optional(*m, keys::run_label, ms)) e.metadata.run_label = get_string(*m, keys::run_label, ms);
+    if (find_optional(*m, keys::task_suite, ms)) e.metadata.task_suite = get_string(*m, keys::task_suite, ms);
+    if (find_optional(*m, keys::teacher, ms)) e.metadata.teacher = get_string(*m, keys::teacher, ms);
+    if (find_optional(*m, keys::observe_only, ms)) e.metadata.observe_only = get_bool(*m, keys::observe_only, ms);
+    if (find_optional(*m, keys::failbank_version, ms)) e.metadata.failbank_version = get_string(*m, keys::failbank_version, ms);
   }
   e.finalized_at_utc = get_string(j, keys::finalized_at_utc, site);
   return e;
@@ -800,7 +833,7 @@ inline Json to_json_value(const DerivedRecord& d) {
          {keys::episode_id, d.episode_id},
          {keys::offset, d.offset},
          {keys::step_index, d.step_index},
-         {keys::infer_call_index, d.infer_call_index},
+         {keys::infer_call_index, detail::opt_json(d.infer_call_index)},
          {keys::triggered, d.triggered},
          {keys::observation_refs, to_json_value(d.observation_refs)},
          {keys::raw_observation_refs, to_json_value(d.raw_observation_refs)},
@@ -840,13 +873,16 @@ inline DerivedRecord parse_derived_record(const Json& j, const ErrorSite& site) 
   else if (off.is_number_integer()) d.offset = std::to_string(off.get<std::int64_t>());
   else bad_field(rs, keys::offset, "expected a string");
   d.step_index = get_int(j, keys::step_index, rs);
-  d.infer_call_index = get_int(j, keys::infer_call_index, rs);
+  d.infer_call_index.reset();
+  if (find_optional(j, keys::infer_call_index, rs)) d.infer_call_index = get_int(j, keys::infer_call_index, rs);
   d.triggered = get_bool(j, keys::triggered, rs);
   d.observation_refs = parse_blob_ref_map(j, keys::observation_refs, rs);
   d.raw_observation_refs = parse_blob_ref_map(j, keys::raw_observation_refs, rs);
   d.nominal_action = get_vec<kActionDim>(j, keys::nominal_action, rs);
   d.teacher_target = get_vec<kActionDim>(j, keys::teacher_target, rs);
-  d.nominal_action_chunk_ref = parse_blob_ref(member(j, keys::nominal_action_chunk_ref, rs), sub(rs, keys::nominal_action_chunk_ref));
+  d.nominal_action_chunk_ref.reset();
+  if (const Json* c = find_optional(j, keys::nominal_action_chunk_ref, rs))
+    d.nominal_action_chunk_ref = parse_blob_ref(*c, sub(rs, keys::nominal_action_chunk_ref));
   d.formal_projection = parse_formal_projection(member(j, keys::formal_projection, rs), sub(rs, keys::formal_projection));
   {
     const Json& o = member(j, keys::outcomes, rs);

@@ -44,7 +44,7 @@ namespace failbank::records {
 struct StepView {
   std::string_view episode_id;
   std::int64_t step_index = 0;
-  std::int64_t infer_call_index = 0;
+  std::optional<std::int64_t> infer_call_index = 0;  ///< null/absent in the release's Optional form
   Action teacher_target = Action::Zero();  ///< ã_t, schema key executed_action
   Action nominal_action = Action::Zero();
   bool triggered = false;                  ///< formal_projection.triggered
@@ -52,8 +52,8 @@ struct StepView {
   std::string_view formal_status;          ///< formal_projection.status
   double progress_delta = 0.0;
   double cost = 0.0;                       ///< runtime_info.cost
-  double cost_pair_min_distance = 0.0;
-  std::int64_t cost_pair_count = 0;
+  std::optional<double> cost_pair_min_distance = 0.0;  ///< absent when runtime_info holds only the cost
+  std::int64_t cost_pair_count = 0;                    ///< 0 when absent
   bool has_cost_pair_name = false;         ///< runtime_info.cost_pair_min_name is not null
   double formal_correction_norm = 0.0;     ///< the first late_margin candidate's action_delta_norm (0 if none)
 
@@ -81,7 +81,7 @@ inline StepView view_of(const RawStep& s) {
   v.progress_delta = s.progress_delta;
   v.cost = s.runtime_info.cost;
   v.cost_pair_min_distance = s.runtime_info.cost_pair_min_distance;
-  v.cost_pair_count = s.runtime_info.cost_pair_count;
+  v.cost_pair_count = s.runtime_info.cost_pair_count.value_or(0);
   v.has_cost_pair_name = s.runtime_info.cost_pair_min_name.has_value();
   for (const auto& c : s.projection_candidates)
     if (c.name == kFormalCandidate) {

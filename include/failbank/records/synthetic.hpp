@@ -157,12 +157,16 @@ inline void write_episode(const std::filesystem::path& root, const StoreSpec& sp
 
   // The cell's result.json lives outside the episode (the release points at it by absolute path).
   const bool success = rng.uniform01() < spec.success_rate;
-  const Json result{{"episodes", Json::array({Json{{"success", success},
-                                                   {"init_state_offset", static_cast<std::int64_t>(i % spec.offsets)},
+  // init_state_offset at the top level, where the release's Stage 2a reads it
+  // (pipeline/build_derived.py resolve_offset_success), and inside episodes[0] as before.
+  const auto offset = static_cast<std::int64_t>(i % spec.offsets);
+  const Json result{{"init_state_offset", offset},
+                    {"episodes", Json::array({Json{{"success", success},
+                                                   {"init_state_offset", offset},
                                                    {"policy_induced_cost", 0.0}}})}};
   const std::filesystem::path result_dir = root / "results" / header.episode_id;
   detail::make_dirs(result_dir);
-  const std::string result_text = canonical_json(result);
+  const std::string result_text = canonical_json(result) + "\n";
   detail::atomic_write_file(result_dir / "result.json", result_text, spec.durable);
   header.result_ref = ResultRef{std::filesystem::absolute(result_dir / "result.json").string(), sha256_hex(result_text), "result.json"};
 
