@@ -276,11 +276,21 @@ inline void parse_derived_record_into(std::string_view line, const ErrorSite& si
         if (k == K::formal_projection) { formal(c, d.formal_projection); seen.mark(12); return; }
         break;
       case 'i':
-        if (k == K::infer_call_index) { d.infer_call_index = integer(c); seen.mark(5); return; }
+        if (k == K::infer_call_index) {  // null: copied from an Optional raw field
+          if (c.is_null()) d.infer_call_index.reset();
+          else d.infer_call_index = integer(c);
+          seen.mark(5);
+          return;
+        }
         break;
       case 'n':
         if (k == K::nominal_action) { d.nominal_action = vector<kActionDim>(c); seen.mark(9); return; }
-        if (k == K::nominal_action_chunk_ref) { blob(c, d.nominal_action_chunk_ref); seen.mark(11); return; }
+        if (k == K::nominal_action_chunk_ref) {  // null: copied from an Optional raw field
+          if (c.is_null()) d.nominal_action_chunk_ref.reset();
+          else blob(c, d.nominal_action_chunk_ref ? *d.nominal_action_chunk_ref : d.nominal_action_chunk_ref.emplace());
+          seen.mark(11);
+          return;
+        }
         break;
       case 'o':
         if (k == K::observation_refs) { blobs(c, d.observation_refs); seen.mark(7); return; }

@@ -873,16 +873,17 @@ inline DerivedRecord parse_derived_record(const Json& j, const ErrorSite& site) 
   else if (off.is_number_integer()) d.offset = std::to_string(off.get<std::int64_t>());
   else bad_field(rs, keys::offset, "expected a string");
   d.step_index = get_int(j, keys::step_index, rs);
-  d.infer_call_index.reset();
-  if (find_optional(j, keys::infer_call_index, rs)) d.infer_call_index = get_int(j, keys::infer_call_index, rs);
+  // Present in every derived record (the release's build_derived writes them), null when the
+  // raw step's Optional field was.
+  d.infer_call_index = get_opt_int(j, keys::infer_call_index, rs);
   d.triggered = get_bool(j, keys::triggered, rs);
   d.observation_refs = parse_blob_ref_map(j, keys::observation_refs, rs);
   d.raw_observation_refs = parse_blob_ref_map(j, keys::raw_observation_refs, rs);
   d.nominal_action = get_vec<kActionDim>(j, keys::nominal_action, rs);
   d.teacher_target = get_vec<kActionDim>(j, keys::teacher_target, rs);
   d.nominal_action_chunk_ref.reset();
-  if (const Json* c = find_optional(j, keys::nominal_action_chunk_ref, rs))
-    d.nominal_action_chunk_ref = parse_blob_ref(*c, sub(rs, keys::nominal_action_chunk_ref));
+  if (const Json& c = member(j, keys::nominal_action_chunk_ref, rs); !c.is_null())
+    d.nominal_action_chunk_ref = parse_blob_ref(c, sub(rs, keys::nominal_action_chunk_ref));
   d.formal_projection = parse_formal_projection(member(j, keys::formal_projection, rs), sub(rs, keys::formal_projection));
   {
     const Json& o = member(j, keys::outcomes, rs);
