@@ -1,7 +1,7 @@
 // failbank: the command-line face of Stages 2–3 on a schema-v1 store.
 //   failbank derive STORE [--fold O]... [--risk-threshold X] [--settle-offset N] [--release-compat]
-//   failbank merge --out BANK --round TAG=ROOT... [--fold offset_0]
-//   failbank admit SRC DST [--fold offset_0] [--mode s1s2]
+//   failbank merge --out BANK --round TAG=ROOT... [--fold offset_0] [--release-compat]
+//   failbank admit SRC DST [--fold offset_0] [--mode s1s2] [--release-compat]
 //   failbank inspect PATH [--quiet-weight L]          (PATH: a .jsonl, a fold dir or a root)
 //   failbank sensitivity STORE [--heldout 0] [--mode s1s2]
 //   failbank controls SRC DST [--fold offset_0] [--seed 17] [--quiet-weight L]
@@ -40,7 +40,8 @@ struct ThresholdFlags {
     app->add_option("--stage-early", stage_early, "S1_early when lead >= this");
     app->add_option("--stage-mid", stage_mid, "S2_mid when this <= lead < early");
     app->add_flag("--release-compat", release_compat,
-                  "the release's choices: settle offset 10, tasks without cost pairs are all POST_crossing");
+                  "the release's choices: settle offset 10, tasks without cost pairs are all POST_crossing, "
+                  "and its JSON types and manifest layout (bool recovery, int 0, margin_delta 0.0)");
   }
   Thresholds get() const {
     Thresholds t = release_compat ? release_thresholds() : Thresholds{};
@@ -106,6 +107,9 @@ int main(int argc, char** argv) {
   merge->add_option("--fold", merge_fold, "fold directory name");
   merge->add_flag("--per-split-dedup", merge_per_split,
                   "one seen-set per split (default: the release's single set shared by train and validation)");
+  bool merge_release = false;
+  merge->add_flag("--release-compat", merge_release,
+                  "lines spelled as the release's merge_bank.py writes them (json.dumps defaults, bank_round last)");
 
   // ---- admit ----
   auto* admit = app.add_subcommand("admit", "Stage 2b: gate the train fold (validation passes through)");
@@ -114,6 +118,10 @@ int main(int argc, char** argv) {
   admit->add_option("dst", admit_dst, "destination root")->required();
   admit->add_option("--fold", admit_fold, "fold directory name");
   admit->add_option("--mode", admit_mode, "s1 | s1s2 (paper) | s1s2nr");
+  bool admit_release = false;
+  admit->add_flag("--release-compat", admit_release,
+                  "write the fold as the release's build_round_records.py does (json.dumps defaults for every "
+                  ".jsonl file, no admission.json)");
 
   // ---- inspect ----
   auto* inspect = app.add_subcommand("inspect", "counts by stage, triggered/quiet and weight mass");
@@ -174,6 +182,7 @@ int main(int argc, char** argv) {
       failbank::bank::MergeOptions mopt;
       mopt.fold = merge_fold;
       if (merge_per_split) mopt.dedup = failbank::bank::DedupScope::per_split;
+      mopt.release_json = merge_release;
       const auto m = failbank::bank::merge_bank(rounds, merge_out, mopt);
       for (const auto& r : m.rounds)
         std::printf("  round %s: train +%zu (dup %zu), validation +%zu (dup %zu)\n", r.tag.c_str(), r.splits[0].added,
@@ -184,6 +193,7 @@ int main(int argc, char** argv) {
       command = "admit";
       AdmitConfig cfg;
       cfg.mode = parse_mode(admit_mode);
+      cfg.thresholds.release_json_types = admit_release;
       const auto s = admit_store(admit_src, admit_dst, admit_fold, cfg);
       std::printf("admitted %zu of %zu train records (mode %s): dropped %zu by stage, %zu failed-episode; %zu "
                   "anchored, %zu real deltas; validation %zu passed through; self-check ok\n",

@@ -5,6 +5,13 @@
 // other derived/ files are copied; blobs/ and episodes/ of the source are symlinked. After writing,
 // the output is read back and self-checked (verify_round). The release's `--seed` is unused there
 // and has no counterpart here.
+//
+// With cfg.thresholds.release_json_types (`failbank admit --release-compat`) the fold is written
+// as the release writes it (pipeline/build_round_records.py): every .jsonl file of the fold, train
+// and validation alike, is rewritten line by line with Python's default json.dumps spelling
+// (records/python_dumps.hpp: ", " / ": " separators, the line's own key order), an anchored
+// target replaces executed_action in place, the fold's other files are copied, and no
+// admission.json is added. Same records and values as the default mode.
 #include <filesystem>
 #include <string>
 
@@ -13,6 +20,7 @@
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/round.hpp"
+#include "failbank/records/python_dumps.hpp"
 
 namespace failbank::admit {
 
@@ -45,12 +53,26 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   const fs::path out_dir = detail::fold_path(dst, fold);
   records::detail::make_dirs(out_dir);
 
-  // Top-level derived/ files (schema_version.txt …) and the other folds' files, byte for byte.
+  const bool release = cfg.thresholds.release_json_types;
+  // Top-level derived/ files (schema_version.txt …) and the other folds' files, byte for byte
+  // (the release re-spells every .jsonl file of the fold instead).
   for (const auto& e : fs::directory_iterator(src / "derived"))
     if (e.is_regular_file()) copy_file_atomic(e.path(), dst / "derived" / e.path().filename());
-  for (const auto& e : fs::directory_iterator(in_dir))
-    if (e.is_regular_file() && e.path().filename() != "train.jsonl")
+  for (const auto& e : fs::directory_iterator(in_dir)) {
+    if (!e.is_regular_file() || e.path().filename() == "train.jsonl") continue;
+    if (release && e.path().extension() == ".jsonl") {
+      AtomicLineWriter w(out_dir / e.path().filename());
+      std::string spelled;
+      for_each_line(e.path(), [&](std::string_view line, std::size_t n) {
+        spelled.clear();
+        records::append_python_dumps(spelled, line, {}, ErrorSite{e.path().string(), "line " + std::to_string(n), ""});
+        w.line(spelled);
+      });
+      w.commit();
+    } else {
       copy_file_atomic(e.path(), out_dir / e.path().filename());
+    }
+  }
   detail::link_if_present(src / "blobs", dst / "blobs");
   detail::link_if_present(src / "episodes", dst / "episodes");
 
@@ -59,7 +81,10 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   {
     AtomicLineWriter w(out_dir / "train.jsonl");
     const std::string file = train_in.string();
-    for_each_derived(train_in, [&](records::DerivedRecord&& d) {
+    records::DerivedRecord d;
+    std::string spelled, target_text;
+    for_each_line(train_in, [&](std::string_view line, std::size_t line_no) {
+      parse_derived_line_into(line, train_in, line_no, d);
       ++st.input;
       const AdmissionInput in = admission_input(d, file);
       if (!keep_record(in, cfg.thresholds)) {
@@ -72,7 +97,20 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       if (a.anchored) ++st.anchored;
       if (a.real_delta) ++st.real_deltas;
       ++st.kept;
-      w.record(d);
+      if (!release) {
+        w.record(d);
+        return;
+      }
+      spelled.clear();
+      const ErrorSite site{file, "line " + std::to_string(line_no), ""};
+      if (a.anchored) {
+        target_text = records::python_float_list(a.target);
+        const records::PythonDumpsSet set{records::keys::teacher_target, target_text};
+        records::append_python_dumps(spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), site);
+      } else {
+        records::append_python_dumps(spelled, line, {}, site);
+      }
+      w.line(spelled);
     });
     w.commit();
   }
@@ -97,7 +135,8 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   if (fs::is_regular_file(out_dir / "validation.jsonl"))
     for_each_line(out_dir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
 
-  write_json_file(out_dir / "admission.json",
+  if (!release)
+    write_json_file(out_dir / "admission.json",
                   nlohmann::json{{"mode", mode_name(cfg.mode)},
                                  {"source", fs::absolute(src).string()},
                                  {"fold", fold},

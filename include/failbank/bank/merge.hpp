@@ -21,7 +21,10 @@
 // built in a sibling temp directory and renamed into place, so a crash never leaves half a bank.
 //
 // Lines are written canonically (sorted keys, compact); the release rewrites them with Python's
-// default json.dumps (insertion order, spaces). Both parse to the same records.
+// default json.dumps (insertion order, spaces). Both parse to the same records. With
+// `MergeOptions::release_json` (`failbank merge --release-compat`) the lines are the release's
+// bytes: each source line re-spelled by records::append_python_dumps with bank_round set as
+// `r["bank_round"] = tag` sets it (in place when present, else appended last).
 #include <fcntl.h>
 #include <unistd.h>
 
@@ -48,6 +51,7 @@
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
+#include "failbank/records/python_dumps.hpp"
 #include "failbank/records/schema.hpp"
 #include "failbank/records/sha256.hpp"
 
@@ -78,6 +82,7 @@ struct MergeOptions {
   bool require_triggered_s1 = true;    ///< release assert: the bank has a triggered S1_early record
   bool verify_blobs = true;            ///< hash every blob while unioning (refuse a misnamed one)
   bool replace_existing = true;        ///< the release wipes the output directory
+  bool release_json = false;           ///< lines spelled as the release's json.dumps(r) (see above)
   bool durable = false;                ///< fsync the written files before the final rename
   /// Threads that parse and re-serialise lines (0 = hardware concurrency); the bank's bytes do
   /// not depend on it.
@@ -194,7 +199,10 @@ class LineBatch {
     starts_.clear();
     numbers_.clear();
   }
-  void process(const fs::path& src, const std::string& tag, unsigned threads) {
+  void process(const fs::path& src, const std::string& tag, unsigned threads, bool release_json = false) {
+    std::string tag_json;
+    records::detail::append_python_string(tag_json, tag);
+    const records::PythonDumpsSet set{records::keys::bank_round, tag_json};
     const std::size_t n = numbers_.size();
     if (parsed_.size() < n) parsed_.resize(n);
     auto run = [&](std::size_t lo, std::size_t hi) {
@@ -207,7 +215,12 @@ class LineBatch {
           admit::parse_derived_line_into(std::string_view(text_).substr(starts_[k], end - starts_[k]), src, numbers_[k],
                                          pl.record);
           pl.record.bank_round = tag;
-          admit::append_derived_json(pl.line, pl.record);
+          if (release_json)
+            records::append_python_dumps(pl.line, std::string_view(text_).substr(starts_[k], end - starts_[k]),
+                                         std::span<const records::PythonDumpsSet>(&set, 1),
+                                         ErrorSite{src.string(), "line " + std::to_string(numbers_[k]), ""});
+          else
+            admit::append_derived_json(pl.line, pl.record);
         } catch (...) {
           pl.error = std::current_exception();
         }
@@ -374,7 +387,7 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
       // Lines are parsed and re-serialised (with the bank_round tag) in batches on two threads;
       // the first-wins dedup and the writes stay in file order.
       auto drain = [&] {
-        batch.process(src, rounds[i].tag, opt.threads);
+        batch.process(src, rounds[i].tag, opt.threads, opt.release_json);
         for (std::size_t k = 0; k < batch.size(); ++k) {
           detail::ParsedLine& pl = batch.parsed(k);
           if (pl.error) std::rethrow_exception(pl.error);

@@ -1,0 +1,249 @@
+#pragma once
+// One JSON line spelled the way Python's default `json.dumps(json.loads(line))` spells it: the
+// item separator ", " and key separator ": " (json.dumps' defaults when indent is None), keys in
+// the line's own order (json.loads keeps insertion order), strings with ensure_ascii=True escapes,
+// integers as Python's int repr and floats as Python's float repr. This is how the release's
+// Stage 2b and Stage 3 (pipeline/build_round_records.py, pipeline/merge_bank.py) rewrite every
+// derived record; release-compatible admit and merge write their lines through it.
+//
+// A top-level member can be replaced (`r["executed_action"] = new`: the key keeps its place) or
+// added at the end when absent (`r["bank_round"] = tag` on a record without one), as those
+// assignments do. The input must be one valid JSON object (callers have parsed it fail-closed
+// already); tokens the fast path cannot prove Python-spelled (a string with escapes or non-ASCII
+// bytes, a float whose text is not its shortest repr, "-0") are decoded and re-spelled.
+#include <charconv>
+#include <cmath>
+#include <cstddef>
+#include <span>
+#include <string>
+#include <string_view>
+
+#include <nlohmann/json.hpp>
+
+#include "failbank/core/error.hpp"
+#include "failbank/records/canonical_json.hpp"
+#include "failbank/records/python_float.hpp"
+
+namespace failbank::records {
+
+/// A top-level member to set: `value` is its JSON text in Python's default spelling.
+struct PythonDumpsSet {
+  std::string_view key;
+  std::string_view value;
+};
+
+namespace detail {
+
+class PythonDumps {
+ public:
+  PythonDumps(std::string& out, std::string_view line, std::span<const PythonDumpsSet> sets, const ErrorSite& site)
+      : out_(out), p_(line.data()), end_(line.data() + line.size()), sets_(sets), site_(site),
+        floats_(FloatReprCache::local()) {}
+
+  void run() {
+    skip_ws();
+    if (p_ >= end_ || *p_ != '{') fail("expected a JSON object");
+    ++p_;
+    out_ += '{';
+    bool first = true;
+    std::size_t done = 0;  // bit mask of the sets already applied (at most 64)
+    for (;;) {
+      skip_ws();
+      if (p_ < end_ && *p_ == '}') {
+        ++p_;
+        break;
+      }
+      if (!first) {
+        if (p_ >= end_ || *p_ != ',') fail("expected ',' between members");
+        ++p_;
+        skip_ws();
+        out_ += ", ";
+      }
+      first = false;
+      const char* key_begin = p_;
+      string_token();
+      const std::string_view key_text(key_begin + 1, static_cast<std::size_t>(p_ - key_begin - 2));
+      skip_ws();
+      if (p_ >= end_ || *p_ != ':') fail("expected ':' after a key");
+      ++p_;
+      out_ += ": ";
+      skip_ws();
+      std::size_t i = 0;
+      for (; i < sets_.size(); ++i)
+        if (sets_[i].key == key_text) break;
+      if (i < sets_.size()) {
+        out_.append(sets_[i].value);
+        done |= std::size_t{1} << i;
+        skip_value();
+      } else {
+        value();
+      }
+    }
+    for (std::size_t i = 0; i < sets_.size(); ++i) {
+      if (done & (std::size_t{1} << i)) continue;
+      if (!first) out_ += ", ";
+      first = false;
+      append_python_string(out_, sets_[i].key);
+      out_ += ": ";
+      out_.append(sets_[i].value);
+    }
+    out_ += '}';
+    skip_ws();
+    if (p_ != end_) fail("trailing characters after the JSON object");
+  }
+
+ private:
+  [[noreturn]] void fail(const std::string& what) const { throw format_error(site_, "json.dumps re-spelling: " + what); }
+
+  void skip_ws() {
+    while (p_ < end_ && (*p_ == ' ' || *p_ == '\t' || *p_ == '\n' || *p_ == '\r')) ++p_;
+  }
+
+  void value() {
+    if (p_ >= end_) fail("truncated value");
+    switch (*p_) {
+      case '{': container('{', '}', true); return;
+      case '[': container('[', ']', false); return;
+      case '"': string_token(); return;
+      case 't': literal("true"); return;
+      case 'f': literal("false"); return;
+      case 'n': literal("null"); return;
+      default: number(); return;
+    }
+  }
+
+  void container(char open, char close, bool object) {
+    ++p_;
+    out_ += open;
+    bool first = true;
+    for (;;) {
+      skip_ws();
+      if (p_ >= end_) fail("truncated container");
+      if (*p_ == close) {
+        ++p_;
+        out_ += close;
+        return;
+      }
+      if (!first) {
+        if (*p_ != ',') fail("expected ','");
+        ++p_;
+        skip_ws();
+        out_ += ", ";
+      }
+      first = false;
+      if (object) {
+        string_token();
+        skip_ws();
+        if (p_ >= end_ || *p_ != ':') fail("expected ':' after a key");
+        ++p_;
+        skip_ws();
+        out_ += ": ";
+      }
+      value();
+    }
+  }
+
+  void literal(std::string_view lit) {
+    if (static_cast<std::size_t>(end_ - p_) < lit.size() || std::string_view(p_, lit.size()) != lit) fail("bad literal");
+    out_.append(lit);
+    p_ += lit.size();
+  }
+
+  /// A string: copied as is when it is printable ASCII without escapes (what ensure_ascii leaves
+  /// alone), else decoded and re-escaped as Python does.
+  void string_token() {
+    if (p_ >= end_ || *p_ != '"') fail("expected a string");
+    const char* begin = p_++;
+    bool plain = true;
+    while (p_ < end_ && *p_ != '"') {
+      const auto c = static_cast<unsigned char>(*p_);
+      if (c == '\\') {
+        plain = false;
+        p_ += 2;
+        continue;
+      }
+      if (c < 0x20 || c > 0x7e) plain = false;
+      ++p_;
+    }
+    if (p_ >= end_) fail("unterminated string");
+    ++p_;
+    const std::string_view tok(begin, static_cast<std::size_t>(p_ - begin));
+    if (plain) {
+      out_.append(tok);
+      return;
+    }
+    const nlohmann::json s = nlohmann::json::parse(tok, nullptr, false);
+    if (s.is_discarded() || !s.is_string()) fail("invalid string");
+    append_python_string(out_, s.get_ref<const std::string&>());
+  }
+
+  void number() {
+    const char* begin = p_;
+    bool is_float = false;
+    while (p_ < end_) {
+      const char c = *p_;
+      if ((c >= '0' && c <= '9') || c == '-' || c == '+') {
+        ++p_;
+      } else if (c == '.' || c == 'e' || c == 'E') {
+        is_float = true;
+        ++p_;
+      } else {
+        break;
+      }
+    }
+    const std::string_view tok(begin, static_cast<std::size_t>(p_ - begin));
+    if (tok.empty()) fail("unexpected character");
+    if (!is_float) {
+      out_.append(tok == "-0" ? std::string_view("0") : tok);  // Python's int("-0") is 0
+      return;
+    }
+    double d = 0.0;
+    const auto r = std::from_chars(tok.data(), tok.data() + tok.size(), d);
+    if (r.ec != std::errc() || r.ptr != tok.data() + tok.size()) fail("invalid number '" + std::string(tok) + "'");
+    if (floats_.spells(d, tok, static_cast<std::size_t>(end_ - begin))) out_.append(tok);
+    else if (d == 0.0 && std::signbit(d)) out_ += "-0.0";  // Python keeps the sign (repr(-0.0))
+    else append_python_float(out_, d);
+  }
+
+  /// Skip one value (a replaced member's old value).
+  void skip_value() {
+    // The same walk into a scratch string (the values replaced are small: one array).
+    std::string scratch;
+    PythonDumps sub(scratch, std::string_view(p_, static_cast<std::size_t>(end_ - p_)), {}, site_);
+    sub.value();
+    p_ = sub.p_;
+  }
+
+  std::string& out_;
+  const char* p_;
+  const char* end_;
+  std::span<const PythonDumpsSet> sets_;
+  const ErrorSite& site_;
+  FloatReprCache& floats_;
+};
+
+}  // namespace detail
+
+/// Append `line` (one JSON object) spelled as Python's `json.dumps(json.loads(line))` after
+/// setting the `sets` members, without a newline. Throws format_error naming `site` on malformed input.
+inline void append_python_dumps(std::string& out, std::string_view line, std::span<const PythonDumpsSet> sets = {},
+                                const ErrorSite& site = {}) {
+  detail::PythonDumps(out, line, sets, site).run();
+}
+
+}  // namespace failbank::records
+
+namespace failbank::records {
+/// Python's `json.dumps` spelling of a list of floats ("[0.1, -1.0]").
+template <class Values>
+std::string python_float_list(const Values& v) {
+  std::string out = "[";
+  for (Eigen::Index i = 0; i < v.size(); ++i) {
+    if (i) out += ", ";
+    if (v(i) == 0.0 && std::signbit(v(i))) out += "-0.0";
+    else detail::append_python_float(out, v(i));
+  }
+  out += ']';
+  return out;
+}
+}  // namespace failbank::records
