@@ -51,6 +51,13 @@ expect_contains("${OUT}" "merged 2 rounds")
 run(TRUE ${FAILBANK} admit ${WORK}/bank ${WORK}/bank_round)
 expect_contains("${OUT}" "self-check ok")
 run(TRUE ${FAILBANK} inspect ${WORK}/bank_round/derived/folds/offset_0/train.jsonl)
+# The release-compatible spellings (json.dumps defaults), readable by every subcommand.
+run(TRUE ${FAILBANK} merge --out ${WORK}/bank_rel --round r1=${WORK}/r1 --round r2=${WORK}/r2 --release-compat)
+run(TRUE ${FAILBANK} admit ${WORK}/bank_rel ${WORK}/bank_rel_round --release-compat)
+expect_contains("${OUT}" "self-check ok")
+file(STRINGS ${WORK}/bank_rel_round/derived/folds/offset_0/train.jsonl rel_lines LIMIT_COUNT 1)
+expect_contains("${rel_lines}" "\"aftermath\": {\"available_steps\": ")
+run(TRUE ${FAILBANK} inspect ${WORK}/bank_rel_round)
 # Merging the same round twice is a duplicate-tag misuse error.
 run(FALSE ${FAILBANK} merge --out ${WORK}/bank2 --round r1=${WORK}/r1 --round r1=${WORK}/r1)
 # Errors: message and a non-zero exit.

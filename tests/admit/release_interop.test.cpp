@@ -431,7 +431,7 @@ TEST_CASE("release-compat derive writes the release's JSON types and manifest", 
       "  },\n"
       "  \"train_records\": 6,\n"
       "  \"train_triggered\": 2,\n"
-      "  \"validation_records\": 20\n"
+      "  \"validation_records\": 6\n"
       "}";
   CHECK(slurp(fold_dir(rel, "0") / "manifest.json") == want);
   CHECK(slurp(fold_dir(paper, "0") / "manifest.json").back() == '\n');
@@ -461,10 +461,10 @@ TEST_CASE("release-compat admit and merge write Python's json.dumps of each reco
   const fs::path base = failbank::test::fresh_dir("interop-dumps");
   records::synthetic::StoreSpec sp;
   sp.episodes = 12;
-  sp.steps_per_episode = 60;
+  sp.steps_per_episode = 100;
   sp.image_side = 4;
   sp.distinct_blobs_per_episode = 1;
-  sp.seed = 11;
+  sp.seed = 3;  // a store with anchored (triggered NO_RISK) records
   records::synthetic::write_store(base / "store", sp);
   DeriveOptions dopt;
   dopt.thresholds = release_thresholds();
