@@ -80,7 +80,7 @@ TEST_CASE("arena observe-only collection executes the nominal bit for bit and st
     CHECK(ep.manifest.metadata.observe_only);
     CHECK(ep.manifest.config.candidate_set.size() >= 2);
     for (const auto& s : ep.steps) {
-      CHECK(s.runtime_info.shield_observe_only);
+      CHECK(s.runtime_info.shield_observe_only == true);
       CHECK(s.projection_candidates.size() >= 2);
       CHECK(s.projection_candidates[0].name == "nominal");
       CHECK(s.model_input_refs.count("observation/state") == 1);

@@ -7,7 +7,9 @@
 //
 // shard = the first 2 hex characters of episode_id. The writer appends canonical-JSON RawStep
 // lines under .partial/, then writes episode.json, then COMPLETE (sha256 and size of every other
-// file), fsyncs, and renames the directory into episodes/. A process killed at any point leaves
+// file), fsyncs, and renames the directory into episodes/. Every JSON file ends with '\n' and an
+// inline result.json is named by a non-null result_ref, as the release's records/recorder.py
+// writes them, so its Stage 2a reads these stores unmodified. A process killed at any point leaves
 // either nothing under episodes/ or a complete episode.
 //
 // The reader is fail-closed: an episode without COMPLETE, with a listed file missing, a size or
