@@ -117,7 +117,10 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   // The release's self-check reads the written round back (§4.5 step 6).
   const fs::path written = out_dir / "train.jsonl";
   std::size_t n = 0;
-  for_each_derived(written, [&](records::DerivedRecord&& d) {
+  records::DerivedRecord back;  // reused: the parser keeps its strings and maps between lines
+  for_each_line(written, [&](std::string_view line, std::size_t line_no) {
+    parse_derived_line_into(line, written, line_no, back);
+    const records::DerivedRecord& d = back;
     ++n;
     verify_round(std::span<const records::DerivedRecord>(&d, 1), cfg, written.string());
     const auto c = count_bank(std::span<const records::DerivedRecord>(&d, 1), 0.0, cfg.thresholds);

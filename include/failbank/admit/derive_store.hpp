@@ -99,7 +99,9 @@ inline std::string fold_manifest_text(const FoldSummary& f, const Thresholds& th
 /// the train records of every fold are also gated and written to
 /// `<round_root>/derived/folds/offset_<o>/train.jsonl`, and validation is written there unchanged.
 /// Each admitted record is self-checked (verify_round) before it is written; the standalone
-/// admit_store additionally reads its output back, as the release does.
+/// admit_store additionally reads its output back, as the release does. The fused round's lines
+/// are always canonical (Thresholds::release_json_types changes the derived folds only); the
+/// release's json.dumps spelling of a round is admit_store's (`failbank admit --release-compat`).
 struct FusedAdmission {
   AdmitConfig config{};
   fs::path round_root;

@@ -7,6 +7,9 @@
 // UTF-8, and every error throws format_error naming the site's file and record plus the dotted
 // path of the field being read.
 #include <charconv>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 #include <cstdint>
 #include <cstring>
 #include <string>
@@ -16,6 +19,28 @@
 #include "failbank/core/error.hpp"
 
 namespace failbank::records::detail {
+
+/// The first byte at or after `p` (before `end`) that a JSON string cannot copy as is: '"', '\\',
+/// a control byte (< 0x20) or a non-ASCII byte (>= 0x80); `end` if none. 16 bytes per step with
+/// SSE2 (one signed compare catches both < 0x20 and >= 0x80), then bytewise.
+inline const char* find_string_special(const char* p, const char* end) {
+#if defined(__SSE2__)
+  const __m128i quote = _mm_set1_epi8('"'), backslash = _mm_set1_epi8('\\'), space = _mm_set1_epi8(0x20);
+  while (end - p >= 16) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p));
+    const __m128i special =
+        _mm_or_si128(_mm_or_si128(_mm_cmpeq_epi8(v, quote), _mm_cmpeq_epi8(v, backslash)), _mm_cmplt_epi8(v, space));
+    const int mask = _mm_movemask_epi8(special);
+    if (mask != 0) return p + __builtin_ctz(static_cast<unsigned>(mask));
+    p += 16;
+  }
+#endif
+  for (; p < end; ++p) {
+    const auto c = static_cast<unsigned char>(*p);
+    if (c == '"' || c == '\\' || c < 0x20 || c >= 0x80) return p;
+  }
+  return end;
+}
 
 class JsonCursor {
  public:
@@ -124,6 +149,7 @@ class JsonCursor {
     out.clear();
     const char* run = p_;
     for (;;) {
+      p_ = find_string_special(p_, end_);  // skip the plain bytes in bulk
       if (p_ >= end_) fail("unterminated string");
       const auto c = static_cast<unsigned char>(*p_);
       if (c == '"') {

@@ -22,6 +22,7 @@
 
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
+#include "failbank/records/json_cursor.hpp"
 #include "failbank/records/python_float.hpp"
 
 namespace failbank::records {
@@ -155,19 +156,17 @@ class PythonDumps {
     if (p_ >= end_ || *p_ != '"') fail("expected a string");
     const char* begin = p_++;
     bool plain = true;
-    while (p_ < end_ && *p_ != '"') {
-      const auto c = static_cast<unsigned char>(*p_);
-      if (c == '\\') {
-        plain = false;
-        p_ += 2;
-        continue;
-      }
-      if (c < 0x20 || c > 0x7e) plain = false;
-      ++p_;
+    for (;;) {
+      p_ = find_string_special(p_, end_);  // the plain ASCII run, in bulk
+      if (p_ >= end_ || *p_ == '"') break;
+      plain = false;
+      p_ += *p_ == '\\' ? 2 : 1;
     }
+    if (p_ > end_) p_ = end_;
     if (p_ >= end_) fail("unterminated string");
     ++p_;
     const std::string_view tok(begin, static_cast<std::size_t>(p_ - begin));
+    if (plain && tok.find('\x7f') != std::string_view::npos) plain = false;  // Python escapes DEL
     if (plain) {
       out_.append(tok);
       return;
