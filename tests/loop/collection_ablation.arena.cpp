@@ -45,7 +45,7 @@ Replay replay(const fs::path& collect_dir, const std::vector<CollectedEpisode>& 
   Replay out;
   for (const auto& e : episodes) {
     ++out.episodes;
-    const int offset = offset_of_seed.at(static_cast<std::uint64_t>(e.manifest.seed));
+    const int offset = offset_of_seed.at(static_cast<std::uint64_t>(e.manifest.seed.value()));  // Optional in schema v1; our writer sets it
     arena::Arena env(task, level);
     env.reset(offset);
     for (std::size_t i = 0; i < e.steps.size(); ++i) {
