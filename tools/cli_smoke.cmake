@@ -80,6 +80,13 @@ expect_contains("${OUT}" "eta buckets of the")
 file(WRITE ${WORK}/bad_thresholds.json "{\"risk_treshold\": 0.2}")
 run(FALSE ${FAILBANK} derive ${WORK}/r1 --out ${WORK}/r1_bad --thresholds ${WORK}/bad_thresholds.json)
 expect_contains("${ERR}" "risk_treshold")
+# The release-compatible spellings (json.dumps defaults), readable by every subcommand.
+run(TRUE ${FAILBANK} merge --out ${WORK}/bank_rel --round r1=${WORK}/r1 --round r2=${WORK}/r2 --release-compat)
+run(TRUE ${FAILBANK} admit ${WORK}/bank_rel ${WORK}/bank_rel_round --release-compat)
+expect_contains("${OUT}" "self-check ok")
+file(STRINGS ${WORK}/bank_rel_round/derived/folds/offset_0/train.jsonl rel_lines LIMIT_COUNT 1)
+expect_contains("${rel_lines}" "\"aftermath\": {\"available_steps\": ")
+run(TRUE ${FAILBANK} inspect ${WORK}/bank_rel_round)
 # Merging the same round twice is a duplicate-tag misuse error.
 run(FALSE ${FAILBANK} merge --out ${WORK}/bank2 --round r1=${WORK}/r1 --round r1=${WORK}/r1)
 # Errors: message and a non-zero exit.
