@@ -88,7 +88,10 @@ TEST_CASE("sign test: large n against python math.comb as an oracle", "[eval][si
         " for i in range(k+1):\n  s+=c; c=c*(n-i)//(i+1)\n"
         " assert c==math.comb(n,k+1)\n"
         " print(repr(min(0.0, math.log(2*s) - n*math.log(2))))\n";
-  const std::string cmd = std::string(FAILBANK_PYTHON) + " -c '" + py.str() + "'";
+  std::string cmd = FAILBANK_PYTHON;  // appended in place: GCC 12 -O2 false -Warray-bounds on string(lit) + lit
+  cmd += " -c '";
+  cmd += py.str();
+  cmd += "'";
   FILE* pipe = popen(cmd.c_str(), "r");
   REQUIRE(pipe != nullptr);
   std::vector<double> oracle;
