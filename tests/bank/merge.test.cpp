@@ -226,7 +226,7 @@ std::map<std::string, std::string> referenced_blobs(const fs::path& file) {
   admit::for_each_derived(file, [&](DerivedRecord&& d) {
     for (const auto& [k, r] : d.observation_refs) out.emplace(r.sha256, "observation_refs." + k);
     for (const auto& [k, r] : d.raw_observation_refs) out.emplace(r.sha256, "raw_observation_refs." + k);
-    out.emplace(d.nominal_action_chunk_ref.sha256, "nominal_action_chunk_ref");
+    if (d.nominal_action_chunk_ref) out.emplace(d.nominal_action_chunk_ref->sha256, "nominal_action_chunk_ref");
   });
   return out;
 }
@@ -273,7 +273,7 @@ TEST_CASE("merge refuses records whose blobs no round provides, naming the first
   admit::for_each_derived(train, [&](DerivedRecord&& d) {
     if (!first_sha.empty()) return;
     first_id = d.record_id;
-    first_sha = d.observation_refs.empty() ? d.nominal_action_chunk_ref.sha256 : d.observation_refs.begin()->second.sha256;
+    first_sha = d.observation_refs.empty() ? d.nominal_action_chunk_ref.value().sha256 : d.observation_refs.begin()->second.sha256;
   });
   REQUIRE(!first_sha.empty());
   try {

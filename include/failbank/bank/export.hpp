@@ -299,7 +299,7 @@ inline ExportSummary export_training_set(const std::filesystem::path& bank_dir, 
         rec += nlohmann::json{{"split", split}, {"row", i}, {"record_id", d.record_id}, {"episode_id", d.episode_id},
                               {"step_index", d.step_index}, {"offset", d.offset}, {"bank_round", d.bank_round.value_or("")},
                               {"triggered", d.triggered}, {"curriculum_stage", d.curriculum_stage},
-                              {"observation_refs", refs}, {"nominal_action_chunk_ref", d.nominal_action_chunk_ref}}
+                              {"observation_refs", refs}, {"nominal_action_chunk_ref", d.nominal_action_chunk_ref ? nlohmann::json(*d.nominal_action_chunk_ref) : nlohmann::json(nullptr)}}
                    .dump() +
                "\n";
       }

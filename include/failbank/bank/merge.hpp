@@ -327,7 +327,7 @@ inline void check_blob_refs(const records::DerivedRecord& d, const std::unordere
   };
   for (const auto& [k, r] : d.observation_refs) check(r, member(records::keys::observation_refs, k));
   for (const auto& [k, r] : d.raw_observation_refs) check(r, member(records::keys::raw_observation_refs, k));
-  check(d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
+  if (d.nominal_action_chunk_ref) check(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
 }
 
 }  // namespace detail
