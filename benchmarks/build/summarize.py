@@ -54,6 +54,9 @@ def main():
             sel = [v[0] for key, v in rows.items() if k == 'all' or kind_of(key) == k]
             cells.append(f'{len(sel)}, {sum(sel):.0f}')
         print(f'| {k} | ' + ' | '.join(cells) + ' |')
+    if len(logs) > 1:
+        common = set(logs[0]).intersection(*logs[1:])
+        print('| units in every log | ' + ' | '.join(f'{len(common)}, {sum(rows[k][0] for k in common):.0f}' for rows in logs) + ' |')
     print()
     first = logs[0]
     print(f'Top {top} translation units by CPU s in {args[0]}' + (' (and the same unit in the others)' if len(logs) > 1 else ''))
