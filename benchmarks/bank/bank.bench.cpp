@@ -52,7 +52,9 @@ fs::path make_round(const fs::path& dir, const std::string& label, std::size_t n
   auto d = template_record();
   std::vector<records::DerivedRecord> train;
   for (std::size_t i = 0; i < n; ++i) {
-    d.episode_id = records::sha256_hex(label + std::to_string(i / 300)).substr(0, 24);
+    std::string key = label;  // appended in place: GCC 12 false -Warray-bounds on label + to_string(...)
+    key += std::to_string(i / 300);
+    d.episode_id = records::sha256_hex(key).substr(0, 24);
     d.record_id = records::record_id(d.episode_id, i % 300);
     d.step_index = static_cast<std::int64_t>(i % 300) + 10;
     train.push_back(d);
