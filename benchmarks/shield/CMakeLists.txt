@@ -7,6 +7,8 @@ endif()
 add_executable(qp_instructions qp_instructions.cpp)
 target_link_libraries(qp_instructions PRIVATE failbank::failbank)
 failbank_own_target(qp_instructions benchmark)
+# It does not link Google Benchmark, whose header (in the benchmark PCH) needs the library.
+set_target_properties(qp_instructions PROPERTIES DISABLE_PRECOMPILE_HEADERS ON)
 # N-dimensional CBF QPs: median/p99 ns per solve for N = 3, 6, 7, m = 1..16, against ALGLIB when
 # failbank::alglib exists (own main; table in dense_qp_results.txt).
 failbank_add_benchmark(bench_dense_qp SOURCES dense_qp_bench.cpp)
