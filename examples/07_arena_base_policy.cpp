@@ -31,7 +31,7 @@
 #include "failbank/eval/cost_rows.hpp"
 #include "failbank/policy/base_training.hpp"
 #include "failbank/policy/mlp_flow_policy.hpp"
-#include "failbank/records/file_io.hpp"
+#include "failbank/eval/atomic_file.hpp"
 #include "failbank/records/sha256.hpp"
 
 using namespace failbank;
@@ -138,7 +138,7 @@ int main(int argc, char** argv) {
   std::printf("trained %d steps in %.1f s: loss %.4f -> %.4f\n", train_steps, train_s, tr.loss.front(), tr.loss.back());
   const auto ckpt = out / "base.safetensors";
   base.save(ckpt);
-  const std::string sha = records::sha256_hex(records::detail::read_file(ckpt));
+  const std::string sha = records::sha256_hex(eval::read_file(ckpt));
   nlohmann::json nj = {{"checkpoint_sha256", sha}, {"seed", seed}, {"train_steps", train_steps}};
   nj["mean"] = nlohmann::json::array();
   nj["scale"] = nlohmann::json::array();
@@ -146,7 +146,7 @@ int main(int argc, char** argv) {
     nj["mean"].push_back(norm.mean(i));
     nj["scale"].push_back(norm.scale(i));
   }
-  records::detail::atomic_write_file(out / "normaliser.json", nj.dump(2) + "\n");
+  eval::write_file_atomic(out / "normaliser.json", nj.dump(2) + "\n");
   std::printf("checkpoint %s sha256 %s\n", ckpt.c_str(), sha.c_str());
 
   // 3. Evaluation without a shield: SR and CC per level and task.
