@@ -36,16 +36,29 @@ foreach(_area IN LISTS _areas)
   endif()
 endforeach()
 
-# A consumer project that does find_package(failbank CONFIG REQUIRED) against this build tree
-# (nlohmann/json tests/cmake_import style).
+# A consumer project that does find_package(failbank CONFIG REQUIRED) against the *installed*
+# package (nlohmann/json tests/cmake_import style): the build installs into a private prefix and the
+# consumer sees only that prefix, so a header missing from install(), or a target that resolves to
+# the source tree, fails here. Without an install target, the build-tree export is used instead.
+if(FAILBANK_INSTALL)
+  set(_failbank_import_prefix "${CMAKE_CURRENT_BINARY_DIR}/cmake_import_prefix")
+  add_test(NAME cmake_import.install
+    COMMAND ${CMAKE_COMMAND} --install "${PROJECT_BINARY_DIR}" --prefix "${_failbank_import_prefix}")
+  set_tests_properties(cmake_import.install PROPERTIES FIXTURES_SETUP cmake_import_inst)
+  set(_failbank_import_where "-DCMAKE_PREFIX_PATH=${_failbank_import_prefix}")
+else()
+  set(_failbank_import_where "-Dfailbank_DIR=${PROJECT_BINARY_DIR}")
+endif()
 add_test(NAME cmake_import.configure
   COMMAND ${CMAKE_COMMAND} -S "${CMAKE_CURRENT_SOURCE_DIR}/cmake_import"
           -B "${CMAKE_CURRENT_BINARY_DIR}/cmake_import"
-          -G "${CMAKE_GENERATOR}" -DCMAKE_BUILD_TYPE=Release
-          -Dfailbank_DIR=${PROJECT_BINARY_DIR})
+          -G "${CMAKE_GENERATOR}" -DCMAKE_BUILD_TYPE=Release ${_failbank_import_where} --fresh)
 add_test(NAME cmake_import.build
   COMMAND ${CMAKE_COMMAND} --build "${CMAKE_CURRENT_BINARY_DIR}/cmake_import")
 add_test(NAME cmake_import.run COMMAND "${CMAKE_CURRENT_BINARY_DIR}/cmake_import/consumer")
+if(FAILBANK_INSTALL)
+  set_tests_properties(cmake_import.configure PROPERTIES FIXTURES_REQUIRED cmake_import_inst)
+endif()
 set_tests_properties(cmake_import.configure PROPERTIES FIXTURES_SETUP cmake_import_cfg)
 set_tests_properties(cmake_import.build PROPERTIES FIXTURES_REQUIRED cmake_import_cfg FIXTURES_SETUP cmake_import_bld)
 set_tests_properties(cmake_import.run PROPERTIES FIXTURES_REQUIRED cmake_import_bld)
