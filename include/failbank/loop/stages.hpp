@@ -27,6 +27,9 @@
 
 namespace failbank::loop {
 
+/// The loop's name for the base policy π₀ (LoopConfig::base_policy's default).
+inline constexpr const char* kBasePolicyRef = "base";
+
 enum class Stage { collect, derive, admit, accumulate, update, guard };
 
 inline constexpr std::array<Stage, 6> kStageOrder{Stage::collect, Stage::derive,  Stage::admit,

@@ -19,14 +19,13 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/envs/arena/arena.hpp"
 #include "failbank/envs/arena/expert.hpp"
+#include "failbank/loop/stages.hpp"
 #include "failbank/policy/base_training.hpp"
 #include "failbank/policy/mlp_flow_policy.hpp"
 #include "failbank/records/file_io.hpp"
 #include "failbank/records/sha256.hpp"
 
 namespace failbank::loop {
-
-inline constexpr const char* kBasePolicyRef = "base";
 
 /// Feature standardisation of the base (positions are centimetre-scale differences in metres).
 struct FeatureNormaliser {

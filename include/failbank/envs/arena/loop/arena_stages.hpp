@@ -6,7 +6,8 @@
 //            on one task's collection offsets, the paper's CBF teacher (enclosing ellipsoids)
 //            logging its proposals, every episode written into the episode store at
 //            ctx.stage_dir;
-//   update:  the bank's train fold → update::TrainingSet (weight w = η / λ_q, target = nominal
+//   update:  loop::GuardedUpdate (policy_stages.hpp) with the base's normaliser: the bank's train
+//            fold → update::TrainingSet (weight w = η / λ_q, target = nominal
 //            chunk with chunk[0] = teacher target when triggered; the observation features read
 //            back from the records' blobs and normalised like the base), the held-out batch V
 //            from the validation fold (kept fixed for the run), and the guarded LoRA update from
@@ -36,6 +37,7 @@
 #include "failbank/envs/arena/collect.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/loop/bank_training.hpp"
+#include "failbank/loop/policy_stages.hpp"
 #include "failbank/loop/store_stages.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/content_order.hpp"
@@ -43,8 +45,6 @@
 #include "failbank/update/update.hpp"
 
 namespace failbank::loop {
-
-inline constexpr const char* kNoCandidate = "none";
 
 struct ArenaLoopOptions {
   int task = 2;                    ///< the collection task (paper: L1-T2 mango)
@@ -159,63 +159,22 @@ struct ArenaStageFunctions {
 
   update::UpdateRecipe recipe_with_seed() const { return options.recipe; }
 
-  Candidate update(const StageContext& ctx) const {
-    // V is drawn once (round 1) and kept fixed for the run: later rounds copy round 1's file.
-    const auto vfile = ctx.stage_dir / bank::kHeldoutFile;
-    const auto first = ctx.run_dir / detail::round_dir_name(1) / stage_name(Stage::update) / bank::kHeldoutFile;
-    if (ctx.round > 1 && std::filesystem::exists(first)) std::filesystem::copy_file(first, vfile);
-    BankTrainingData data;
-    try {
-      data = bank_training_data(ctx.dir(Stage::accumulate), fold, *base, options.quiet_weight, options.heldout_batch,
-                                options.recipe.guard.seed, vfile);
-    } catch (const invalid_argument& e) {  // e.g. V without positive weight: no update possible
-      return {kNoCandidate, {{"accepted", false}, {"reason", std::string("no training data: ") + e.what()}}};
-    }
-    if (data.train.empty()) return {kNoCandidate, {{"accepted", false}, {"reason", "no positive-weight train record"}}};
-    Rng rng(options.seed * 1000003ULL + 77ULL);  // the same seed every round: a fresh LoRA from the base
-    auto res = update::update(base->policy, data.train, data.heldout, options.recipe, rng);
-    nlohmann::json m = res.metrics;
-    m["accepted"] = res.accepted();
-    m["train_records"] = data.train.size();
-    m["heldout_records"] = data.heldout.size();
-    m["final_train_loss"] = res.train_loss.empty() ? 0.0 : res.train_loss.back();
-    records::detail::atomic_write_file(ctx.stage_dir / "metrics.json", m.dump(2) + "\n");
-    if (!res.accepted()) {
-      m["reason"] = "no validation point passed the guard";
-      return {kNoCandidate, m};
-    }
-    const auto path = std::filesystem::absolute(ctx.stage_dir / "adapter.safetensors");
-    res.policy->save_adapter(path);
-    return {path.string(), m};
+  /// Stage 4 and the guard: loop::GuardedUpdate (policy_stages.hpp) over the arena base, with the
+  /// base's normaliser as the observation mapping.
+  auto guarded_update() const {
+    const ArenaBase* b = base;
+    GuardedUpdateOptions g;
+    g.recipe = options.recipe;
+    g.quiet_weight = options.quiet_weight;
+    g.heldout_batch = options.heldout_batch;
+    g.seed = options.seed;
+    g.fold = fold;
+    return make_guarded_update(b->policy, ChunkShape{b->normaliser.mean.size(), b->horizon(), b->model_dim()},
+                               [b](const Eigen::VectorXd& f) { return b->normaliser(f); }, std::move(g));
   }
 
-  GuardDecision guard(const StageContext& ctx) const {
-    const Candidate cand = ctx.candidate();
-    if (cand.policy == kNoCandidate) {
-      const std::string why = cand.metrics.contains("reason") ? cand.metrics.at("reason").get<std::string>() : "rejected";
-      return {false, why, cand.metrics};
-    }
-    const auto vfile = ctx.dir(Stage::update) / bank::kHeldoutFile;
-    try {
-      const policy::MlpFlowPolicy pi = base->resolve(cand.policy);
-      const auto data = bank_training_data(ctx.dir(Stage::accumulate), fold, *base, options.quiet_weight,
-                                           options.heldout_batch, options.recipe.guard.seed, vfile);
-      Rng fixed(options.recipe.guard.seed);
-      const auto v = update::make_heldout_batch(data.heldout, base->horizon(), base->model_dim(), fixed, options.recipe.flow);
-      policy::MlpFlowPolicy ref = base->policy, c = pi;
-      const auto er = update::evaluate_on_heldout(ref, v, options.recipe.flow, options.recipe.loss);
-      const auto ec = update::evaluate_on_heldout(c, v, options.recipe.flow, options.recipe.loss);
-      const auto p = update::compare_to_reference(ec, er, options.recipe.guard, 0);
-      nlohmann::json m = {{"flow_ratio", p.flow_ratio}, {"drift", p.drift}, {"triggered_loss", p.triggered_loss},
-                          {"reference_triggered_loss", er.triggered_loss}, {"finite", p.finite},
-                          {"flow_ratio_limit", options.recipe.guard.flow_ratio_limit},
-                          {"drift_limit", options.recipe.guard.drift_limit}, {"update", cand.metrics}};
-      if (!p.accepted) return {false, "candidate fails the held-out guard on re-check", m};
-      return {true, "flow ratio and drift within limits", m};
-    } catch (const error& e) {
-      return {false, std::string("candidate unreadable: ") + e.what(), cand.metrics};
-    }
-  }
+  Candidate update(const StageContext& ctx) const { return guarded_update().update(ctx); }
+  GuardDecision guard(const StageContext& ctx) const { return guarded_update().guard(ctx); }
 };
 
 /// The arena loop's stages: collect / update / guard above, derive / admit / accumulate bound to
