@@ -4,10 +4,12 @@
 //   Stage 1  observe-only collection: a flow policy acts, the paper's CBF teacher
 //            (PaperCbfTeacher, end-effector radius and action-to-metres scale of THIS env)
 //            proposes, the generic recorder writes schema-v1 episodes with a 25-line mapping
-//   Stage 2  calibrate the risk threshold and stage bins from the store itself (the arena's
-//            0.1087 m / 30-15 steps are not this env's), derive, admit (η histogram)
-//   Stage 3  two rounds merged into one bank (blobs carried, checked)
+//   Stage 2  calibrate the risk threshold and stage bins from a pilot store of this env (the
+//            arena's 0.1087 m / 30-15 steps are not this env's), derive, admit (η histogram)
+//   Stage 3  each round's records merged into the bank (blobs carried, checked)
 //   Stage 4  bank -> training set, a guarded LoRA update from the base
+//   Loop     two rounds through loop::run_loop with the generic stages (loop/policy_stages.hpp):
+//            round 2 collects with what round 1's guard accepted; rerunning resumes
 //   Eval     base vs the guarded policy on the same initial states, paired sign test
 //
 //   ./11_point_mass --out /tmp/pm            (--tiny: the ctest configuration, --check: exit 1
@@ -16,6 +18,8 @@
 #include <CLI/CLI.hpp>
 
 #include <algorithm>
+#include <array>
+#include <iostream>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -24,6 +28,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/loop/store_stages.hpp"  // first: its include-order note
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/derive_store.hpp"
@@ -35,6 +40,8 @@
 #include "failbank/core/concepts.hpp"
 #include "failbank/eval/sign_test.hpp"
 #include "failbank/loop/bank_training.hpp"
+#include "failbank/loop/loop.hpp"
+#include "failbank/loop/policy_stages.hpp"
 #include "failbank/policy/base_training.hpp"
 #include "failbank/policy/mlp_flow_policy.hpp"
 #include "failbank/shield/teacher.hpp"
@@ -161,16 +168,21 @@ struct Config {
   bool check = false;
 };
 
-/// Stage 1 of one round: every offset once with `source`, recorded into `store`.
-template <class Source>
-std::vector<collect::RecordedEpisode> collect_round(const fs::path& store, Source& source, int offsets,
-                                                    std::uint64_t seed, const std::string& label) {
+/// The paper's CBF teacher with THIS env's constants.
+shield::CbfTeacherOptions point_mass_teacher_options() {
   shield::CbfTeacherOptions topt;
   topt.config.eef_radius = PointMass::kRadius;   // this env's point, not the arena's 3 cm gripper
   topt.config.action_to_metres = PointMass::kGain;  // 1 cm per unit command
   topt.config.alpha = 0.3;  // per control step: h may shrink by at most 30 % a step (the arena's 3 is
                             // for its slower gripper; with 1 cm steps it would trigger too late)
-  shield::PaperCbfTeacher teacher(topt);
+  return topt;
+}
+
+/// A pilot store: every offset once with `source`, recorded into `store` (for calibration).
+template <class Source>
+std::vector<collect::RecordedEpisode> collect_round(const fs::path& store, Source& source, int offsets,
+                                                    std::uint64_t seed, const std::string& label) {
+  shield::PaperCbfTeacher teacher(point_mass_teacher_options());
   std::vector<collect::RecordedEpisode> out;
   for (int o = 0; o < offsets; ++o) {
     PointMass env;
@@ -241,7 +253,7 @@ int main(int argc, char** argv) try {
   };
 
   // Base policy π₀: behaviour cloning of the careless reacher (policy::train_base, any Policy).
-  const Eigen::Index horizon = 4, dim = 8;
+  constexpr Eigen::Index horizon = 4, dim = 8;
   policy::MlpFlowConfig pc;
   pc.observation_dim = 12;
   pc.width = 64;
@@ -273,41 +285,70 @@ int main(int argc, char** argv) try {
   }
   auto to_input = [](const PointMassObservation& o) { return o.features(); };
 
-  // Two rounds of Stages 1–2 with π₀ (the guard has not accepted anything yet).
-  admit::Thresholds th;
-  std::vector<bank::RoundSource> rounds;
-  admit::AdmitStats all;  // the η histogram over both rounds
-  for (int k = 1; k <= 2; ++k) {
-    const std::string tag = "r" + std::to_string(k);
-    const fs::path store = cfg.out / tag / "store", derived = cfg.out / tag / "derived", admitted = cfg.out / tag / "admitted";
-    collect::FlowPolicySource source(base, horizon, dim, to_input);
-    const auto eps = collect_round(store, source, cfg.offsets, cfg.seed * 10 + static_cast<std::uint64_t>(k), tag);
-    int triggers = 0, successes = 0;
-    for (const auto& e : eps) {
-      triggers += e.stats.triggers;
-      successes += e.stats.success;
-    }
-    std::printf("%s collect: %zu episodes, %d successes, %d teacher triggers\n", tag.c_str(), eps.size(), successes, triggers);
-    if (k == 1) {  // thresholds in this env's units, from its own first store
-      const auto c = admit::calibrate(store);
-      th = c.thresholds;
-      std::printf("calibrate: %s\n", admit::thresholds_json(th).dump().c_str());
-      for (const auto& n : c.notes) std::printf("  note: %s\n", n.c_str());
-    }
-    admit::DeriveOptions dopt;
-    dopt.thresholds = th;
-    const auto d = admit::derive_store(store, dopt, derived);
-    const auto a = admit::admit_store(derived, admitted);
-    std::printf("%s derive: %zu records; admit: kept %zu of %zu; eta buckets reject %zu low %zu med %zu high %zu\n",
-                tag.c_str(), d.records, a.stats.kept, a.stats.input, a.stats.eta_buckets[0], a.stats.eta_buckets[1],
-                a.stats.eta_buckets[2], a.stats.eta_buckets[3]);
-    for (const auto& w : a.warnings) std::printf("  warning: %s\n", w.c_str());
-    for (std::size_t i = 0; i < all.eta_buckets.size(); ++i) all.eta_buckets[i] += a.stats.eta_buckets[i];
-    rounds.push_back({tag, admitted});
-  }
+  // Thresholds in this env's units, from a pilot store of its own (the arena's 0.1087 m and
+  // 30/15-step bins are not this env's).
+  collect::FlowPolicySource pilot_source(base, horizon, dim, to_input);
+  collect_round(cfg.out / "pilot_store", pilot_source, cfg.offsets, cfg.seed * 10, "pilot");
+  const auto cal = admit::calibrate(cfg.out / "pilot_store");
+  const admit::Thresholds th = cal.thresholds;
+  std::printf("calibrate: %s\n", admit::thresholds_json(th).dump().c_str());
+  for (const auto& n : cal.notes) std::printf("  note: %s\n", n.c_str());
 
+  // Two self-evolution rounds through loop::run_loop with the library's generic stages
+  // (loop/policy_stages.hpp): collect with π_{k−1} → derive → admit → merge into the bank → a
+  // fresh guarded LoRA from the base → guard. Resumable: rerun with the same --out.
+  loop::GuardedUpdateOptions go;
+  go.recipe.num_steps = cfg.update_steps;
+  go.recipe.lora.rank = 4;
+  go.recipe.lora.alpha = 4.0;
+  go.recipe.schedule = {5, 1e-3, cfg.update_steps, 1e-4};
+  go.heldout_batch = 64;
+  go.seed = cfg.seed + 3;
+  const auto upd = loop::make_guarded_update(base, loop::ChunkShape{12, horizon, dim},
+                                             [](const Eigen::VectorXd& f) { return f; }, go);
+  loop::CollectStageOptions co;
+  co.offsets = cfg.offsets;
+  co.seed = cfg.seed;
+  co.recorder.durable = false;
+  co.header.task_description = "reach the goal past the obstacles";
+  co.header.task_suite = "point_mass";
+  co.header.goal.object = "point";
+  co.header.goal.region_center = {0.6, 0.0};
+  co.header.goal.region_extent = {PointMass::kGoalTolerance, PointMass::kGoalTolerance};
+  auto collect = loop::make_collect_stage(
+      [] { return PointMass{}; },
+      [upd, to_input](const std::string& ref) { return collect::FlowPolicySource(upd.resolve(ref), horizon, dim, to_input); },
+      [] { return shield::PaperCbfTeacher(point_mass_teacher_options()); },
+      [](const PointMass& e, std::int64_t t, const std::string& l) { return e.teacher_context(t, l); },
+      PointMassMapping{}, co);
+  loop::StoreStageOptions so;
+  so.derive.thresholds = th;
+  auto stages = loop::make_policy_stages(collect, upd, so);
+  loop::LoopConfig lc;
+  lc.run_dir = cfg.out / "loop";
+  lc.rounds = 2;
+  lc.fingerprint = {{"seed", cfg.seed}, {"offsets", cfg.offsets}, {"thresholds", admit::thresholds_json(th)}};
+  const auto run = loop::run_loop(stages, lc, loop::progress_printer(std::cout));
+
+  std::array<std::size_t, 4> eta{};  // the η histogram over both rounds
+  for (const auto& r : run.rounds) {
+    const auto& b = r.admit.at("eta_buckets");
+    eta[0] += b.at("reject").get<std::size_t>();
+    eta[1] += b.at("low").get<std::size_t>();
+    eta[2] += b.at("med").get<std::size_t>();
+    eta[3] += b.at("high").get<std::size_t>();
+    std::printf("round %d: %d teacher triggers; admit kept %zu; eta reject %zu low %zu med %zu high %zu; bank %llu "
+                "(corrections %llu, anchors %llu); guard %s (%s)\n",
+                r.round, r.collect.at("teacher_triggers").get<int>(), r.admit.at("kept").get<std::size_t>(),
+                b.at("reject").get<std::size_t>(), b.at("low").get<std::size_t>(), b.at("med").get<std::size_t>(),
+                b.at("high").get<std::size_t>(), static_cast<unsigned long long>(r.bank.records),
+                static_cast<unsigned long long>(r.bank.corrections), static_cast<unsigned long long>(r.bank.anchors),
+                r.guard.accepted ? "ACCEPTED" : "REJECTED", r.guard.reason.c_str());
+  }
+  admit::AdmitStats all;
+  for (std::size_t i = 0; i < eta.size(); ++i) all.eta_buckets[i] = eta[i];
   std::size_t gated = 0, buckets = 0;
-  for (auto b : all.eta_buckets) {
+  for (auto b : eta) {
     gated += b;
     buckets += b > 0;
   }
@@ -315,34 +356,29 @@ int main(int argc, char** argv) try {
           "eta histogram over both rounds is not degenerate (" + std::to_string(gated) + " gated records in " +
               std::to_string(buckets) + " buckets, none above 95 %)");
 
-  // Stage 3: the bank (blobs carried through the public path).
-  const fs::path bank_dir = cfg.out / "bank";
-  const auto m = bank::merge_bank(rounds, bank_dir);
-  std::printf("bank: train %zu (triggered %zu), validation %zu, blobs %zu\n", m.splits[0].records, m.splits[0].triggered,
-              m.splits[1].records, m.blobs);
-  require(m.blobs > 0, "the bank has the blobs its records reference");
+  // Stage 3's bank: the records and the blobs they reference, reached through the public path.
+  const auto& last_round = run.rounds.back();
+  const std::size_t bank_blobs = last_round.bank.extra.value("blobs", std::size_t{0});
+  std::printf("bank: train %llu, validation %llu, blobs %zu\n", static_cast<unsigned long long>(last_round.bank.records),
+              static_cast<unsigned long long>(last_round.bank.validation), bank_blobs);
+  require(bank_blobs > 0, "the bank has the blobs its records reference");
 
-  // Stage 4: bank -> training set, guarded LoRA update from the base.
-  const auto data = loop::bank_training_set(bank_dir, "offset_0", loop::ChunkShape{12, horizon, dim},
-                                            [](const Eigen::VectorXd& f) { return f; }, 0.0, 64, cfg.seed,
-                                            cfg.out / "heldout_v.json");
-  update::UpdateRecipe recipe;
-  recipe.num_steps = cfg.update_steps;
-  recipe.lora.rank = 4;
-  recipe.lora.alpha = 4.0;
-  recipe.schedule = {5, 1e-3, cfg.update_steps, 1e-4};
-  Rng upd_rng(cfg.seed + 3);
-  const auto u = update::update(base, data.train, data.heldout, recipe, upd_rng);
-  const auto& last = u.points.back();
-  std::printf("update: %zu train examples, V %zu; guard %s (flow ratio %.4f <= %.2f, drift %.4f <= %.2f at the last point)\n",
-              data.train.size(), data.heldout.size(), u.accepted() ? "ACCEPTED" : "REJECTED", last.flow_ratio,
-              recipe.guard.flow_ratio_limit, last.drift, recipe.guard.drift_limit);
-  bool any_pass = false;
-  for (const auto& p : u.points) any_pass = any_pass || (p.finite && p.flow_ratio <= recipe.guard.flow_ratio_limit && p.drift <= recipe.guard.drift_limit);
-  require(u.accepted() == any_pass, "the guard's verdict matches its limits");
+  // The guard's verdict is its limits applied to the candidate it re-read from disk.
+  bool consistent = true;
+  for (const auto& r : run.rounds) {
+    if (r.candidate.policy == loop::kNoCandidate) {
+      consistent = consistent && !r.guard.accepted;
+      continue;
+    }
+    const bool within = r.guard.metrics.at("flow_ratio").get<double>() <= go.recipe.guard.flow_ratio_limit &&
+                        r.guard.metrics.at("drift").get<double>() <= go.recipe.guard.drift_limit;
+    consistent = consistent && within == r.guard.accepted;
+  }
+  require(consistent, "the guard's verdict matches its limits in every round");
+  const bool accepted = run.final_policy != loop::kBasePolicyRef;
 
   // Evaluation: base vs the policy the loop would deploy (the candidate if accepted, else π₀).
-  policy::MlpFlowPolicy deployed = u.accepted() ? *u.policy : base;
+  const policy::MlpFlowPolicy deployed = upd.resolve(run.final_policy);
   collect::FlowPolicySource base_src(base, horizon, dim, to_input), new_src(deployed, horizon, dim, to_input);
   const auto eb = evaluate(base_src, cfg.eval_offsets, cfg.seed + 99);
   const auto en = evaluate(new_src, cfg.eval_offsets, cfg.seed + 99);
@@ -359,13 +395,12 @@ int main(int argc, char** argv) try {
   const auto st_sr = eval::sign_test(dsr, true), st_cc = eval::sign_test(dcc, false);
   const double n = static_cast<double>(eb.size());
   std::printf("eval on %zu paired states: SR base %.2f vs %s %.2f (sign test p = %.3g); CC %.2f vs %.2f (p = %.3g)\n",
-              eb.size(), sr_b / n, u.accepted() ? "adapted" : "base (guard rejected)", sr_n / n, st_sr.p, cc_b / n, cc_n / n,
+              eb.size(), sr_b / n, accepted ? "adapted" : "base (guard rejected)", sr_n / n, st_sr.p, cc_b / n, cc_n / n,
               st_cc.p);
-  nlohmann::json summary{{"bank_blobs", m.blobs},
-                         {"bank_train", m.splits[0].records},
-                         {"guard_accepted", u.accepted()},
-                         {"flow_ratio", last.flow_ratio},
-                         {"drift", last.drift},
+  nlohmann::json summary{{"bank_blobs", bank_blobs},
+                         {"bank_train", last_round.bank.records},
+                         {"final_policy", run.final_policy},
+                         {"guard_accepted", {run.rounds[0].guard.accepted, run.rounds[1].guard.accepted}},
                          {"sr_base", sr_b / n},
                          {"sr_deployed", sr_n / n},
                          {"thresholds", admit::thresholds_json(th)}};
