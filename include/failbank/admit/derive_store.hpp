@@ -110,6 +110,8 @@ struct FusedAdmission {
 struct PipelineSummary {
   DeriveSummary derive;
   std::vector<AdmitStats> admit;  ///< per fold, when admission was fused in
+  /// Admission's warnings, as admit_store gives them (an η histogram with one bucket above 95 %).
+  std::vector<std::string> warnings;
 };
 
 namespace detail {
@@ -461,6 +463,8 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
     // The records reference the store's blobs: a derived root outside the store links them in.
     link_store_data(root, r);
   }
+  for (std::size_t f = 0; f < result.admit.size(); ++f)
+    if (auto w = eta_histogram_warning(result.admit[f])) result.warnings.push_back("offset_" + result.derive.folds[f].heldout_offset + ": " + *w);
   return result;
 }
 
