@@ -75,6 +75,16 @@ if(FAILBANK_WITH_OPENPI AND FAILBANK_HAVE_OPENPI)
   list(APPEND _failbank_export_targets failbank_openpi)
 endif()
 
+# ---- failbank::mpi: collection and evaluation across MPI ranks (mpi/runner.hpp) --------------
+option(FAILBANK_WITH_MPI "Provide the failbank::mpi target (needs libopenmpi-dev)" ON)
+if(FAILBANK_WITH_MPI AND FAILBANK_HAVE_MPI)
+  add_library(failbank_mpi INTERFACE)
+  add_library(failbank::mpi ALIAS failbank_mpi)
+  set_target_properties(failbank_mpi PROPERTIES EXPORT_NAME mpi)
+  target_link_libraries(failbank_mpi INTERFACE failbank MPI::MPI_CXX Threads::Threads)
+  list(APPEND _failbank_export_targets failbank_mpi)
+endif()
+
 # ---- subprojects -------------------------------------------------------------------------------
 # Each area keeps its own CMakeLists.txt in tests/<area>/, benchmarks/<area>/, so areas can be
 # added without touching this file.

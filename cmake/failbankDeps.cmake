@@ -76,6 +76,13 @@ if(TARGET Boost::headers AND TARGET msgpackc-cxx AND TARGET Threads::Threads)
   set(FAILBANK_HAVE_OPENPI ON)
 endif()
 
+# MPI runner (mpi/runner.hpp): Open MPI from Debian (libopenmpi-dev, openmpi-bin), CMake's FindMPI.
+set(FAILBANK_HAVE_MPI OFF)
+find_package(MPI QUIET COMPONENTS CXX)
+if(TARGET MPI::MPI_CXX)
+  set(FAILBANK_HAVE_MPI ON)
+endif()
+
 if(NOT failbank_FIND_QUIETLY)
-  message(STATUS "failbank deps: fcl=${FAILBANK_HAVE_FCL} mujoco=${FAILBANK_HAVE_MUJOCO} alglib=${FAILBANK_HAVE_ALGLIB} openpi=${FAILBANK_HAVE_OPENPI}")
+  message(STATUS "failbank deps: fcl=${FAILBANK_HAVE_FCL} mujoco=${FAILBANK_HAVE_MUJOCO} alglib=${FAILBANK_HAVE_ALGLIB} openpi=${FAILBANK_HAVE_OPENPI} mpi=${FAILBANK_HAVE_MPI}")
 endif()
