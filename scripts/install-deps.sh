@@ -7,6 +7,7 @@ PKGS=(build-essential cmake pkg-config git ccache
       libeigen3-dev catch2 libfcl-dev libccd-dev libmujoco-dev nlohmann-json3-dev
       libbenchmark-dev libssl-dev libcli11-dev libalglib-dev
       libboost-dev libmsgpack-cxx-dev python3-websockets python3-msgpack
+      libopenmpi-dev openmpi-bin
       python3 python3-numpy python3-matplotlib python3-torch)
 missing=()
 for p in "${PKGS[@]}"; do

@@ -171,6 +171,52 @@ collect::CellResult run_one(const collect::Cell& cell, RunCell& run_cell, std::s
 }
 }  // namespace detail
 
+/// The engine under run_cells and Pool::map (collective over `comm`): task k of [0, n) runs
+/// fn(k) -> JSON text on whichever rank asks first; rank 0's main thread hands out tasks while
+/// a second thread of rank 0 runs tasks too. `on_done(k, text)` is called on rank 0, one call at a
+/// time, as results arrive (progress). Returns every task's text in task order on rank 0, an
+/// empty vector on the other ranks. fn must not throw (wrap failures into its JSON).
+template <class Fn, class OnDone>
+std::vector<std::string> distribute(std::size_t n, Fn&& fn, OnDone&& on_done, MPI_Comm comm = MPI_COMM_WORLD) {
+  const int rank = Environment::rank(comm), size = Environment::size(comm);
+  if (rank != 0) {
+    std::string last;
+    for (;;) {
+      detail::send_string(last, 0, detail::kTagRequest, comm);
+      long long k = -1;
+      MPI_Recv(&k, 1, MPI_LONG_LONG, 0, detail::kTagAssign, comm, MPI_STATUS_IGNORE);
+      if (k < 0) return {};
+      last = nlohmann::json{{"k", k}, {"r", fn(static_cast<std::size_t>(k))}}.dump();
+    }
+  }
+  std::vector<std::string> out(n);
+  std::atomic<std::size_t> next{0};
+  std::mutex mu;
+  auto record = [&](std::size_t k, std::string&& text) {
+    std::lock_guard<std::mutex> lock(mu);
+    on_done(k, text);
+    out[k] = std::move(text);
+  };
+  std::thread local([&] {  // never calls MPI: MPI_THREAD_FUNNELED holds
+    for (std::size_t k = next++; k < n; k = next++) record(k, fn(k));
+  });
+  int active = size - 1;
+  while (active > 0) {
+    MPI_Status st;
+    const std::string msg = detail::recv_string(MPI_ANY_SOURCE, detail::kTagRequest, comm, &st);
+    if (!msg.empty()) {
+      auto j = nlohmann::json::parse(msg);
+      record(j.at("k").get<std::size_t>(), j.at("r").get<std::string>());
+    }
+    const std::size_t k = next++;
+    long long assign = k < n ? static_cast<long long>(k) : -1;
+    if (assign < 0) --active;
+    MPI_Send(&assign, 1, MPI_LONG_LONG, st.MPI_SOURCE, detail::kTagAssign, comm);
+  }
+  local.join();
+  return out;
+}
+
 /// Run `cells` over every rank of `comm` (collective: every rank calls it with the same cells and
 /// options). `run_cell(cell, worker)` is called on the rank that takes the cell, with worker = its
 /// rank. Returns the same summary on every rank: the results of all `cells` in cell order (with
@@ -187,10 +233,8 @@ collect::RunSummary run_cells(const std::vector<collect::Cell>& cells, RunCell&&
   auto elapsed = [&] { return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(); };
 
   // Rank 0 decides what is still to do (resume) and tells everyone.
-  std::vector<std::size_t> todo;
   std::string todo_text;
   if (rank == 0) {
-    std::string err;
     try {
       if (!options.results_dir.empty() && !store_root.empty())
         collect::adopt_committed(cells, store_root, options.results_dir, options.durable);
@@ -203,29 +247,29 @@ collect::RunSummary run_cells(const std::vector<collect::Cell>& cells, RunCell&&
     }
   }
   todo_text = detail::bcast_string(std::move(todo_text), 0, comm);
+  std::vector<std::size_t> todo;
   {
     const auto t = nlohmann::json::parse(todo_text);
     if (t.is_object()) throw io_error(ErrorSite{options.results_dir.string(), "", "resume"}, t.at("error").get<std::string>());
     for (const auto& i : t) todo.push_back(i.get<std::size_t>());
   }
 
-  std::vector<collect::CellResult> done(todo.size());
-  std::vector<char> have(todo.size(), 0);
-  if (rank == 0) {
-    std::atomic<std::size_t> next{0};
-    std::mutex mu;
-    std::size_t finished = 0;
-    long steps = 0;
-    int failed = 0;
-    double last_print = -1e9;
-    auto record = [&](std::size_t k, collect::CellResult&& r) {
-      std::lock_guard<std::mutex> lock(mu);
-      steps += r.steps;
-      failed += r.ok ? 0 : 1;
-      done[k] = std::move(r);
-      have[k] = 1;
-      ++finished;
-      if (options.progress) {
+  std::size_t finished = 0;
+  long steps = 0;
+  int failed = 0;
+  double last_print = -1e9;
+  const auto texts = distribute(
+      todo.size(),
+      [&](std::size_t k) {
+        return detail::to_json(detail::run_one(cells[todo[k]], run_cell, static_cast<std::size_t>(rank), options, provenance))
+            .dump();
+      },
+      [&](std::size_t, const std::string& text) {
+        const auto j = nlohmann::json::parse(text);
+        steps += j.at("steps").get<long>();
+        failed += j.at("ok").get<bool>() ? 0 : 1;
+        ++finished;
+        if (!options.progress) return;
         const double s = elapsed();
         if (finished == todo.size() || s - last_print >= options.progress_interval_s) {
           last_print = s;
@@ -233,39 +277,8 @@ collect::RunSummary run_cells(const std::vector<collect::Cell>& cells, RunCell&&
                             << " ranks\n"
                             << std::flush;
         }
-      }
-    };
-    // Rank 0 computes too, on a second thread that never calls MPI.
-    std::thread local([&] {
-      for (std::size_t k = next++; k < todo.size(); k = next++)
-        record(k, detail::run_one(cells[todo[k]], run_cell, 0, options, provenance));
-    });
-    int active = size - 1;
-    while (active > 0) {
-      MPI_Status st;
-      const std::string msg = detail::recv_string(MPI_ANY_SOURCE, detail::kTagRequest, comm, &st);
-      if (!msg.empty()) {
-        const auto j = nlohmann::json::parse(msg);
-        record(j.at("k").get<std::size_t>(), detail::result_from_json(j.at("result")));
-      }
-      const std::size_t k = next++;
-      long long assign = k < todo.size() ? static_cast<long long>(k) : -1;
-      if (assign < 0) --active;
-      MPI_Send(&assign, 1, MPI_LONG_LONG, st.MPI_SOURCE, detail::kTagAssign, comm);
-    }
-    local.join();
-  } else {
-    std::string last;
-    for (;;) {
-      detail::send_string(last, 0, detail::kTagRequest, comm);
-      long long k = -1;
-      MPI_Recv(&k, 1, MPI_LONG_LONG, 0, detail::kTagAssign, comm, MPI_STATUS_IGNORE);
-      if (k < 0) break;
-      const auto i = static_cast<std::size_t>(k);
-      auto r = detail::run_one(cells[todo[i]], run_cell, static_cast<std::size_t>(rank), options, provenance);
-      last = nlohmann::json{{"k", i}, {"result", detail::to_json(r)}}.dump();
-    }
-  }
+      },
+      comm);
 
   // Rank 0 assembles the summary (all cells, in cell order) and every rank returns it.
   std::string text;
@@ -274,10 +287,10 @@ collect::RunSummary run_cells(const std::vector<collect::Cell>& cells, RunCell&&
     if (!options.results_dir.empty()) {
       s = collect::gather_results(cells, options.results_dir);
     } else {
-      for (std::size_t k = 0; k < todo.size(); ++k) {
-        s.total_steps += done[k].steps;
-        s.failed += done[k].ok ? 0 : 1;
-        s.results.push_back(done[k]);
+      for (const auto& t : texts) {
+        s.results.push_back(detail::result_from_json(nlohmann::json::parse(t)));
+        s.total_steps += s.results.back().steps;
+        s.failed += s.results.back().ok ? 0 : 1;
       }
     }
     s.wall_seconds = elapsed();
@@ -286,17 +299,27 @@ collect::RunSummary run_cells(const std::vector<collect::Cell>& cells, RunCell&&
   return detail::summary_from_json(nlohmann::json::parse(detail::bcast_string(std::move(text), 0, comm)));
 }
 
-/// Cells for every rank while rank 0 drives (the loop): rank 0 calls run(job, …) for each
-/// collection or evaluation and stop() at the end; every other rank calls serve(factory) once,
-/// where factory(job) returns the cell function for that job (built from the job's JSON: the
-/// round, the policy reference, the store folder…).
+/// What a serving rank runs for one job (Pool::serve's factory returns it): `cell` for a job
+/// started with Pool::run (cells), `task` for one started with Pool::map (index -> JSON text).
+struct Work {
+  std::function<collect::CellResult(const collect::Cell&, std::size_t)> cell;
+  std::function<std::string(std::size_t)> task;
+};
+
+/// Every rank computes while rank 0 drives (the loop: derive, admit, merge, update and guard on
+/// rank 0, collection and evaluation on every rank). Rank 0 calls run(job, cells, …) or
+/// map(job, n, fn) for each distributed step and stop() at the end; every other rank calls
+/// serve(factory) once, where factory(job) returns the Work for that job, built from the job's
+/// JSON alone (the round, the policy reference, the store folder…), so it must describe
+/// everything the step depends on.
 class Pool {
  public:
   explicit Pool(MPI_Comm comm = MPI_COMM_WORLD) : comm_(comm) {}
   bool is_root() const { return Environment::rank(comm_) == 0; }
+  int size() const { return Environment::size(comm_); }
   MPI_Comm comm() const { return comm_; }
 
-  /// Rank 0: run `cells` of `job` over every rank.
+  /// Rank 0: run `cells` of `job` over every rank (mpi::run_cells).
   template <class RunCell>
   collect::RunSummary run(const nlohmann::json& job, const std::vector<collect::Cell>& cells, RunCell&& run_cell,
                           const collect::RunnerOptions& options, const collect::Provenance& provenance,
@@ -313,6 +336,15 @@ class Pool {
     detail::bcast_string(msg.dump(), 0, comm_);
     return run_cells(cells, std::forward<RunCell>(run_cell), options, provenance, comm_, store_root);
   }
+
+  /// Rank 0: tasks 0 … n−1 of `job` over every rank; fn(k) returns task k's JSON text (on rank 0
+  /// this fn runs; on the others the factory's Work::task). Results in task order.
+  template <class Fn, class OnDone>
+  std::vector<std::string> map(const nlohmann::json& job, std::size_t n, Fn&& fn, OnDone&& on_done) {
+    detail::bcast_string(nlohmann::json{{"kind", "map"}, {"job", job}, {"n", n}}.dump(), 0, comm_);
+    return distribute(n, std::forward<Fn>(fn), std::forward<OnDone>(on_done), comm_);
+  }
+
   /// Rank 0: release the serving ranks.
   void stop() { detail::bcast_string(nlohmann::json{{"kind", "stop"}}.dump(), 0, comm_); }
 
@@ -321,7 +353,13 @@ class Pool {
   void serve(Factory&& factory) {
     for (;;) {
       const auto msg = nlohmann::json::parse(detail::bcast_string({}, 0, comm_));
-      if (msg.at("kind") == "stop") return;
+      const std::string kind = msg.at("kind").get<std::string>();
+      if (kind == "stop") return;
+      Work work = factory(msg.at("job"));
+      if (kind == "map") {
+        distribute(msg.at("n").get<std::size_t>(), work.task, [](std::size_t, const std::string&) {}, comm_);
+        continue;
+      }
       std::vector<collect::Cell> cells;
       for (const auto& c : msg.at("cells")) cells.push_back(detail::cell_from_json(c));
       collect::RunnerOptions options;
@@ -335,8 +373,7 @@ class Pool {
       prov.execute_mode = p.at("execute").get<std::string>();
       prov.task_suite = p.at("task_suite").get<std::string>();
       prov.failbank_version = p.at("failbank_version").get<std::string>();
-      auto run_cell = factory(msg.at("job"));
-      run_cells(cells, run_cell, options, prov, comm_, std::filesystem::path(msg.at("store_root").get<std::string>()));
+      run_cells(cells, work.cell, options, prov, comm_, std::filesystem::path(msg.at("store_root").get<std::string>()));
     }
   }
 
