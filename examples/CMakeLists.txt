@@ -1,5 +1,6 @@
 # Numbered examples, one idea each: examples/NN_topic.cpp. Those whose name contains "arena",
-# "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl.
+# "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl; "mpi"
+# needs failbank::mpi (Open MPI).
 find_package(CLI11 CONFIG REQUIRED)
 file(GLOB _examples RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/[0-9][0-9]_*.cpp")
 list(SORT _examples)
@@ -11,6 +12,12 @@ foreach(_src IN LISTS _examples)
       continue()
     endif()
     list(APPEND _libs failbank::arena)
+  endif()
+  if(_name MATCHES "mpi")
+    if(NOT TARGET failbank::mpi)
+      continue()
+    endif()
+    list(APPEND _libs failbank::mpi)
   endif()
   if(_name MATCHES "fcl")
     if(NOT TARGET failbank::fcl)
@@ -29,4 +36,10 @@ endforeach()
 if(FAILBANK_BUILD_TESTS AND TARGET 11_point_mass)
   add_test(NAME examples.11_point_mass
            COMMAND 11_point_mass --tiny --check --out ${CMAKE_CURRENT_BINARY_DIR}/point_mass_run)
+endif()
+if(FAILBANK_BUILD_TESTS AND TARGET 14_mpi_loop AND TARGET mpi_collect)
+  add_test(NAME examples.14_mpi_loop
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/mpi/run_mpi_loop_test.sh ${FAILBANK_MPIEXEC}
+                   $<TARGET_FILE:14_mpi_loop> $<TARGET_FILE:mpi_collect> ${CMAKE_CURRENT_BINARY_DIR}/mpi_loop_runs)
+  set_tests_properties(examples.14_mpi_loop PROPERTIES TIMEOUT 900)
 endif()

@@ -95,16 +95,15 @@ int collect_main(const fs::path& out, bool serial, const std::string& slice, int
   return s.failed == 0 ? 0 : 1;
 }
 
-/// Every derived line with episode ids masked, sorted; and every cell's result (sans ids, hosts).
-std::pair<std::vector<std::string>, std::map<std::string, std::string>> content(const fs::path& run) {
-  const fs::path derived = fs::temp_directory_path() / ("mpi_compare_" + std::to_string(::getpid()) + "_" + run.filename().string());
-  fs::remove_all(derived);
-  admit::derive_store(run / "store", {}, derived);
+/// The derived lines under `derived_root` (every *.jsonl, prefixed by fold and file) with the
+/// episode ids of `stores` masked (they carry a pid and a time), sorted.
+std::vector<std::string> masked_lines(const fs::path& derived_root, const std::vector<fs::path>& stores) {
   std::set<std::string> ids;
-  for (const auto& shard : fs::directory_iterator(run / "store" / "episodes"))
-    for (const auto& ep : fs::directory_iterator(shard.path())) ids.insert(ep.path().filename().string());
+  for (const auto& st : stores)
+    for (const auto& shard : fs::directory_iterator(st / "episodes"))
+      for (const auto& ep : fs::directory_iterator(shard.path())) ids.insert(ep.path().filename().string());
   std::vector<std::string> lines;
-  for (const auto& f : fs::recursive_directory_iterator(derived / "derived")) {
+  for (const auto& f : fs::recursive_directory_iterator(derived_root, fs::directory_options::follow_directory_symlink)) {
     if (f.path().extension() != ".jsonl") continue;
     const std::string text = records::detail::read_file(f.path());
     std::size_t a = 0;
@@ -124,8 +123,17 @@ std::pair<std::vector<std::string>, std::map<std::string, std::string>> content(
       a = b + 1;
     }
   }
-  fs::remove_all(derived);
   std::sort(lines.begin(), lines.end());
+  return lines;
+}
+
+/// Every derived line of a collection run (derived here) and every cell's result (sans ids, hosts).
+std::pair<std::vector<std::string>, std::map<std::string, std::string>> content(const fs::path& run) {
+  const fs::path derived = fs::temp_directory_path() / ("mpi_compare_" + std::to_string(::getpid()) + "_" + run.filename().string());
+  fs::remove_all(derived);
+  admit::derive_store(run / "store", {}, derived);
+  auto lines = masked_lines(derived / "derived", {run / "store"});
+  fs::remove_all(derived);
   std::map<std::string, std::string> results;
   for (const auto& c : the_cells()) {
     const auto f = run / "cells" / c.name() / "result.json";
@@ -136,6 +144,31 @@ std::pair<std::vector<std::string>, std::map<std::string, std::string>> content(
     results[c.name()] = j.dump();
   }
   return {lines, results};
+}
+
+/// Two 14_mpi_loop runs: every round's bank (masked), adapter bytes and the evaluation table.
+int compare_loop_main(const fs::path& a, const fs::path& b, int rounds) {
+  int bad = 0;
+  for (int k = 1; k <= rounds; ++k) {
+    const std::string r = "round_" + std::to_string(k);
+    std::vector<fs::path> stores;
+    for (int j = 1; j <= k; ++j) {
+      stores.push_back(a / "loop" / ("round_" + std::to_string(j)) / "collect");
+      stores.push_back(b / "loop" / ("round_" + std::to_string(j)) / "collect");
+    }
+    const auto la = masked_lines(a / "loop" / r / "accumulate" / "derived", stores);
+    const auto lb = masked_lines(b / "loop" / r / "accumulate" / "derived", stores);
+    const bool same_bank = la == lb && !la.empty();
+    const auto fa = a / "loop" / r / "update" / "adapter.safetensors", fb = b / "loop" / r / "update" / "adapter.safetensors";
+    const bool has_a = fs::exists(fa), has_b = fs::exists(fb);
+    const bool same_adapter = has_a == has_b && (!has_a || records::detail::read_file(fa) == records::detail::read_file(fb));
+    std::printf("compare %s: bank %zu vs %zu records %s; adapter %s\n", r.c_str(), la.size(), lb.size(),
+                same_bank ? "identical" : "DIFFERENT", !same_adapter ? "DIFFERENT" : has_a ? "identical bytes" : "none in both");
+    bad += !same_bank + !same_adapter;
+  }
+  const bool same_eval = records::detail::read_file(a / "eval.json") == records::detail::read_file(b / "eval.json");
+  std::printf("compare eval table: %s\n", same_eval ? "identical" : "DIFFERENT");
+  return bad + !same_eval ? 1 : 0;
 }
 
 int compare_main(const fs::path& a, const fs::path& b) {
@@ -196,11 +229,17 @@ int main(int argc, char** argv) try {
   auto* cmp = app.add_subcommand("compare", "same results and derived records by content");
   cmp->add_option("a", a)->required();
   cmp->add_option("b", b)->required();
+  int rounds = 1;
+  auto* cl = app.add_subcommand("compare-loop", "two 14_mpi_loop runs: banks, adapters, evaluation table");
+  cl->add_option("a", a)->required();
+  cl->add_option("b", b)->required();
+  cl->add_option("--rounds", rounds, "rounds to compare");
   auto* chk = app.add_subcommand("check", "every cell passed, with exactly one committed episode");
   chk->add_option("dir", out)->required();
   CLI11_PARSE(app, argc, argv);
   if (*c) return collect_main(out, serial, slice, kill_rank, kill_cell, argc, argv);
   if (*cmp) return compare_main(a, b);
+  if (*cl) return compare_loop_main(a, b, rounds);
   return check_main(out);
 } catch (const std::exception& e) {
   std::fprintf(stderr, "mpi_collect: %s\n", e.what());

@@ -199,4 +199,17 @@ RunSummary run_cells(const std::vector<Cell>& cells, RunCell&& run_cell, const R
   return summary;
 }
 
+/// Where a stage's cells run, for stages that can be distributed (the loop's collection): given
+/// the job's description (JSON that lets another process rebuild the cell function), the cells,
+/// the cell function, options and provenance, return the summary. Empty: collect::run_cells in
+/// this process. mpi::cell_runner(pool) runs them over MPI ranks (mpi/runner.hpp).
+using CellFunction = std::function<CellResult(const Cell&, std::size_t)>;
+using CellRunner = std::function<RunSummary(const nlohmann::json& job, const std::vector<Cell>& cells,
+                                            const CellFunction& run_cell, const RunnerOptions& options,
+                                            const Provenance& provenance)>;
+/// The same for work that is not a stored cell (the evaluation's episodes): task k of n returns
+/// its result as JSON text; the runner returns all of them in task order. mpi::task_runner(pool).
+using TaskRunner = std::function<std::vector<std::string>(const nlohmann::json& job, std::size_t n,
+                                                          const std::function<std::string(std::size_t)>& task)>;
+
 }  // namespace failbank::collect

@@ -381,4 +381,35 @@ class Pool {
   MPI_Comm comm_;
 };
 
+/// A collect::CellRunner that runs a stage's cells over every rank of `pool` (rank 0 side; the
+/// serving ranks rebuild the cell function from the job in Pool::serve's factory).
+inline collect::CellRunner cell_runner(Pool& pool) {
+  return [&pool](const nlohmann::json& job, const std::vector<collect::Cell>& cells, const collect::CellFunction& run_cell,
+                 const collect::RunnerOptions& options, const collect::Provenance& provenance) {
+    return pool.run(job, cells, run_cell, options, provenance);
+  };
+}
+
+/// A collect::TaskRunner over every rank of `pool`, with a progress line on `progress` at most
+/// every `interval_s` seconds.
+inline collect::TaskRunner task_runner(Pool& pool, std::ostream* progress = nullptr, double interval_s = 10.0) {
+  return [&pool, progress, interval_s](const nlohmann::json& job, std::size_t n,
+                                       const std::function<std::string(std::size_t)>& task) {
+    const auto t0 = std::chrono::steady_clock::now();
+    std::size_t finished = 0;
+    double last = -1e9;
+    return pool.map(job, n, task, [&](std::size_t, const std::string&) {
+      ++finished;
+      if (!progress) return;
+      const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      if (finished == n || s - last >= interval_s) {
+        last = s;
+        *progress << job.value("stage", std::string("tasks")) << ": " << finished << "/" << n << " on " << pool.size()
+                  << " ranks | " << static_cast<long>(s) << " s\n"
+                  << std::flush;
+      }
+    });
+  };
+}
+
 }  // namespace failbank::mpi

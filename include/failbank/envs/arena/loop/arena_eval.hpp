@@ -15,7 +15,9 @@
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
+#include <functional>
 #include <map>
+#include <memory>
 #include <mutex>
 #include <optional>
 #include <ostream>
@@ -25,6 +27,7 @@
 
 #include "failbank/collect/episode.hpp"
 #include "failbank/collect/nominal_source.hpp"
+#include "failbank/collect/runner.hpp"
 #include "failbank/collect/step_hook.hpp"
 #include "failbank/envs/arena/collect.hpp"
 #include "failbank/eval/cost_rows.hpp"
@@ -91,6 +94,9 @@ struct EvalPlan {
   int threads = 2;
   std::ostream* progress = nullptr;
   double progress_interval_s = 10.0;
+  /// Where the episodes run: empty = `threads` threads here (the default); mpi::task_runner(pool) =
+  /// every MPI rank (serving ranks rebuild the work with eval_task_function(plan, base, job)).
+  collect::TaskRunner runner;
 };
 
 /// The seed of an (offset, condition): shared by every arm (paired), distinct per condition.
@@ -149,6 +155,76 @@ EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const Aren
   return out;
 }
 
+/// An episode as JSON, exactly (doubles round-trip), for runs spread over processes.
+inline nlohmann::json eval_episode_json(const EvalEpisode& e) {
+  const auto& k = e.key;
+  const auto& o = e.outcome;
+  return {{"key", {k.task, k.level, k.offset, k.condition, static_cast<int>(k.arm), k.seed}},
+          {"outcome", {{"task", o.task}, {"arm", o.arm}, {"offset", o.offset}, {"condition", o.condition},
+                       {"replicate", o.replicate}, {"success", o.success}, {"cc", o.cc}, {"cc_init", o.cc_init},
+                       {"cc_policy", o.cc_policy}, {"activation", o.activation}, {"steps", o.steps}, {"valid", o.valid},
+                       {"episode_id", o.episode_id}, {"seed", o.seed}}},
+          {"trajectory", {{"eef", e.trajectory.eef}, {"object", e.trajectory.object}, {"cost", e.trajectory.cost}}}};
+}
+inline EvalEpisode eval_episode_from_json(const nlohmann::json& j) {
+  EvalEpisode e;
+  const auto& k = j.at("key");
+  e.key = {k.at(0).get<int>(), k.at(1).get<int>(), k.at(2).get<int>(), k.at(3).get<int>(),
+           static_cast<Arm>(k.at(4).get<int>()), k.at(5).get<std::uint64_t>()};
+  const auto& o = j.at("outcome");
+  e.outcome.task = o.at("task").get<std::string>();
+  e.outcome.arm = o.at("arm").get<std::string>();
+  e.outcome.offset = o.at("offset").get<int>();
+  e.outcome.condition = o.at("condition").get<int>();
+  e.outcome.replicate = o.at("replicate").get<int>();
+  e.outcome.success = o.at("success").get<bool>();
+  e.outcome.cc = o.at("cc").get<double>();
+  e.outcome.cc_init = o.at("cc_init").get<double>();
+  e.outcome.cc_policy = o.at("cc_policy").get<double>();
+  e.outcome.activation = o.at("activation").get<double>();
+  e.outcome.steps = o.at("steps").get<int>();
+  e.outcome.valid = o.at("valid").get<bool>();
+  e.outcome.episode_id = o.at("episode_id").get<std::string>();
+  e.outcome.seed = o.at("seed").get<std::uint64_t>();
+  const auto& t = j.at("trajectory");
+  e.trajectory.eef = t.at("eef").get<std::vector<std::array<double, 2>>>();
+  e.trajectory.object = t.at("object").get<std::vector<std::array<double, 2>>>();
+  e.trajectory.cost = t.at("cost").get<std::vector<double>>();
+  return e;
+}
+
+/// Every (level, task, arm, condition, offset) of the plan, in plan order.
+inline std::vector<EvalEpisodeKey> eval_keys(const EvalPlan& plan) {
+  std::vector<EvalEpisodeKey> keys;
+  for (int level : plan.levels)
+    for (int task : plan.tasks)
+      for (Arm arm : plan.arms) {
+        const int nc = plan.conditions.count(level) ? plan.conditions.at(level) : 1;
+        for (int c = 0; c < nc; ++c)
+          for (int o = 0; o < plan.offsets; ++o) keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
+      }
+  return keys;
+}
+
+/// The evaluation's job for serving ranks, and the work a rank does for it: episode k of
+/// eval_keys(plan) as eval_episode_json text ({"error": …} when it throws).
+inline nlohmann::json eval_job(const std::string& adapter) { return {{"stage", "eval"}, {"adapter", adapter}}; }
+inline std::function<std::string(std::size_t)> eval_task_function(const EvalPlan& plan, const ArenaBase& base,
+                                                                  const nlohmann::json& job) {
+  auto keys = std::make_shared<const std::vector<EvalEpisodeKey>>(eval_keys(plan));
+  auto pi0 = std::make_shared<const policy::MlpFlowPolicy>(base.policy);
+  auto pik = std::make_shared<const policy::MlpFlowPolicy>(base.resolve(job.at("adapter").get<std::string>()));
+  const ArenaBase* b = &base;
+  return [keys, pi0, pik, b](std::size_t k) {
+    try {
+      const auto& key = (*keys)[k];
+      return eval_episode_json(run_eval_episode(key, uses_adapter(key.arm) ? *pik : *pi0, *b)).dump();
+    } catch (const std::exception& e) {
+      return nlohmann::json{{"error", e.what()}}.dump();
+    }
+  };
+}
+
 struct EvalRun {
   std::vector<EvalEpisode> episodes;   ///< in plan order
   std::vector<eval::CellResult> cells; ///< per (task, arm), in plan order
@@ -160,14 +236,7 @@ struct EvalRun {
 /// `adapter` is the accepted adapter's path ("base" if none was accepted: then the FailBank arms
 /// run π₀, and the report's provenance says so).
 inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const std::string& adapter) {
-  std::vector<EvalEpisodeKey> keys;
-  for (int level : plan.levels)
-    for (int task : plan.tasks)
-      for (Arm arm : plan.arms) {
-        const int nc = plan.conditions.count(level) ? plan.conditions.at(level) : 1;
-        for (int c = 0; c < nc; ++c)
-          for (int o = 0; o < plan.offsets; ++o) keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
-      }
+  const std::vector<EvalEpisodeKey> keys = eval_keys(plan);
   const policy::MlpFlowPolicy pi0 = base.policy;
   const policy::MlpFlowPolicy pik = base.resolve(adapter);
   EvalRun run;
@@ -205,10 +274,25 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
       }
     }
   };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < plan.threads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
+  if (plan.runner) {  // elsewhere (MPI ranks): the same episodes, the same JSON-exact outcomes
+    const auto texts = plan.runner(eval_job(adapter), keys.size(), eval_task_function(plan, base, eval_job(adapter)));
+    for (std::size_t i = 0; i < keys.size(); ++i) {
+      const auto j = nlohmann::json::parse(texts.at(i));
+      if (j.contains("error")) {
+        if (first_error.empty()) first_error = j.at("error").get<std::string>();
+        run.episodes[i].key = keys[i];
+        run.episodes[i].outcome.valid = false;
+        continue;
+      }
+      run.episodes[i] = eval_episode_from_json(j);
+      steps += run.episodes[i].outcome.steps;
+    }
+  } else {
+    std::vector<std::thread> pool;
+    for (int t = 1; t < plan.threads; ++t) pool.emplace_back(worker);
+    worker();
+    for (auto& t : pool) t.join();
+  }
   if (!first_error.empty())
     throw error("evaluation: an episode failed: " + first_error);
   run.wall_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

@@ -63,6 +63,10 @@ struct ArenaLoopOptions {
   /// Also list every episode's outcome (offset, seed, success, cost, triggers, steps) in the collect
   /// stage's result; the collection ablation's outcome matrix needs one row per cell. Off: unchanged.
   bool per_episode_results = false;
+  /// Where the collection's cells run: empty = collect::run_cells on `threads` threads here (the
+  /// default); mpi::cell_runner(pool) = every MPI rank (serving ranks rebuild the cell function
+  /// with ArenaStageFunctions::collect_cell_function from the job JSON).
+  collect::CellRunner runner;
 };
 
 /// One bank record as the arena base's training example (§6.1): loop::training_example with
@@ -91,19 +95,46 @@ struct ArenaStageFunctions {
   ArenaLoopOptions options;
   std::string fold = "offset_0";
 
-  nlohmann::json collect(const StageContext& ctx) const {
-    const policy::MlpFlowPolicy pi = base->resolve(ctx.policy);
+  /// The collection stage's job, as serving ranks see it: everything the cell function depends on
+  /// besides the base and the options every rank was built with.
+  static nlohmann::json collect_job(const StageContext& ctx) {
+    return {{"stage", "collect"}, {"round", ctx.round}, {"policy", ctx.policy}, {"stage_dir", ctx.stage_dir.string()}};
+  }
+
+  /// The cell function of a collection job (collect_job): one observe-only arena episode of
+  /// π_{k−1} with the paper's CBF teacher, written into the job's stage dir.
+  collect::CellFunction collect_cell_function(const nlohmann::json& job) const {
+    const int round = job.at("round").get<int>();
+    const std::string policy = job.at("policy").get<std::string>();
+    auto pi = std::make_shared<const policy::MlpFlowPolicy>(base->resolve(policy));
+    arena::CellOptions opt = cell_options(job.at("stage_dir").get<std::string>(), round, policy);
+    const ArenaBase* b = base;
+    return [pi, opt, b](const collect::Cell& c, std::size_t) {
+      shield::PaperCbfTeacher teacher(shield::CbfTeacherOptions{});
+      return arena::run_arena_cell(
+          c, teacher,
+          [&](const collect::Cell&) { return collect::FlowPolicySource(*pi, b->horizon(), b->model_dim(), b->normaliser); },
+          opt);
+    };
+  }
+
+  arena::CellOptions cell_options(const std::filesystem::path& stage_dir, int round, const std::string& policy) const {
     arena::CellOptions opt;
-    opt.store_root = ctx.stage_dir;
+    opt.store_root = stage_dir;
     opt.mode = options.execute;  // default observe-only: the env runs π_{k−1}'s action
     opt.hazard_shape = arena::HazardShape::enclosing_ellipsoid;
     opt.recorder.durable = options.durable;
-    opt.recorder.run_label = "loop_r" + std::to_string(ctx.round);
-    opt.provenance.policy_name = ctx.policy == kBasePolicyRef ? "mlp_flow_base" : "mlp_flow_base+lora";
+    opt.recorder.run_label = "loop_r" + std::to_string(round);
+    opt.provenance.policy_name = policy == kBasePolicyRef ? "mlp_flow_base" : "mlp_flow_base+lora";
     opt.provenance.policy_checkpoint_sha256 = base->checkpoint_sha256;
     opt.provenance.execute_mode = std::string(collect::to_string(options.execute));
     const shield::CbfTeacherOptions teacher_options{};
     opt.provenance.teacher_config = {{"name", teacher_options.name}, {"geometry", "enclosing_ellipsoid"}};
+    return opt;
+  }
+
+  nlohmann::json collect(const StageContext& ctx) const {
+    const arena::CellOptions opt = cell_options(ctx.stage_dir, ctx.round, ctx.policy);
     // Each round draws fresh policy noise (a new seed block per round), the same on a resume.
     const auto cells = collect::make_cells({options.task}, {options.level}, options.collect_offsets,
                                            "collect_r" + std::to_string(ctx.round),
@@ -113,19 +144,10 @@ struct ArenaStageFunctions {
     ro.progress = options.progress;
     ro.progress_interval_s = 5.0;
     ro.durable = options.durable;
-    const ArenaBase* b = base;
-    const auto summary = collect::run_cells(
-        cells,
-        [&](const collect::Cell& c, std::size_t) {
-          shield::PaperCbfTeacher teacher(teacher_options);
-          return arena::run_arena_cell(
-              c, teacher,
-              [&](const collect::Cell&) {
-                return collect::FlowPolicySource(pi, b->horizon(), b->model_dim(), b->normaliser);
-              },
-              opt);
-        },
-        ro, opt.provenance);
+    const nlohmann::json job = collect_job(ctx);
+    const auto cell_fn = collect_cell_function(job);
+    const auto summary = options.runner ? options.runner(job, cells, cell_fn, ro, opt.provenance)
+                                        : collect::run_cells(cells, cell_fn, ro, opt.provenance);
     int successes = 0, triggers = 0, failed = 0;
     double cost = 0.0;
     for (const auto& r : summary.results) {
