@@ -164,3 +164,32 @@ TEST_CASE("safetensors writes replace atomically and concurrent writers never mi
   for ([[maybe_unused]] const auto& e : std::filesystem::directory_iterator(dir)) ++entries;
   REQUIRE(entries == 2);  // adapter.safetensors and the blocked directory only
 }
+
+TEST_CASE("safetensors shapes whose element or byte count overflows are refused", "[update][safetensors]") {
+  const auto dir = tmp_dir();
+  // [2^32, 2^32] F32: the unchecked product wrapped to 0, so a 0-byte span was accepted as a
+  // tensor of 2^64 elements holding none of them.
+  const auto wrap = dir / "wrap.safetensors";
+  dump(wrap, with_header(R"({"x":{"dtype":"F32","shape":[4294967296,4294967296],"data_offsets":[0,0]}})", ""));
+  try {
+    (void)read_safetensors(wrap);
+    FAIL("expected a format_error");
+  } catch (const failbank::format_error& e) {
+    REQUIRE_THAT(e.what(), Catch::Contains("wrap.safetensors") && Catch::Contains("'shape'") && Catch::Contains("x"));
+  }
+  // [2^62] F32: the element count fits, the byte count (·4) wraps to 0; the reader then asked for
+  // 2^62 values (std::length_error escaped). Only failbank errors may leave the reader.
+  const auto bytes = dir / "bytes.safetensors";
+  dump(bytes, with_header(R"({"y":{"dtype":"F32","shape":[4611686018427387904],"data_offsets":[0,0]}})", ""));
+  REQUIRE_THROWS_AS(read_safetensors(bytes), failbank::format_error);
+  REQUIRE_THROWS_WITH(read_safetensors(bytes), Catch::Contains("'shape'"));
+  // A zero extent next to a huge one is a legal empty tensor (prod = 0, no overflow on the way).
+  const auto empty = dir / "empty_huge.safetensors";
+  dump(empty, with_header(R"({"z":{"dtype":"F64","shape":[0,4294967296],"data_offsets":[0,0]}})", ""));
+  REQUIRE(read_safetensors(empty).expect("z", {0, 4294967296}).values.empty());
+  // The writer refuses such a tensor too instead of writing a header no reader can honour.
+  REQUIRE_THROWS_AS(write_safetensors(dir / "w.safetensors", {Tensor{"x", Dtype::f32, {4294967296, 4294967296}, {}}}),
+                    failbank::invalid_argument);
+  REQUIRE_FALSE(std::filesystem::exists(dir / "w.safetensors"));
+  REQUIRE_THROWS_AS((Tensor{"x", Dtype::f32, {4294967296, 4294967296}, {}}.numel()), failbank::invalid_argument);
+}

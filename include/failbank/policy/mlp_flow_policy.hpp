@@ -17,12 +17,15 @@
 #include <Eigen/Core>
 
 #include <algorithm>
+#include <charconv>
 #include <cmath>
 #include <cstddef>
 #include <cstdio>
 #include <filesystem>
+#include <limits>
 #include <map>
 #include <numbers>
+#include <optional>
 #include <span>
 #include <string>
 #include <type_traits>
@@ -55,17 +58,41 @@ struct MlpFlowConfig {
   Eigen::Index input_dim() const { return observation_dim + time_embedding_dim + horizon * model_dim; }
   Eigen::Index output_dim() const { return horizon * model_dim; }
   int num_layers() const { return depth + 1; }
+  /// Σ_l in_l·out_l + out_l over the linear layers, or nullopt if it overflows (call after the
+  /// extent checks of validate(), which keep every factor below 2^50).
+  std::optional<std::size_t> parameter_count() const {
+    std::size_t total = 0;
+    for (int l = 0; l <= depth; ++l) {
+      const auto in = static_cast<std::size_t>(l == 0 ? input_dim() : width);
+      const auto out = static_cast<std::size_t>(l == depth ? output_dim() : width);
+      std::size_t n = 0;
+      if (__builtin_mul_overflow(in, out, &n) || __builtin_add_overflow(n, out, &n) || __builtin_add_overflow(total, n, &total))
+        return std::nullopt;
+    }
+    if (total > static_cast<std::size_t>(std::numeric_limits<Eigen::Index>::max())) return std::nullopt;
+    return total;
+  }
+
+  /// Bounds on the extents, the depth and the Euler steps: far above any policy a CPU trains,
+  /// low enough that input_dim() cannot overflow. validate() also checks that the parameter
+  /// count is representable, so layout() never computes a wrapped buffer size.
+  static constexpr Eigen::Index kMaxExtent = Eigen::Index{1} << 24;
+  static constexpr int kMaxDepth = 1 << 12;
+  static constexpr int kMaxSamplingSteps = 1 << 20;
 
   void validate() const {
     auto bad = [](const char* f, const char* what) { throw invalid_argument(ErrorSite{"", "", f}, what); };
-    if (observation_dim < 0) bad("observation_dim", "must be >= 0");
-    if (width < 1) bad("width", "must be >= 1");
-    if (depth < 1) bad("depth", "must be >= 1");
-    if (horizon < 1) bad("horizon", "must be >= 1");
-    if (model_dim < kActionDim) bad("model_dim", "must be >= 7 (the action dim)");
-    if (time_embedding_dim < 2 || time_embedding_dim % 2 != 0) bad("time_embedding_dim", "must be even and >= 2");
-    if (!(min_period > 0.0) || !(max_period > min_period)) bad("min_period", "need 0 < min_period < max_period");
-    if (num_sampling_steps < 1) bad("num_sampling_steps", "must be >= 1");
+    if (observation_dim < 0 || observation_dim > kMaxExtent) bad("observation_dim", "must be in [0, 2^24]");
+    if (width < 1 || width > kMaxExtent) bad("width", "must be in [1, 2^24]");
+    if (depth < 1 || depth > kMaxDepth) bad("depth", "must be in [1, 4096]");
+    if (horizon < 1 || horizon > kMaxExtent) bad("horizon", "must be in [1, 2^24]");
+    if (model_dim < kActionDim || model_dim > kMaxExtent) bad("model_dim", "must be in [7 (the action dim), 2^24]");
+    if (time_embedding_dim < 2 || time_embedding_dim % 2 != 0 || time_embedding_dim > kMaxExtent)
+      bad("time_embedding_dim", "must be even and in [2, 2^24]");
+    if (!(min_period > 0.0) || !(max_period > min_period) || !std::isfinite(max_period))
+      bad("min_period", "need 0 < min_period < max_period < inf");
+    if (num_sampling_steps < 1 || num_sampling_steps > kMaxSamplingSteps) bad("num_sampling_steps", "must be in [1, 2^20]");
+    if (!parameter_count()) bad("width", "the parameter count overflows");
   }
 };
 
@@ -336,8 +363,9 @@ class BasicMlpFlowPolicy {
   }
 
   /// Load base weights saved by `save`; the file's config must equal this policy's.
-  void load(const std::filesystem::path& path) {
-    const update::SafetensorsFile f = update::read_safetensors(path);
+  void load(const std::filesystem::path& path) { load_from(update::read_safetensors(path)); }
+  /// The same from a file already read.
+  void load_from(const update::SafetensorsFile& f) {
     check_config(f);
     for (int l = 0; l < num_layers(); ++l) {
       from_tensor(f.expect("layers." + std::to_string(l) + ".weight", {layer_in(l), layer_out(l)}, dtype()), weight(l));
@@ -348,40 +376,38 @@ class BasicMlpFlowPolicy {
   }
 
   /// A policy constructed from a file written by `save` (its config read from the metadata).
+  /// Metadata is parsed strictly (the whole string, in range) and the file's tensors are checked
+  /// against the config before anything is allocated, so a hostile config (width 1e8) is a
+  /// format_error naming the field, never bad_alloc.
   static BasicMlpFlowPolicy from_file(const std::filesystem::path& path) {
     const update::SafetensorsFile f = update::read_safetensors(path);
     MlpFlowConfig c;
-    auto geti = [&](const char* k) {
-      try {
-        return std::stoll(f.meta(k));
-      } catch (const std::logic_error&) {
-        throw format_error(ErrorSite{f.path, "__metadata__", k}, "not an integer");
-      }
-    };
-    auto getd = [&](const char* k) {
-      try {
-        return std::stod(f.meta(k));
-      } catch (const std::logic_error&) {
-        throw format_error(ErrorSite{f.path, "__metadata__", k}, "not a number");
-      }
-    };
-    c.observation_dim = static_cast<Eigen::Index>(geti("observation_dim"));
-    c.width = static_cast<Eigen::Index>(geti("width"));
-    c.depth = static_cast<int>(geti("depth"));
-    c.horizon = static_cast<Eigen::Index>(geti("horizon"));
-    c.model_dim = static_cast<Eigen::Index>(geti("model_dim"));
-    c.time_embedding_dim = static_cast<Eigen::Index>(geti("time_embedding_dim"));
-    c.min_period = getd("min_period");
-    c.max_period = getd("max_period");
-    c.num_sampling_steps = static_cast<int>(geti("num_sampling_steps"));
+    auto geti = [&](const char* k, long long lo, long long hi) { return meta_int(f, k, lo, hi); };
+    constexpr long long kMax = MlpFlowConfig::kMaxExtent;
+    c.observation_dim = static_cast<Eigen::Index>(geti("observation_dim", 0, kMax));
+    c.width = static_cast<Eigen::Index>(geti("width", 1, kMax));
+    c.depth = static_cast<int>(geti("depth", 1, MlpFlowConfig::kMaxDepth));
+    c.horizon = static_cast<Eigen::Index>(geti("horizon", 1, kMax));
+    c.model_dim = static_cast<Eigen::Index>(geti("model_dim", kActionDim, kMax));
+    c.time_embedding_dim = static_cast<Eigen::Index>(geti("time_embedding_dim", 2, kMax));
+    c.min_period = meta_double(f, "min_period");
+    c.max_period = meta_double(f, "max_period");
+    c.num_sampling_steps = static_cast<int>(geti("num_sampling_steps", 1, MlpFlowConfig::kMaxSamplingSteps));
     try {
       c.validate();
     } catch (const invalid_argument& e) {
-      throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, "invalid policy config");
+      throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, std::string("invalid policy config: ") + e.what());
+    }
+    // The tensors the config implies must be in the file (whose size bounds them) before the
+    // policy allocates its buffers.
+    for (int l = 0; l <= c.depth; ++l) {
+      const Eigen::Index in = l == 0 ? c.input_dim() : c.width, out = l == c.depth ? c.output_dim() : c.width;
+      f.expect("layers." + std::to_string(l) + ".weight", {in, out}, dtype());
+      f.expect("layers." + std::to_string(l) + ".bias", {out}, dtype());
     }
     Rng dummy(0);
     BasicMlpFlowPolicy p(c, dummy);
-    p.load(path);
+    p.load_from(f);
     return p;
   }
 
@@ -403,33 +429,39 @@ class BasicMlpFlowPolicy {
     update::write_safetensors(path, ts, meta);
   }
 
+  /// Load an adapter saved by `save_adapter`; the file's config must equal this policy's. The
+  /// metadata is parsed strictly and the tensors are checked against it before the adapter is
+  /// allocated (a rank of 1e9 is a format_error, never bad_alloc).
   void load_adapter(const std::filesystem::path& path) {
     const update::SafetensorsFile f = update::read_safetensors(path);
     check_config(f);
     update::LoraConfig c;
-    try {
-      c.rank = std::stoi(f.meta("lora_rank"));
-      c.alpha = std::stod(f.meta("lora_alpha"));
-    } catch (const std::logic_error&) {
-      throw format_error(ErrorSite{f.path, "__metadata__", "lora_rank"}, "rank/alpha not numbers");
+    c.rank = static_cast<int>(meta_int(f, "lora_rank", 1, MlpFlowConfig::kMaxExtent));
+    c.alpha = meta_double(f, "lora_alpha");
+    const std::string& list = f.meta("lora_layers");
+    std::size_t pos = 0;
+    while (pos < list.size()) {
+      const std::size_t comma = std::min(list.find(',', pos), list.size());
+      long long v = 0;
+      if (!parse_int(list.substr(pos, comma - pos), v) || v < 0 || v >= num_layers())
+        throw format_error(ErrorSite{f.path, "__metadata__", "lora_layers"},
+                           "not a comma-separated list of layer indices in [0, " + std::to_string(num_layers()) + ")");
+      c.layers.push_back(static_cast<int>(v));
+      pos = comma + 1;
     }
     try {
-      const std::string list = f.meta("lora_layers");
-      std::size_t pos = 0;
-      while (pos < list.size()) {
-        const std::size_t comma = std::min(list.find(',', pos), list.size());
-        c.layers.push_back(std::stoi(list.substr(pos, comma - pos)));
-        pos = comma + 1;
-      }
-    } catch (const std::logic_error&) {
-      throw format_error(ErrorSite{f.path, "__metadata__", "lora_layers"}, "not a comma-separated list of layer indices");
-    }
-    Rng dummy(0);
-    try {
-      reset_adapter(c, dummy);
+      c.validate();
     } catch (const invalid_argument& e) {
       throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, e.what());
     }
+    const auto adapted = [&](int l) { return c.layers.empty() || std::find(c.layers.begin(), c.layers.end(), l) != c.layers.end(); };
+    for (int l = 0; l < num_layers(); ++l) {
+      if (!adapted(l)) continue;
+      f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype());
+      f.expect("layers." + std::to_string(l) + ".lora_b", {c.rank, layer_out(l)}, dtype());
+    }
+    Rng dummy(0);
+    reset_adapter(c, dummy);
     for (int l = 0; l < num_layers(); ++l) {
       if (lora_rank(l) == 0) continue;
       from_tensor(f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype()), lora_a(l));
@@ -545,10 +577,35 @@ class BasicMlpFlowPolicy {
             {"num_sampling_steps", std::to_string(cfg_.num_sampling_steps)},
             {"activation", "silu"}};
   }
+  // Strict metadata parsing: the whole string must be the number (std::stoll took "24x" as 24
+  // and its std::invalid_argument/out_of_range escaped the loaders); errors name file and key.
+  static bool parse_int(const std::string& s, long long& v) {
+    const char* b = s.data();
+    const char* e = b + s.size();
+    const auto r = std::from_chars(b, e, v);
+    return !s.empty() && r.ec == std::errc{} && r.ptr == e;
+  }
+  static long long meta_int(const update::SafetensorsFile& f, const char* k, long long lo, long long hi) {
+    long long v = 0;
+    if (!parse_int(f.meta(k), v))
+      throw format_error(ErrorSite{f.path, "__metadata__", k}, "'" + f.meta(k) + "' is not an integer");
+    if (v < lo || v > hi)
+      throw format_error(ErrorSite{f.path, "__metadata__", k},
+                         std::to_string(v) + " lies outside [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+    return v;
+  }
+  static double meta_double(const update::SafetensorsFile& f, const char* k) {
+    const std::string& s = f.meta(k);
+    double v = 0.0;
+    const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+    if (s.empty() || r.ec != std::errc{} || r.ptr != s.data() + s.size() || !std::isfinite(v))
+      throw format_error(ErrorSite{f.path, "__metadata__", k}, "'" + s + "' is not a finite number");
+    return v;
+  }
   void check_config(const update::SafetensorsFile& f) const {
     for (const auto& [k, v] : config_metadata()) {
       if (k == "min_period" || k == "max_period") {
-        if (std::stod(f.meta(k)) != std::stod(v))
+        if (meta_double(f, k.c_str()) != (k == "min_period" ? cfg_.min_period : cfg_.max_period))
           throw format_error(ErrorSite{f.path, "__metadata__", k}, "file has " + f.meta(k) + ", policy has " + v);
       } else if (f.meta(k) != v) {
         throw format_error(ErrorSite{f.path, "__metadata__", k}, "file has '" + f.meta(k) + "', policy has '" + v + "'");

@@ -38,12 +38,30 @@ struct Tensor {
   std::vector<std::int64_t> shape;
   std::vector<double> values;
 
-  std::size_t numel() const {
-    std::size_t n = 1;
-    for (auto s : shape) n *= static_cast<std::size_t>(s);
-    return n;
-  }
+  /// Number of elements; invalid_argument (naming the tensor) for a negative extent or a product
+  /// that overflows std::size_t (an unchecked product wraps: [2^32, 2^32] would claim 0 elements).
+  std::size_t numel() const;
 };
+
+namespace detail {
+/// prod(shape) · elem_size, or false if an extent is negative or the product overflows size_t.
+inline bool checked_nbytes(const std::vector<std::int64_t>& shape, std::size_t elem_size, std::size_t& out) {
+  std::size_t n = elem_size;
+  for (auto s : shape) {
+    if (s < 0) return false;
+    if (__builtin_mul_overflow(n, static_cast<std::size_t>(s), &n)) return false;
+  }
+  out = n;
+  return true;
+}
+}  // namespace detail
+
+inline std::size_t Tensor::numel() const {
+  std::size_t n = 0;
+  if (!detail::checked_nbytes(shape, 1, n))
+    throw invalid_argument(ErrorSite{"", name, "shape"}, "extents are negative or their product overflows");
+  return n;
+}
 
 struct SafetensorsFile {
   std::string path;
@@ -91,10 +109,12 @@ inline void write_safetensors(const std::filesystem::path& path, const std::vect
   for (const auto& t : tensors) {
     if (t.name.empty() || t.name == "__metadata__")
       throw invalid_argument(ErrorSite{path.string(), t.name, "name"}, "invalid tensor name");
-    if (t.values.size() != t.numel())
-      throw dimension_error(ErrorSite{path.string(), t.name, "values"}, "value count does not match the shape");
     for (auto s : t.shape)
       if (s < 0) throw invalid_argument(ErrorSite{path.string(), t.name, "shape"}, "negative extent");
+    if (std::size_t nb = 0; !detail::checked_nbytes(t.shape, dtype_size(t.dtype), nb))
+      throw invalid_argument(ErrorSite{path.string(), t.name, "shape"}, "byte size overflows");
+    if (t.values.size() != t.numel())
+      throw dimension_error(ErrorSite{path.string(), t.name, "values"}, "value count does not match the shape");
     order.push_back(&t);
   }
   std::sort(order.begin(), order.end(), [](const Tensor* a, const Tensor* b) { return a->name < b->name; });
@@ -196,9 +216,15 @@ inline SafetensorsFile read_safetensors(const std::filesystem::path& path) {
       throw format_error(ErrorSite{file, name, "data_offsets"},
                          "[" + std::to_string(begin) + ", " + std::to_string(end) + "] lies outside the data area of " +
                              std::to_string(data_size) + " bytes");
-    if (end - begin != t.numel() * dtype_size(t.dtype))
-      throw format_error(ErrorSite{file, name, "data_offsets"}, "byte length does not match shape and dtype");
-    t.values.resize(t.numel());
+    // Checked product: an unchecked one wraps ([2^32, 2^32] F32 claimed 0 bytes and was accepted).
+    std::size_t nbytes = 0;
+    if (!detail::checked_nbytes(t.shape, dtype_size(t.dtype), nbytes))
+      throw format_error(ErrorSite{file, name, "shape"}, "element count overflows");
+    if (end - begin != nbytes)
+      throw format_error(ErrorSite{file, name, "data_offsets"},
+                         "byte length " + std::to_string(end - begin) + " does not match shape and dtype (" +
+                             std::to_string(nbytes) + " bytes)");
+    t.values.resize(nbytes / dtype_size(t.dtype));
     if (t.dtype == Dtype::f64) {
       if (!t.values.empty()) std::memcpy(t.values.data(), data + begin, t.values.size() * 8);
     } else {
