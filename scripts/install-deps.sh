@@ -5,7 +5,7 @@ SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
 PKGS=(build-essential cmake pkg-config git ccache
       libeigen3-dev catch2 libfcl-dev libccd-dev libmujoco-dev nlohmann-json3-dev
-      libbenchmark-dev libssl-dev libcli11-dev libalglib-dev
+      libbenchmark-dev libssl-dev libcli11-dev libalglib-dev clang libclang-rt-14-dev
       libboost-dev libmsgpack-cxx-dev python3-websockets python3-msgpack
       python3 python3-numpy python3-matplotlib python3-torch)
 missing=()

@@ -380,7 +380,10 @@ class BasicMlpFlowPolicy {
   /// against the config before anything is allocated, so a hostile config (width 1e8) is a
   /// format_error naming the field, never bad_alloc.
   static BasicMlpFlowPolicy from_file(const std::filesystem::path& path) {
-    const update::SafetensorsFile f = update::read_safetensors(path);
+    return from_safetensors(update::read_safetensors(path));
+  }
+  /// The same from a file already read (update::parse_safetensors of bytes held in memory).
+  static BasicMlpFlowPolicy from_safetensors(const update::SafetensorsFile& f) {
     MlpFlowConfig c;
     auto geti = [&](const char* k, long long lo, long long hi) { return meta_int(f, k, lo, hi); };
     constexpr long long kMax = MlpFlowConfig::kMaxExtent;
@@ -432,8 +435,9 @@ class BasicMlpFlowPolicy {
   /// Load an adapter saved by `save_adapter`; the file's config must equal this policy's. The
   /// metadata is parsed strictly and the tensors are checked against it before the adapter is
   /// allocated (a rank of 1e9 is a format_error, never bad_alloc).
-  void load_adapter(const std::filesystem::path& path) {
-    const update::SafetensorsFile f = update::read_safetensors(path);
+  void load_adapter(const std::filesystem::path& path) { load_adapter_from(update::read_safetensors(path)); }
+  /// The same from a file already read.
+  void load_adapter_from(const update::SafetensorsFile& f) {
     check_config(f);
     update::LoraConfig c;
     c.rank = static_cast<int>(meta_int(f, "lora_rank", 1, MlpFlowConfig::kMaxExtent));

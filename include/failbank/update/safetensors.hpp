@@ -17,6 +17,7 @@
 #include <fstream>
 #include <map>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "failbank/core/error.hpp"
@@ -155,12 +156,9 @@ inline void write_safetensors(const std::filesystem::path& path, const std::vect
   detail::write_file_atomic(path, bytes);
 }
 
-/// Read and validate a safetensors file holding F32/F64 tensors.
-inline SafetensorsFile read_safetensors(const std::filesystem::path& path) {
-  const std::string file = path.string();
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw io_error(ErrorSite{file, "", ""}, "cannot open for reading");
-  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+/// Validate and decode the bytes of a safetensors file holding F32/F64 tensors; `file` names it
+/// in errors. Only failbank::format_error leaves it for bad bytes (tests/fuzz fuzzes this).
+inline SafetensorsFile parse_safetensors(std::string_view bytes, const std::string& file) {
   if (bytes.size() < 8) throw format_error(ErrorSite{file, "", "header_length"}, "file shorter than the 8-byte header length");
   std::uint64_t n = 0;
   std::memcpy(&n, bytes.data(), 8);
@@ -246,6 +244,15 @@ inline SafetensorsFile read_safetensors(const std::filesystem::path& path) {
   }
   if (cursor != data_size) throw format_error(ErrorSite{file, "", "data_offsets"}, "trailing bytes after the last tensor");
   return out;
+}
+
+/// Read and validate a safetensors file holding F32/F64 tensors.
+inline SafetensorsFile read_safetensors(const std::filesystem::path& path) {
+  const std::string file = path.string();
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw io_error(ErrorSite{file, "", ""}, "cannot open for reading");
+  const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  return parse_safetensors(bytes, file);
 }
 
 }  // namespace failbank::update

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Build the libFuzzer targets (tests/fuzz, clang + ASan + UBSan) and run each for SECONDS
+# (default 60) from the committed seed corpus. Fails on any crash, sanitizer report, escaped
+# non-failbank exception or broken contract; the failing input is left in
+# build-fuzz/artifacts/<target>/ (reproduce: build-fuzz/fuzz_<target> <file>).
+# Prints "fuzz: <target> <executions> execs in <s> s" per target. Skips (exit 0) without clang.
+#   scripts/fuzz.sh [SECONDS] [target ...]     targets: raw_step derived_record episode_files
+#                                              safetensors policy_metadata (default: all)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+secs=${1:-60}
+shift || true
+targets=("$@")
+[ ${#targets[@]} -gt 0 ] || targets=(raw_step derived_record episode_files safetensors policy_metadata)
+CXX_FUZZ=${CXX_FUZZ:-clang++}
+if ! command -v "$CXX_FUZZ" >/dev/null 2>&1; then
+  echo "fuzz: $CXX_FUZZ not found, fuzz targets skipped (install clang and libclang-rt-14-dev)"
+  exit 0
+fi
+launcher=()
+command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
+cmake -S tests/fuzz -B build-fuzz -DCMAKE_CXX_COMPILER="$CXX_FUZZ" -DCMAKE_BUILD_TYPE=RelWithDebInfo "${launcher[@]}" >/dev/null
+for t in "${targets[@]}"; do cmake --build build-fuzz -j"${FUZZ_JOBS:-1}" --target "fuzz_$t"; done
+
+export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:allocator_may_return_null=0}
+export UBSAN_OPTIONS=${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1}
+work=build-fuzz/work
+status=0
+for t in "${targets[@]}"; do
+  # libFuzzer adds the inputs it finds to the first corpus directory: a scratch copy, so the
+  # committed seeds (second directory, read only) stay as they are.
+  mkdir -p "$work/$t" "build-fuzz/artifacts/$t"
+  log="build-fuzz/fuzz_$t.log"
+  rc=0
+  TMPDIR=${FUZZ_TMPDIR:-/dev/shm} "build-fuzz/fuzz_$t" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=4096 \
+    -timeout=30 -artifact_prefix="build-fuzz/artifacts/$t/" "$work/$t" "tests/fuzz/corpus/$t" >"$log" 2>&1 || rc=$?
+  execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
+  echo "fuzz: $t ${execs:-?} execs in $secs s (exit $rc, log $log)"
+  if [ "$rc" -ne 0 ]; then
+    status=1
+    grep -E "ERROR|SUMMARY|violated|escaped|Test unit written" "$log" | head -20 || true
+  fi
+done
+exit $status
