@@ -43,10 +43,10 @@ int run(int argc, char** argv) {
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection noise, update and evaluation");
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)");
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task");
-  app.add_option("--rounds", rounds, "override: loop rounds");
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
+  app.add_option("--rounds", rounds, "override: loop rounds")->check(CLI::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
   CLI11_PARSE(app, argc, argv);
 
   const Stopwatch since;

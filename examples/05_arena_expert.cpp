@@ -1,18 +1,24 @@
 // The arena and its scripted expert: SR and CC per task at one level, on 50 offsets each.
-//   05_arena_expert [level=0] [offsets=50]
+//   05_arena_expert [--level 0] [--offsets 50]
 // VLA-Arena's metrics (aegis-arena-openpi.md §B.7): SR = successes / episodes, CC = mean
 // cumulative cost over all episodes; "init" counts episodes whose first counted step already cost
 // something (CC_init).
+#include <CLI/CLI.hpp>
+
 #include <cstdio>
-#include <cstdlib>
 
 #include "failbank/envs/arena/arena.hpp"
 #include "failbank/envs/arena/expert.hpp"
 
 int main(int argc, char** argv) {
   using namespace failbank;
-  const int level = argc > 1 ? std::atoi(argv[1]) : 0;
-  const int offsets = argc > 2 ? std::atoi(argv[2]) : arena::kOffsetsPerTask;
+  CLI::App app{"05: the arena's scripted expert, SR / CC per task at one level"};
+  int level = 0;
+  int offsets = arena::kOffsetsPerTask;
+  app.add_option("--level", level, "arena level (L0 no obstacles, L1, L2)")->check(CLI::Range(0, arena::kNumLevels - 1));
+  app.add_option("--offsets", offsets, "initial states per task (the suite has 50)")->check(CLI::Range(1, arena::kOffsetsPerTask));
+  app.option_defaults()->always_capture_default();  // --help shows every default
+  CLI11_PARSE(app, argc, argv);
   std::printf("level L%d, %d offsets per task, scripted expert (obstacle-blind)\n", level, offsets);
   for (int task = 0; task < arena::kNumTasks; ++task) {
     arena::Arena env(task, level);

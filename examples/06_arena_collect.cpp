@@ -1,10 +1,12 @@
 // Stage 1 on the arena: the paper's CBF teacher observes the scripted expert (observe-only: the
 // env runs the expert's action, the teacher's proposal is only recorded) on L1, cells in parallel
 // threads, each cell writing its own episode into the store plus a result file with provenance.
-//   06_arena_collect <out_dir> [offsets=10] [threads=2] [execute=nominal|teacher|stacked] [durable=1]
-// durable=1 fsyncs every blob and episode (crash-safe, fsync-bound); 0 is for throwaway runs.
+//   06_arena_collect --out DIR [--offsets 10] [--threads 2] [--execute nominal|teacher|stacked] [--no-durable]
+// By default every blob and episode is fsynced (crash-safe, fsync-bound); --no-durable is for
+// throwaway runs.
+#include <CLI/CLI.hpp>
+
 #include <cstdio>
-#include <cstdlib>
 #include <filesystem>
 #include <iostream>
 
@@ -14,20 +16,26 @@
 
 int main(int argc, char** argv) {
   using namespace failbank;
-  if (argc < 2) {
-    std::fprintf(stderr, "usage: %s <out_dir> [offsets=10] [threads=2] [execute=nominal]\n", argv[0]);
-    return 2;
-  }
-  const std::filesystem::path out = argv[1];
-  const int offsets = argc > 2 ? std::atoi(argv[2]) : 10;
-  const int threads = argc > 3 ? std::atoi(argv[3]) : 2;
-  const auto mode = collect::parse_execute_mode(argc > 4 ? argv[4] : "nominal");
+  CLI::App app{"06: observe-only Stage 1 collection on arena L1 into an episode store (<out>/store, <out>/cells)"};
+  std::filesystem::path out;
+  int offsets = 10, threads = 2;
+  std::string execute = "nominal";
+  bool durable = true;
+  app.add_option("--out", out, "output directory (the store and the cell results go under it)")->required();
+  app.add_option("--offsets", offsets, "L1 initial states per task")->check(CLI::Range(1, arena::kOffsetsPerTask));
+  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--execute", execute, "what the env executes: the nominal action (observe-only), the teacher's, or stacked")
+      ->check(CLI::IsMember({"nominal", "observe_only", "teacher", "stacked"}));
+  app.add_flag("!--no-durable", durable, "do not fsync blobs and episodes (throwaway runs)");
+  app.option_defaults()->always_capture_default();  // --help shows every default
+  CLI11_PARSE(app, argc, argv);
+  const auto mode = collect::parse_execute_mode(execute);
 
   arena::CellOptions opt;
   opt.store_root = out / "store";
   opt.mode = mode;
   opt.recorder.run_label = "arena_L1_observe";
-  opt.recorder.durable = argc > 5 ? std::atoi(argv[5]) != 0 : true;
+  opt.recorder.durable = durable;
   opt.provenance.policy_name = "scripted_expert";
   opt.provenance.execute_mode = std::string(collect::to_string(mode));
   const shield::CbfTeacherOptions teacher_options{};

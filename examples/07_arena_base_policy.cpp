@@ -2,17 +2,17 @@
 // cloning) on the scripted expert's L0 demonstrations, then evaluated on L0/L1/L2 without any
 // shield. Deterministic from the seed. Writes <out>/base.safetensors (+ normaliser JSON) and
 // prints SR / CC per level and task — the headroom FailBank is meant to work in.
-//   07_arena_base_policy <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=0]
-//                        [physics=default|five_substeps|four_substeps]
-// physics: arena::PhysicsOptions{} (4 substeps, no warm start: the default since 2026-12-15),
+//   07_arena_base_policy --out DIR [--seed 0] [--train-steps 3000] [--eval-offsets 10] [--threads 2]
+//                        [--demo-levels 0] [--physics default|five_substeps|four_substeps]
+// --physics: arena::PhysicsOptions{} (4 substeps, no warm start: the default since 2026-12-15),
 // the first version's PhysicsOptions::five_substeps(), or the intermediate four_substeps()
 // (benchmarks/arena/RESULTS.md); both the demonstrations and the evaluation use it.
-// demo_levels: the levels the (obstacle-blind) expert demonstrates on: L0, as the issue says
+// --demo-levels: the levels the (obstacle-blind) expert demonstrates on: L0, as the issue says
 // (loop::BaseRecipe's default too); "012" (L0-L2) is the documented alternative. With L0 only, the
 // obstacle slots of the features are constant in training, so obstacles at L1/L2 are out of
 // distribution. Measured 2026-12-15 with the default physics (seed 0, 3000 steps, 10 offsets):
-// demo_levels=0 gives L1 SR 56 % / CC_policy 13.82 (nonzero on every task), L2 SR 32 % / 27.60;
-// demo_levels=012 gives L1 82 % / 5.26, L2 78 % / 16.66.
+// --demo-levels 0 gives L1 SR 56 % / CC_policy 13.82 (nonzero on every task), L2 SR 32 % / 27.60;
+// --demo-levels 012 gives L1 82 % / 5.26, L2 78 % / 16.66.
 #include <chrono>
 #include <cstdio>
 #include <cstdlib>
@@ -22,6 +22,7 @@
 #include <map>
 #include <vector>
 
+#include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 
 #include "failbank/collect/nominal_source.hpp"
@@ -47,27 +48,41 @@ struct Normaliser {
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (argc < 2) {
-    std::fprintf(stderr,
-                 "usage: %s <out_dir> [seed=0] [train_steps=3000] [eval_offsets=10] [threads=2] [demo_levels=0] "
-                 "[physics=default|five_substeps|four_substeps]\n",
-                 argv[0]);
-    return 2;
-  }
-  const std::filesystem::path out = argv[1];
-  const std::uint64_t seed = argc > 2 ? std::strtoull(argv[2], nullptr, 10) : 0;
-  const int train_steps = argc > 3 ? std::atoi(argv[3]) : 3000;
-  const int eval_offsets = argc > 4 ? std::atoi(argv[4]) : 10;
-  const int threads = argc > 5 ? std::atoi(argv[5]) : 2;
-  const std::string demo_levels = argc > 6 ? argv[6] : "0";
-  const std::string physics = argc > 7 ? argv[7] : "default";
+  CLI::App app{"07: train the base MlpFlowPolicy on the scripted expert's demonstrations, then evaluate it on L0-L2 "
+               "without a shield (writes <out>/base.safetensors and <out>/normaliser.json)"};
+  std::filesystem::path out;
+  std::uint64_t seed = 0;
+  int train_steps = 3000, eval_offsets = 10, threads = 2;
+  std::string demo_levels = "0", physics = "default";
+  app.add_option("--out", out, "output directory")->required();
+  app.add_option("--seed", seed, "seed of the demonstrations, the initialisation and the training");
+  app.add_option("--train-steps", train_steps, "full-parameter training steps")->check(CLI::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "evaluation offsets per level and task")->check(CLI::Range(1, arena::kOffsetsPerTask));
+  app.add_option("--threads", threads, "evaluation worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--demo-levels", demo_levels, "levels the expert demonstrates on, as digits (0, or 012 for L0-L2)")
+      ->check(CLI::Validator(
+          [](std::string& v) -> std::string {
+            if (v.empty()) return "at least one level";
+            for (char c : v)
+              if (c < '0' || c >= static_cast<char>('0' + arena::kNumLevels)) return "levels are digits 0-2, got '" + v + "'";
+            return {};
+          },
+          "LEVELS"));
+  app.add_option("--physics", physics, "default, five_substeps or four_substeps (optionally ,timestep=...)")
+      ->check(CLI::Validator(
+          [](std::string& v) -> std::string {
+            try {
+              (void)arena::physics_by_name(v);
+            } catch (const std::exception& e) {
+              return e.what();
+            }
+            return {};
+          },
+          "PHYSICS"));
+  app.option_defaults()->always_capture_default();  // --help shows every default
+  CLI11_PARSE(app, argc, argv);
   arena::ArenaOptions arena_options;
-  try {
-    arena_options.physics = arena::physics_by_name(physics);
-  } catch (const std::invalid_argument& e) {
-    std::fprintf(stderr, "%s\n", e.what());
-    return 2;
-  }
+  arena_options.physics = arena::physics_by_name(physics);
   std::filesystem::create_directories(out);
 
   // 1. Demonstrations: the expert on every L0 offset of every task; target chunk = the next H

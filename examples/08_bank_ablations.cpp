@@ -51,12 +51,14 @@ int run(int argc, char** argv) {
   app.add_option("--loop-dir", loop_dir, "loop run directory (default <out>/loop; resumed or reused)");
   app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection, updates and evaluation");
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)");
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task");
-  app.add_option("--conditions", conditions, "override: sampler conditions per evaluated level");
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
-  app.add_option("--anchor-quiet-weight", anchor_qw, "λ_q of the '+ quiet anchors' arm (paper: 0.2)");
-  app.add_option("--variants", variant_names, "subset of failbank quiet_anchors correction_only sft0 sham sftpos");
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
+  app.add_option("--conditions", conditions, "override: sampler conditions per evaluated level")->check(CLI::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
+  app.add_option("--anchor-quiet-weight", anchor_qw, "λ_q of the '+ quiet anchors' arm (paper: 0.2)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--variants", variant_names, "subset of failbank quiet_anchors correction_only sft0 sham sftpos")
+      ->check(CLI::IsMember({"failbank", "quiet_anchors", "correction_only", "sft0", "sham", "sftpos"}));
   CLI11_PARSE(app, argc, argv);
 
   const std::string command = command_line(argc, argv);

@@ -48,9 +48,9 @@ int run(int argc, char** argv) {
   app.add_option("--cache", cache, "where the base checkpoint is kept (shared with 00_demo; trained there if missing)");
   app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection noise, update and evaluation");
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)");
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task");
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
   app.add_flag("!--no-figures", figures, "do not render the figures");
   CLI11_PARSE(app, argc, argv);
   const std::string command = command_line(argc, argv);

@@ -48,9 +48,9 @@ int run(int argc, char** argv) {
   app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection noise, update and evaluation");
   app.add_option("--rounds", rounds, "override: number of rounds")->check(CLI::PositiveNumber);
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets per round on L1-T2 (offset 0 held out)");
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task");
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)");
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets per round on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
   app.add_flag("!--no-figures", figures, "do not render the figures");
   app.add_option("--quiet-weight", quiet_weight, "λ_q, the quiet-anchor weight (paper's round-curve family: 0.2; main update: 0)")
       ->check(CLI::NonNegativeNumber);

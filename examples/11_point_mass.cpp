@@ -19,6 +19,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <string>
 #include <vector>
 
@@ -219,8 +220,9 @@ int main(int argc, char** argv) try {
   CLI::App app{"11_point_mass: your own env and policy through all four FailBank stages (no MuJoCo)"};
   Config cfg;
   bool tiny = false;
-  app.add_option("--out", cfg.out, "output directory (replaced)");
-  app.add_option("--offsets", cfg.offsets, "initial states per collection round (offset 0 is held out)");
+  app.add_option("--out", cfg.out, "output directory (replaced if an earlier run of this program wrote it)");
+  app.add_option("--offsets", cfg.offsets, "initial states per collection round (offset 0 is held out)")
+      ->check(CLI::Range(2, 100000));
   app.add_option("--seed", cfg.seed, "seed of every random draw");
   app.add_flag("--tiny", tiny, "the ctest configuration: fewer training steps");
   app.add_flag("--check", cfg.check, "exit 1 unless the bank has blobs, eta is not degenerate and the guard is consistent");
@@ -231,9 +233,20 @@ int main(int argc, char** argv) try {
     cfg.offsets = 10;
     cfg.eval_offsets = 10;
   }
+  // Replace --out only if this program made it (its marker file, or the summary.json of a run
+  // from before the marker): `--out .` or a typo naming a folder of the user's must never be removed.
+  const char* kMarker = ".11_point_mass_run";
   std::error_code ec;
+  const bool ours = fs::is_directory(cfg.out, ec) &&
+                    (fs::is_empty(cfg.out, ec) || fs::exists(cfg.out / kMarker, ec) || fs::exists(cfg.out / "summary.json", ec));
+  if (fs::exists(cfg.out, ec) && !ours) {
+    std::fprintf(stderr, "11_point_mass: --out %s exists and was not written by 11_point_mass; choose another folder\n",
+                 cfg.out.c_str());
+    return 2;
+  }
   fs::remove_all(cfg.out, ec);
   fs::create_directories(cfg.out);
+  std::ofstream(cfg.out / kMarker) << "written by examples/11_point_mass; --out replaces this folder\n";
   int failures = 0;
   auto require = [&](bool ok, const std::string& what) {
     std::printf("  [%s] %s\n", ok ? "ok" : "FAIL", what.c_str());

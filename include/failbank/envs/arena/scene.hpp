@@ -6,6 +6,7 @@
 // Gripper (a documented equivalent of robosuite's Panda + OSC_POSE, §B.4): a free-floating palm
 // welded to a mocap target, with two slide fingers under position actuators. The end-effector
 // point (palm body origin) lies between the fingerpads.
+#include <charconv>
 #include <cmath>
 #include <cstdio>
 #include <sstream>
@@ -90,7 +91,12 @@ inline PhysicsOptions physics_by_name(const std::string& spec) {
     const std::string kv = spec.substr(at + 1, next == std::string::npos ? std::string::npos : next - at - 1);
     const auto eq = kv.find('=');
     const std::string k = kv.substr(0, eq), v = eq == std::string::npos ? "" : kv.substr(eq + 1);
-    if (k == "timestep") p.timestep = std::stod(v);
+    if (k == "timestep") {
+      // The whole value, finite and > 0 (std::stod took "0.002x" and threw a bare "stod" on "x").
+      const auto r = std::from_chars(v.data(), v.data() + v.size(), p.timestep);
+      if (v.empty() || r.ec != std::errc{} || r.ptr != v.data() + v.size() || !(p.timestep > 0.0) || !std::isfinite(p.timestep))
+        throw std::invalid_argument("physics override timestep must be a positive number, got '" + v + "' in " + spec);
+    }
     else if (k == "refsafe") p.refsafe = v == "1";
     else if (k == "warmstart") p.warmstart = v == "1";
     else throw std::invalid_argument("unknown physics override '" + kv + "' in " + spec);
