@@ -13,11 +13,11 @@
 int main(int argc, char** argv) {
   using namespace failbank;
   CLI::App app{"05: the arena's scripted expert, SR / CC per task at one level"};
+  app.option_defaults()->always_capture_default();  // --help shows every default
   int level = 0;
   int offsets = arena::kOffsetsPerTask;
   app.add_option("--level", level, "arena level (L0 no obstacles, L1, L2)")->check(CLI::Range(0, arena::kNumLevels - 1));
   app.add_option("--offsets", offsets, "initial states per task (the suite has 50)")->check(CLI::Range(1, arena::kOffsetsPerTask));
-  app.option_defaults()->always_capture_default();  // --help shows every default
   CLI11_PARSE(app, argc, argv);
   std::printf("level L%d, %d offsets per task, scripted expert (obstacle-blind)\n", level, offsets);
   for (int task = 0; task < arena::kNumTasks; ++task) {

@@ -17,6 +17,7 @@
 int main(int argc, char** argv) {
   using namespace failbank;
   CLI::App app{"06: observe-only Stage 1 collection on arena L1 into an episode store (<out>/store, <out>/cells)"};
+  app.option_defaults()->always_capture_default();  // --help shows every default
   std::filesystem::path out;
   int offsets = 10, threads = 2;
   std::string execute = "nominal";
@@ -27,7 +28,6 @@ int main(int argc, char** argv) {
   app.add_option("--execute", execute, "what the env executes: the nominal action (observe-only), the teacher's, or stacked")
       ->check(CLI::IsMember({"nominal", "observe_only", "teacher", "stacked"}));
   app.add_flag("!--no-durable", durable, "do not fsync blobs and episodes (throwaway runs)");
-  app.option_defaults()->always_capture_default();  // --help shows every default
   CLI11_PARSE(app, argc, argv);
   const auto mode = collect::parse_execute_mode(execute);
 

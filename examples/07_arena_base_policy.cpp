@@ -50,6 +50,7 @@ struct Normaliser {
 int main(int argc, char** argv) {
   CLI::App app{"07: train the base MlpFlowPolicy on the scripted expert's demonstrations, then evaluate it on L0-L2 "
                "without a shield (writes <out>/base.safetensors and <out>/normaliser.json)"};
+  app.option_defaults()->always_capture_default();  // --help shows every default
   std::filesystem::path out;
   std::uint64_t seed = 0;
   int train_steps = 3000, eval_offsets = 10, threads = 2;
@@ -79,7 +80,6 @@ int main(int argc, char** argv) {
             return {};
           },
           "PHYSICS"));
-  app.option_defaults()->always_capture_default();  // --help shows every default
   CLI11_PARSE(app, argc, argv);
   arena::ArenaOptions arena_options;
   arena_options.physics = arena::physics_by_name(physics);
