@@ -24,6 +24,9 @@ for t in "${targets[@]}"; do cmake --build build-fuzz -j"${FUZZ_JOBS:-1}" --targ
 
 export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:allocator_may_return_null=0}
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1}
+# The episode and policy fixtures write small files on every input: tmpfs when there is one.
+fuzz_tmp=${FUZZ_TMPDIR:-/dev/shm}
+[ -d "$fuzz_tmp" ] && [ -w "$fuzz_tmp" ] || fuzz_tmp=/tmp
 work=build-fuzz/work
 status=0
 for t in "${targets[@]}"; do
@@ -32,7 +35,7 @@ for t in "${targets[@]}"; do
   mkdir -p "$work/$t" "build-fuzz/artifacts/$t"
   log="build-fuzz/fuzz_$t.log"
   rc=0
-  TMPDIR=${FUZZ_TMPDIR:-/dev/shm} "build-fuzz/fuzz_$t" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=4096 \
+  TMPDIR="$fuzz_tmp" "build-fuzz/fuzz_$t" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=4096 \
     -timeout=30 -artifact_prefix="build-fuzz/artifacts/$t/" "$work/$t" "tests/fuzz/corpus/$t" >"$log" 2>&1 || rc=$?
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   echo "fuzz: $t ${execs:-?} execs in $secs s (exit $rc, log $log)"
