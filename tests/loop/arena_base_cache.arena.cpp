@@ -6,6 +6,7 @@
 
 #include <cstdlib>
 #include <filesystem>
+#include <functional>
 #include <string>
 
 #include <nlohmann/json.hpp>
@@ -100,4 +101,36 @@ TEST_CASE("a cached base without a fingerprint is retrained") {
   CHECK(trained);
   CHECK(loop::cached_base_fingerprint(dir) == loop::base_fingerprint(r));
   CHECK(b.checkpoint_sha256 == a.checkpoint_sha256);
+}
+
+TEST_CASE("a damaged normaliser.json is a format_error naming the file and field") {
+  const auto dir = fresh_dir("bad_normaliser");
+  (void)loop::train_arena_base(dir, tiny());
+  const nlohmann::json good = read_json(dir / "normaliser.json");
+  auto with = [&](const char* key, const std::function<void(nlohmann::json&)>& edit) {
+    nlohmann::json j = good;
+    edit(j[key]);
+    records::detail::atomic_write_file(dir / "normaliser.json", j.dump(2) + "\n");
+  };
+  auto refused = [&](const char* field) {
+    try {
+      (void)loop::load_arena_base(dir);
+      FAIL("expected a failbank::error naming " << field);
+    } catch (const failbank::error& e) {
+      INFO(e.what());
+      CHECK_THAT(e.what(), Catch::Contains("normaliser.json") && Catch::Contains(field));
+    }
+  };
+  // A string where a number belongs: nlohmann's type_error escaped before.
+  with("mean", [](nlohmann::json& a) { a[0] = "x"; });
+  refused("mean");
+  // Not an array at all (at(i) on an object threw type_error).
+  with("scale", [](nlohmann::json& a) { a = nlohmann::json::object(); });
+  refused("scale");
+  // A zero scale would divide the features by zero.
+  with("scale", [](nlohmann::json& a) { a[1] = 0.0; });
+  refused("scale");
+  // The unmodified file loads again.
+  records::detail::atomic_write_file(dir / "normaliser.json", good.dump(2) + "\n");
+  CHECK_NOTHROW(loop::load_arena_base(dir));
 }

@@ -6,6 +6,7 @@
 // sha256), so either program's checkpoint can be loaded by the other. The loop refers to
 // policies by a string: "base", or the path of an adapter (safetensors) over this base.
 #include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <cstdint>
 #include <filesystem>
@@ -128,18 +129,30 @@ inline ArenaBase load_arena_base(const std::filesystem::path& dir) {
   } catch (const nlohmann::json::exception& e) {
     throw format_error(ErrorSite{npath.string(), "", ""}, std::string("not valid JSON: ") + e.what());
   }
+  // Types are checked before any get<>: nlohmann's type_error (a string where a number belongs)
+  // escaped here without the file's name; a zero or negative scale would divide the features.
+  if (!j.is_object()) throw format_error(ErrorSite{npath.string(), "", ""}, "not a JSON object");
   for (const char* k : {"mean", "scale", "checkpoint_sha256"})
     if (!j.contains(k)) throw format_error(ErrorSite{npath.string(), "", k}, "missing field");
   if (j.at("checkpoint_sha256") != b.checkpoint_sha256)
     throw format_error(ErrorSite{npath.string(), "", "checkpoint_sha256"}, "normaliser belongs to another checkpoint");
-  const auto d = static_cast<Eigen::Index>(j.at("mean").size());
-  if (d != b.policy.observation_dim() || static_cast<Eigen::Index>(j.at("scale").size()) != d)
-    throw dimension_error(ErrorSite{npath.string(), "", "mean"}, "normaliser size differs from the policy's observation dim");
+  const Eigen::Index d = b.policy.observation_dim();
+  for (const char* k : {"mean", "scale"}) {
+    const auto& a = j.at(k);
+    if (!a.is_array()) throw format_error(ErrorSite{npath.string(), "", k}, "not an array");
+    if (static_cast<Eigen::Index>(a.size()) != d)
+      throw dimension_error(ErrorSite{npath.string(), "", k},
+                            "has " + std::to_string(a.size()) + " entries, the policy's observation dim is " + std::to_string(d));
+    for (std::size_t i = 0; i < a.size(); ++i)
+      if (!a[i].is_number() || !std::isfinite(a[i].get<double>()) || (k[0] == 's' && !(a[i].get<double>() > 0.0)))
+        throw format_error(ErrorSite{npath.string(), std::to_string(i), k},
+                           k[0] == 's' ? "not a finite number > 0" : "not a finite number");
+  }
   b.normaliser.mean.resize(d);
   b.normaliser.scale.resize(d);
   for (Eigen::Index i = 0; i < d; ++i) {
-    b.normaliser.mean(i) = j.at("mean").at(static_cast<std::size_t>(i)).get<double>();
-    b.normaliser.scale(i) = j.at("scale").at(static_cast<std::size_t>(i)).get<double>();
+    b.normaliser.mean(i) = j["mean"][static_cast<std::size_t>(i)].get<double>();
+    b.normaliser.scale(i) = j["scale"][static_cast<std::size_t>(i)].get<double>();
   }
   return b;
 }
