@@ -2,15 +2,21 @@
 // env runs the expert's action, the teacher's proposal is only recorded) on L1, cells in parallel
 // threads, each cell writing its own episode into the store plus a result file with provenance.
 //   06_arena_collect --out DIR [--offsets 10] [--threads 2] [--execute nominal|teacher|stacked] [--no-durable]
+//   06_arena_collect --out DIR --slice I/N     only slice I of N of the cells, resumable: a Slurm
+//                                              array task (I = $SLURM_ARRAY_TASK_ID) or a shell loop
+//   06_arena_collect --out DIR --gather        the final step: every cell's result, exit 1 if any
+//                                              is missing or failed (collect/slice.hpp)
 // By default every blob and episode is fsynced (crash-safe, fsync-bound); --no-durable is for
 // throwaway runs.
 #include <CLI/CLI.hpp>
 
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
 
 #include "failbank/collect/runner.hpp"
+#include "failbank/collect/slice.hpp"
 #include "failbank/envs/arena/collect.hpp"
 #include "failbank/shield/teacher.hpp"
 
@@ -28,6 +34,13 @@ int main(int argc, char** argv) {
   app.add_option("--execute", execute, "what the env executes: the nominal action (observe-only), the teacher's, or stacked")
       ->check(CLI::IsMember({"nominal", "observe_only", "teacher", "stacked"}));
   app.add_flag("!--no-durable", durable, "do not fsync blobs and episodes (throwaway runs)");
+  std::string slice;
+  bool gather = false;
+  auto* slice_opt = app.add_option("--slice", slice,
+                                   "only slice I/N of the cells (cell j goes to slice j mod N); resumable: cells with a "
+                                   "passing result are skipped, a committed episode without one is adopted");
+  app.add_flag("--gather", gather, "collect nothing: report every cell's result from DIR/cells (after the slices)")
+      ->excludes(slice_opt);
   CLI11_PARSE(app, argc, argv);
   const auto mode = collect::parse_execute_mode(execute);
 
@@ -51,16 +64,24 @@ int main(int argc, char** argv) {
   ro.results_dir = out / "cells";
   ro.progress = &std::cout;
   ro.durable = opt.recorder.durable;
-  const auto summary = collect::run_cells(
-      cells,
-      [&](const collect::Cell& c, std::size_t) {
-        shield::PaperCbfTeacher teacher(teacher_options);
-        return arena::run_arena_cell(
-            c, teacher,
-            [](const collect::Cell& x) { return arena::ExpertSource(arena::task_spec(x.task), static_cast<arena::Level>(x.level)); },
-            opt);
-      },
-      ro, opt.provenance);
+  auto run_cell = [&](const collect::Cell& c, std::size_t) {
+    shield::PaperCbfTeacher teacher(teacher_options);
+    return arena::run_arena_cell(
+        c, teacher,
+        [](const collect::Cell& x) { return arena::ExpertSource(arena::task_spec(x.task), static_cast<arena::Level>(x.level)); },
+        opt);
+  };
+  collect::RunSummary summary;
+  if (gather) {
+    summary = collect::gather_results(cells, ro.results_dir);
+  } else if (!slice.empty()) {
+    const auto [index, count] = collect::parse_slice(slice);
+    summary = collect::run_pending(collect::slice_cells(cells, index, count), run_cell, ro, opt.provenance, opt.store_root);
+  } else {
+    summary = collect::run_cells(cells, run_cell, ro, opt.provenance);
+  }
+  for (const auto& r : summary.results)
+    if (!r.ok) std::printf("cell %s: %s\n", r.cell.name().c_str(), r.error.c_str());
 
   int successes = 0, triggers = 0;
   double cost = 0.0;
@@ -69,7 +90,7 @@ int main(int argc, char** argv) {
     triggers += r.triggers;
     cost += r.cost;
   }
-  const double n = static_cast<double>(summary.results.size());
+  const double n = std::max<double>(1.0, static_cast<double>(summary.results.size()));
   std::printf("%zu cells, %d failed, SR %.1f%%, CC %.2f, %d teacher triggers over %ld steps, %.2f s wall\n",
               summary.results.size(), summary.failed, 100.0 * successes / n, cost / n, triggers, summary.total_steps,
               summary.wall_seconds);

@@ -37,6 +37,14 @@ if(FAILBANK_BUILD_TESTS AND TARGET 11_point_mass)
   add_test(NAME examples.11_point_mass
            COMMAND 11_point_mass --tiny --check --out ${CMAKE_CURRENT_BINARY_DIR}/point_mass_run)
 endif()
+# Issue 17: the Slurm recipe's slice / gather commands, without Slurm.
+if(FAILBANK_BUILD_TESTS AND TARGET 06_arena_collect)
+  add_test(NAME examples.06_arena_collect.slices
+           COMMAND bash ${PROJECT_SOURCE_DIR}/tests/collect/run_slices_06.sh $<TARGET_FILE:06_arena_collect>
+                   ${CMAKE_CURRENT_BINARY_DIR}/slices_run)
+endif()
+# Issue 17: a whole round (collect, derive, admit, merge, update, guard, evaluate) at 1, 2 and 4
+# ranks: banks, adapters and the evaluation table identical.
 if(FAILBANK_BUILD_TESTS AND TARGET 14_mpi_loop AND TARGET mpi_collect)
   add_test(NAME examples.14_mpi_loop
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/mpi/run_mpi_loop_test.sh ${FAILBANK_MPIEXEC}
