@@ -11,7 +11,9 @@ if(TARGET failbank::mpi AND TARGET failbank::arena AND TARGET CLI11::CLI11 AND F
   add_test(NAME mpi.runner
     COMMAND bash "${CMAKE_CURRENT_SOURCE_DIR}/run_mpi_tests.sh" "${FAILBANK_MPIEXEC}" "$<TARGET_FILE:mpi_collect>"
             "${CMAKE_CURRENT_BINARY_DIR}/mpi_runs")
-  set_tests_properties(mpi.runner PROPERTIES TIMEOUT 600)
+  # Labelled slow: the Release flavour runs it; under ASan, Open MPI's own allocations would be
+  # reported as leaks by LeakSanitizer.
+  set_tests_properties(mpi.runner PROPERTIES TIMEOUT 600 LABELS slow)
 else()
   add_test(NAME mpi.runner COMMAND ${CMAKE_COMMAND} -E echo
     "mpi.runner skipped: needs Open MPI (libopenmpi-dev, openmpi-bin: scripts/install-deps.sh) and MuJoCo")
