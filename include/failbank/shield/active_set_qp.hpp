@@ -33,7 +33,16 @@
 // (chosen at run time, bit-identical results); unit normals are stored without multiplies. From
 // m = 12 the normalisation pass also runs four rows at a time with AVX (same dispatch and option).
 // A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if b_j ≤ 0 it always holds and is dropped,
-// otherwise the status is infeasible and the violation is at least b_j.
+// otherwise the status is infeasible and the violation is at least b_j. A finite row whose ‖g_j‖²
+// overflows (‖g_j‖² > 1e300) is normalised through its largest entry instead (exact, slow path):
+// only NaN/Inf data, a count out of range or a bound that is not finite and > 0 is invalid_input.
+//
+// Tolerances are relative to the problem's scale s = 2^e with max(T, ‖u‖∞) ∈ [s, 2s) (issue 14):
+// a row counts as violated below −1e-12·max(s, δ), and the δ nudges are in units of s. s is a
+// power of two, so a problem with u, T and every b_j multiplied by 2^k gives exactly 2^k times the
+// answer (v, δ*, multipliers), and s = 1 for max(T, ‖u‖∞) ∈ [1, 2) (the benchmark instances: the
+// same bits as the absolute tolerance of earlier versions). Beyond s = 2^±400 the problem is first
+// rescaled by 1/s exactly (a copy) so no intermediate over- or underflows, and the answer is mapped back.
 #include <algorithm>
 #include <array>
 #include <bit>
@@ -107,6 +116,15 @@ class ActiveSetQp3 {
         !(problem.bound > 0.0)) {
       return invalid(out, count);
     }
+    // The problem's scale s = 2^e, max(T, ‖u‖∞) ∈ [s, 2s): the tolerances below are in units of s.
+    int e = 0;
+    (void)std::frexp(std::max(std::max(problem.bound, std::abs(problem.u.x())),
+                              std::max(std::abs(problem.u.y()), std::abs(problem.u.z()))),
+                     &e);
+    --e;
+    if (e < -kMaxScaleExp || e > kMaxScaleExp) [[unlikely]]
+      return solve_rescaled(problem, out, e);
+    tol_scale_ = std::ldexp(1.0, e);  // exactly 1.0 for max(T, ‖u‖∞) ∈ [1, 2)
     // Only [0, count) is part of the answer (see CbfQpSolution); clearing all MaxConstraints
     // entries cost more than the whole m = 1 solve's arithmetic.
     for (int j = 0; j < count; ++j) out.multiplier[static_cast<std::size_t>(j)] = 0.0;
@@ -151,7 +169,7 @@ class ActiveSetQp3 {
     for (int i = 0; i < w.k; ++i) {
       const int code = w.code[i];
       if (code >= 0) {
-        out.multiplier[idx(code)] = all_unit ? w.lambda[i] : w.lambda[i] * inv_norm(problem.normal[idx(code)]);
+        out.multiplier[idx(code)] = all_unit ? w.lambda[i] : unnormalised(w.lambda[i], problem.normal[idx(code)]);
         ++out.active_count;
       } else {
         const int axis = (-1 - code) / 2;
@@ -162,7 +180,11 @@ class ActiveSetQp3 {
   }
 
  private:
-  static constexpr double kFeasTol = 1e-12;  // a row counts as violated below −kFeasTol
+  static constexpr double kFeasTol = 1e-12;  // a row counts as violated below −kFeasTol·max(s, δ)
+  // ‖g‖² above this (or +∞) is taken through the row's largest entry (normalise_row).
+  static constexpr double kMaxNorm2 = 1e300;
+  // |e| of the scale s = 2^e beyond which solve() first rescales the problem by 1/s.
+  static constexpr int kMaxScaleExp = 400;
   // ‖z‖² below this: a_p depends on the working set. z is formed without cancellation beyond
   // ~1e-16 per component (unit rows), so 1e-24 (‖z‖ < 1e-12) only catches true dependence; a
   // larger threshold wrongly reports thin-but-solid feasible sets as infeasible.
@@ -190,6 +212,7 @@ class ActiveSetQp3 {
 #if defined(__SSE2__)
   alignas(16) static constexpr double kOne[2] = {1.0, 1.0};
   alignas(16) static constexpr double kTiny[2] = {1e-24, 1e-24};
+  alignas(16) static constexpr double kHuge[2] = {kMaxNorm2, kMaxNorm2};
   alignas(16) static constexpr double kUnitTol[2] = {1e-14, 1e-14};
   alignas(16) static constexpr std::uint64_t kAbsMaskBits[2] = {0x7fffffffffffffffULL, 0x7fffffffffffffffULL};
   alignas(16) static constexpr std::uint64_t kTwoI[2] = {2, 2};
@@ -221,8 +244,32 @@ class ActiveSetQp3 {
     const Vec3& g = problem.normal[k];
     const double b = problem.rhs[k];
     const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
-    // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for any NaN/Inf (nn overflows to Inf
-    // or is NaN): one check after the loop instead of four per row.
+    if (!(nn <= kMaxNorm2)) [[unlikely]] {
+      // ‖g‖² beyond 1e300, +∞ or NaN: a finite row is normalised through its largest entry
+      // (ĝ = (g/big)/‖g/big‖, b̂ = (b/big)/‖g/big‖; nothing overflows); NaN/Inf data is refused.
+      if (!finite(g) || !std::isfinite(b)) {
+        st.poison = kNaN;
+        gx_[k] = gy_[k] = gz_[k] = 0.0;
+        b_[k] = -kInf;
+        return;
+      }
+      const double big = std::max(std::max(std::abs(g.x()), std::abs(g.y())), std::abs(g.z()));
+      const Vec3 h = g / big;
+      const double hn = h.norm();
+      st.all_unit = false;
+      gx_[k] = h.x() / hn;
+      gy_[k] = h.y() / hn;
+      gz_[k] = h.z() / hn;
+      b_[k] = (b / big) / hn;
+      const double sl = gx_[k] * problem.u.x() + gy_[k] * problem.u.y() + gz_[k] * problem.u.z() - b_[k];
+      if (sl < st.first_raw) {
+        st.first_raw = sl;
+        st.first_p = j;
+      }
+      return;
+    }
+    // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for a NaN/Inf b: one check after the
+    // loop instead of one per row.
     const double probe = nn + std::abs(b);
     st.poison += probe - probe;
     if (!(nn > 1e-24)) {
@@ -268,12 +315,13 @@ class ActiveSetQp3 {
     const __m128d abs_mask = _mm_load_pd(abs_mask_ptr());
     const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, _mm_load_pd(kOne)), abs_mask), _mm_load_pd(kUnitTol));
     if (_mm_movemask_pd(is_unit) != 3) {
-      if (_mm_movemask_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny))) != 3) {
+      // Degenerate (‖g‖² ≤ 1e-24), huge (‖g‖² > 1e300, +∞) or NaN rows go one at a time.
+      if (_mm_movemask_pd(_mm_and_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny)), _mm_cmple_pd(nn, _mm_load_pd(kHuge)))) != 3) {
         normalise_row(problem, j, st);
         normalise_row(problem, j + 1, st);
         return;
       }
-      // nn = ∞ (a huge or infinite g) must be refused like a NaN: (nn + |b|) − itself is NaN then.
+      // g is finite here; a NaN/Inf b makes (nn + |b|) − itself NaN.
       st.all_unit = false;
       const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
       pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
@@ -337,6 +385,7 @@ class ActiveSetQp3 {
     const __m256d x0 = _mm256_set1_pd(u0), x1 = _mm256_set1_pd(u1), x2 = _mm256_set1_pd(u2);
     const __m128d p0 = _mm_set1_pd(u0), p1 = _mm_set1_pd(u1), p2 = _mm_set1_pd(u2);
     const __m256d one = _mm256_set1_pd(1.0), unit_tol = _mm256_set1_pd(1e-14), tiny = _mm256_set1_pd(1e-24);
+    const __m256d huge = _mm256_set1_pd(kMaxNorm2);
     const __m256d abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
     const __m256d keep = _mm256_castsi256_pd(_mm256_set1_epi64x(static_cast<long long>(~kTagMask)));
     __m256d pois4 = _mm256_setzero_pd(), mn4 = _mm256_set1_pd(kInf);
@@ -357,7 +406,7 @@ class ActiveSetQp3 {
       const __m256d nn = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z));
       const __m256d is_unit = _mm256_cmp_pd(_mm256_and_pd(_mm256_sub_pd(nn, one), abs_mask), unit_tol, _CMP_LE_OS);
       if (_mm256_movemask_pd(is_unit) != 15) {
-        if (_mm256_movemask_pd(_mm256_cmp_pd(nn, tiny, _CMP_GT_OS)) != 15) {
+        if (_mm256_movemask_pd(_mm256_and_pd(_mm256_cmp_pd(nn, tiny, _CMP_GT_OS), _mm256_cmp_pd(nn, huge, _CMP_LE_OS))) != 15) {
           normalise_pair(problem, j, p0, p1, p2, pair_tag(j), mn, pois, st);
           normalise_pair(problem, j + 2, p0, p1, p2, pair_tag(j + 2), mn, pois, st);
           continue;
@@ -429,10 +478,35 @@ class ActiveSetQp3 {
     return out.status;
   }
 
-  // 1/‖g‖ exactly as the normalisation took it (unit normals within 1e-14 are used as they are).
-  static double inv_norm(const Vec3& g) noexcept {
+  // λ/‖g‖ with 1/‖g‖ exactly as the normalisation took it (unit normals within 1e-14 are used
+  // as they are; huge rows through their largest entry).
+  static double unnormalised(double lambda, const Vec3& g) noexcept {
     const double nn = g.squaredNorm();
-    return std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
+    if (!(nn <= kMaxNorm2)) [[unlikely]] {
+      const double big = g.cwiseAbs().maxCoeff();
+      return (lambda / big) / (g / big).norm();
+    }
+    return lambda * (std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn));
+  }
+
+  // Beyond s = 2^±kMaxScaleExp: solve the problem multiplied by 2^−e (exact) and map back.
+  QpStatus solve_rescaled(const Problem& problem, Solution& out, int e) noexcept {
+    Problem& q = rescaled_;
+    q.count = problem.count;
+    q.bound = std::ldexp(problem.bound, -e);
+    q.u = Vec3(std::ldexp(problem.u.x(), -e), std::ldexp(problem.u.y(), -e), std::ldexp(problem.u.z(), -e));
+    for (int j = 0; j < problem.count; ++j) {
+      q.normal[idx(j)] = problem.normal[idx(j)];
+      q.rhs[idx(j)] = std::ldexp(problem.rhs[idx(j)], -e);
+    }
+    const QpStatus st = solve(q, out);
+    if (st == QpStatus::invalid_input) return st;
+    out.v = Vec3(std::ldexp(out.v.x(), e), std::ldexp(out.v.y(), e), std::ldexp(out.v.z(), e));
+    out.violation = std::ldexp(out.violation, e);
+    for (int j = 0; j < problem.count; ++j) out.multiplier[idx(j)] = std::ldexp(out.multiplier[idx(j)], e);
+    for (int a = 0; a < 3; ++a) out.box_multiplier[a] = std::ldexp(out.box_multiplier[a], e);
+    if (!finite(out.v) || !std::isfinite(out.violation)) return invalid(out, problem.count);  // never NaN
+    return st;
   }
 
   double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_; }
@@ -454,9 +528,10 @@ class ActiveSetQp3 {
   // a bisection from the clipped nominal (feasible at its own worst violation) is the safety net.
   void least_violation(const Vec3& u, Run r, Working& w, double& delta_out) const noexcept {
     double delta = 0.0;
+    const double ts = tol_scale_;
     for (int it = 0; it < 24 && r != Run::optimal; ++it) {
       double next = r == Run::infeasible ? w.cert_delta : kInf;
-      if (!(next > delta * (1.0 + 1e-13) + 1e-15)) next = delta * (1.0 + 1e-12) + 1e-14;
+      if (!(next > delta * (1.0 + 1e-13) + 1e-15 * ts)) next = delta * (1.0 + 1e-12) + 1e-14 * ts;
       if (!(next < kInf)) break;
       delta = next;
       r = run(u, delta, w, false);
@@ -467,7 +542,7 @@ class ActiveSetQp3 {
       for (int j = 0; j < m_; ++j)
         hi = std::max(hi, b_[idx(j)] - (gx_[idx(j)] * c.x() + gy_[idx(j)] * c.y() + gz_[idx(j)] * c.z()));
       double lo = delta;
-      hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14;
+      hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14 * ts;
       Working trial;
       if (run(u, hi, trial, false) != Run::optimal) {  // cannot happen with finite data; never NaN
         w.k = 0;
@@ -476,7 +551,7 @@ class ActiveSetQp3 {
         return;
       }
       w = trial;
-      for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(1.0, hi); ++it) {
+      for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(ts, hi); ++it) {
         double mid = 0.5 * (lo + hi);
         if (run(u, mid, trial, false) == Run::optimal) {
           hi = mid;
@@ -678,7 +753,8 @@ class ActiveSetQp3 {
           scan_rows(v0, v1, v2, raw, p_raw);
       }
       first_raw = kNaN;
-      double worst = -kFeasTol;
+      // Violated: below −1e-12 in units of the problem's scale (or of δ, whichever is larger).
+      double worst = -kFeasTol * std::max(tol_scale_, delta);
       int p = 1 << 30;
       // The choice uses the tagged slack (it is within 2^-(52-kTagBits) relative of the true one);
       // the step uses the exact slack, computed off the branch's dependency chain.
@@ -705,7 +781,7 @@ class ActiveSetQp3 {
       if (p == (1 << 30)) return Run::optimal;
 
       const Vec3 a = normal_of(p);
-      // Slack of row p, < 0 (a tagged slack below −kFeasTol has an exact one below −kFeasTol·(1 − 1e-11)).
+      // Slack of row p, < 0 (a tagged slack below −tol has an exact one below −tol·(1 − 1e-11)).
       double s = p >= 0 ? exact_slack(p, w.v) + delta : worst;
       double lam_p = 0.0;
       for (;;) {
@@ -768,8 +844,8 @@ class ActiveSetQp3 {
           if (!elastic || !(w.cert_delta < kInf) || ++raises > 24) return Run::infeasible;
           double next = w.cert_delta;
           // Rounding can hand back the current δ; nudge it so the next certificate must improve.
-          const bool exact_bound = next > delta * (1.0 + 1e-13) + 1e-15;
-          if (!exact_bound) next = delta * (1.0 + 1e-12) + 1e-14;
+          const bool exact_bound = next > delta * (1.0 + 1e-13) + 1e-15 * tol_scale_;
+          if (!exact_bound) next = delta * (1.0 + 1e-12) + 1e-14 * tol_scale_;
           delta = next;
           // p is tight at the new δ only when δ is the bound itself (not nudged).
           if (!exact_bound || !certificate_pivot || !pivot_in(u, delta, w, p, a, r)) reseat(u, delta, w);
@@ -804,6 +880,8 @@ class ActiveSetQp3 {
   alignas(32) double b_[kPadded + kScanWidth];
   int m_ = 0;
   double bound_ = 1.0;
+  double tol_scale_ = 1.0;  // s = 2^e of the problem being solved (see the header)
+  Problem rescaled_{};      // solve_rescaled()'s copy
 };
 
 }  // namespace failbank::shield

@@ -12,8 +12,8 @@
 // takes its dimension from the problem, up to MaxDim): a solve allocates nothing.
 //
 // Same guarantees as ActiveSetQp3 (whose documentation has the details):
-// - rows are normalised to unit normals (‖g‖ taken scaled by its largest entry, so ‖g‖ up to the
-//   largest double is fine); a row with ‖g‖ ≤ zero_row_norm cannot be acted on: it is dropped if
+// - rows are normalised to unit normals (‖g‖ taken scaled by its largest entry, and a row with
+//   ‖g‖ > 1e300 is divided by that entry first, so any finite row is fine); a row with ‖g‖ ≤ zero_row_norm cannot be acted on: it is dropped if
 //   b ≤ 0, otherwise the status is infeasible with violation ≥ b;
 // - tolerances are relative: the problem is solved in units of s = 2^⌈log2 max(T, ‖u‖∞)⌉ (an exact
 //   power-of-two scaling), where rows count as violated below −1e-12 and dependent below
@@ -85,16 +85,23 @@ class DenseActiveSetQp {
     for (int j = 0; j < m_; ++j) {
       const Vector& g = problem.normal[idx(j)];
       const double big = g.cwiseAbs().maxCoeff();
-      const double nrm = big > 0.0 ? big * (g / big).norm() : 0.0;
-      norm_[idx(j)] = nrm;
+      const double hn = big > 0.0 ? (g / big).norm() : 0.0;
+      const double nrm = big * hn;
+      norm_big_[idx(j)] = big;
+      norm_unit_[idx(j)] = hn;
       if (!(nrm > zero_row_norm)) {
         if (problem.rhs[idx(j)] > 0.0) unfixable = std::max(unfixable, problem.rhs[idx(j)]);
         g_.row(j).setZero();
         b_[j] = -kInf;  // never binds
         continue;
       }
-      g_.row(j) = (g / nrm).transpose();
-      b_[j] = (problem.rhs[idx(j)] / nrm) * inv_scale;
+      if (nrm <= kMaxNorm) {
+        g_.row(j) = (g / nrm).transpose();
+        b_[j] = (problem.rhs[idx(j)] / nrm) * inv_scale;
+      } else {  // ‖g‖ near or beyond the largest double (big·hn may be +∞): through g/big
+        g_.row(j) = ((g / big) / hn).transpose();
+        b_[j] = ((problem.rhs[idx(j)] / big) / hn) * inv_scale;
+      }
     }
     for (int j = 0; j < count; ++j) out.multiplier[idx(j)] = 0.0;
 
@@ -114,7 +121,8 @@ class DenseActiveSetQp {
       const int code = w.code[idx(i)];
       const double lam = w.lambda[idx(i)] * scale_;
       if (code >= 0) {
-        out.multiplier[idx(code)] = lam / norm_[idx(code)];
+        const double nrm = norm_big_[idx(code)] * norm_unit_[idx(code)];
+        out.multiplier[idx(code)] = nrm <= kMaxNorm ? lam / nrm : (lam / norm_big_[idx(code)]) / norm_unit_[idx(code)];
         ++out.active_count;
       } else {
         const int c = -1 - code;
@@ -129,6 +137,7 @@ class DenseActiveSetQp {
   static constexpr double kFeasTol = 1e-12;  // scaled units (max(T, ‖u‖∞) ~ 1)
   static constexpr double kDepTol = 1e-24;   // ‖z‖² of a unit row: dependent on the working set
   static constexpr double kDualTol = 1e-12;
+  static constexpr double kMaxNorm = 1e300;  // ‖g‖ above this: normalised through g/big (no overflow)
   static constexpr double kInf = std::numeric_limits<double>::infinity();
 
   using Square = Eigen::Matrix<double, N, N, Eigen::ColMajor, MaxDim, MaxDim>;
@@ -412,7 +421,8 @@ class DenseActiveSetQp {
 
   Rows g_;    // unit rows ĝ_j (zero for unusable rows)
   RowRhs b_;  // b̂_j / s (−∞ for unusable rows)
-  std::array<double, MaxConstraints> norm_{};
+  std::array<double, MaxConstraints> norm_big_{};   // ‖g_j‖ = norm_big_ · norm_unit_ (largest entry, ‖g/big‖)
+  std::array<double, MaxConstraints> norm_unit_{};
   Vector u_ = detail::qp_zero<Vector>();
   int n_ = 0;
   int m_ = 0;
