@@ -18,6 +18,7 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -56,7 +57,10 @@ inline ExecuteMode parse_execute_mode(std::string_view s) {
 }
 
 /// Everything one step produced, handed to the recorder after env.step (§8.2 steps 9-10).
-template <class Observation, class StepResult>
+/// `Context`: what the teacher saw (shield::TeacherContext for the paper's teacher,
+/// shield::JointSpaceContext<7> for a joint-space one); the proposal is always logged as a
+/// shield::TeacherProposal.
+template <class Observation, class StepResult, class Context = shield::TeacherContext>
 struct StepEvent {
   std::int64_t step_index = 0;        ///< evaluator t (starts at the settle offset, 10)
   std::int64_t infer_call_index = 0;  ///< 0-based row of this episode
@@ -65,7 +69,7 @@ struct StepEvent {
   const ActionChunk* chunk = nullptr;          ///< the policy's full chunk; row 0 is the nominal
   Action nominal = Action::Zero();             ///< a_t
   Action executed = Action::Zero();            ///< what env.step received
-  const shield::TeacherContext* context = nullptr;
+  const Context* context = nullptr;
   const shield::TeacherProposal* proposal = nullptr;
   const std::vector<shield::Candidate>* candidates = nullptr;
   const StepResult* result = nullptr;
@@ -73,8 +77,8 @@ struct StepEvent {
 };
 
 /// A teacher that also evaluates the shadow candidates of §2.6 (optional, detected).
-template <class T>
-concept HasCandidates = requires(T& t, const shield::TeacherContext& c, const Action& a, const shield::TeacherProposal& p) {
+template <class T, class Context = shield::TeacherContext>
+concept HasCandidates = requires(T& t, const Context& c, const Action& a, const shield::TeacherProposal& p) {
   { t.candidates(c, a, p) } -> std::convertible_to<std::vector<shield::Candidate>>;
 };
 
@@ -105,16 +109,27 @@ struct StepHookOptions {
   bool evaluate_candidates = true;  ///< call the teacher's candidates() every step (§2.6)
 };
 
+/// The context type a ContextFn builds for env E.
+template <class E, class ContextFn>
+using ContextOf = std::remove_cvref_t<std::invoke_result_t<ContextFn&, const E&, std::int64_t, const std::string&>>;
+
 /// The step hook. `ContextFn(const E&, std::int64_t t, const std::string& label)` builds the
-/// teacher's pre-step context. The teacher must satisfy failbank::Teacher.
+/// teacher's pre-step context, of any type the teacher takes: shield::TeacherContext for the
+/// paper's teacher, shield::JointSpaceContext<7> (robot points, capsules, Jacobians) for
+/// shield::JacobianCbfTeacher<7>, or a user's own. The teacher must satisfy
+/// failbank::Teacher<T, Context> (TeacherFor with the 7-D Action) and its proposal must convert to
+/// shield::TeacherProposal (what the recorder logs).
 template <class E, class T, class ContextFn>
-  requires FeatureEnv<E> && Teacher<T, shield::TeacherContext> &&
-           std::convertible_to<std::invoke_result_t<ContextFn&, const E&, std::int64_t, const std::string&>, shield::TeacherContext>
+  requires FeatureEnv<E> && Teacher<T, ContextOf<E, ContextFn>> &&
+           std::convertible_to<decltype(std::declval<T&>().propose(std::declval<const ContextOf<E, ContextFn>&>(),
+                                                                   std::declval<const Action&>())),
+                               shield::TeacherProposal>
 class StepHook {
  public:
   using Observation = typename E::Observation;
   using StepResult = typename E::StepResult;
-  using Event = StepEvent<Observation, StepResult>;
+  using Context = ContextOf<E, ContextFn>;
+  using Event = StepEvent<Observation, StepResult, Context>;
 
   StepHook(T& teacher, ContextFn context_of, StepHookOptions options = {})
       : teacher_(teacher), context_of_(std::move(context_of)), options_(std::move(options)) {}
@@ -128,7 +143,7 @@ class StepHook {
     if (chunk.rows() < 1) throw dimension_error(ErrorSite{"", options_.episode_label, "chunk"}, "empty action chunk");
     const Eigen::VectorXd features = obs.features();          // 1
     const Action nominal = chunk.row(0).transpose();          // 2
-    const shield::TeacherContext ctx = context_of_(std::as_const(env), t, options_.episode_label);  // 3
+    const Context ctx = context_of_(std::as_const(env), t, options_.episode_label);  // 3
     if (!last_t_ || t <= *last_t_) {                           // 4
       teacher_.reset(ctx);
       row_ = 0;
@@ -137,7 +152,7 @@ class StepHook {
     const shield::TeacherProposal proposal = teacher_.propose(ctx, nominal);  // 6
     std::vector<shield::Candidate> candidates;
     if (options_.evaluate_candidates) {
-      if constexpr (HasCandidates<T>) candidates = teacher_.candidates(ctx, nominal, proposal);
+      if constexpr (HasCandidates<T, Context>) candidates = teacher_.candidates(ctx, nominal, proposal);
       else candidates = default_candidates(nominal, proposal);
     }
     const Action executed = options_.mode == ExecuteMode::nominal ? nominal : Action(proposal.action);  // 7

@@ -50,22 +50,32 @@ concept QpSolver = requires(S& solver, const typename S::Problem& problem, typen
 };
 
 // ---- Teacher (shield/) ----------------------------------------------------------------------
-/// The observe-only teacher of Stage 1 (default: shield::CbfTeacher, context shield::TeacherContext).
+/// An observe-only teacher for actions of type A in any dimension (a 7-D arena action, a 6-D
+/// twist, the joint velocities of an arm: shield::JacobianCbfTeacher<N> with
+/// shield::JointSpaceContext<N> and A = Eigen::Matrix<double, N, 1>).
 /// - `name()`: what the logs call it ("oracle_geometry" for the release's teacher).
 /// - `reset(ctx)`: a new episode starts (clears per-episode state).
-/// - `propose(ctx, nominal)`: the action the teacher would execute instead of `nominal` (`.action`,
-///   full 7-D), whether that counts as a correction (`.triggered`, z_t) and ‖ã[:3] − u[:3]‖
-///   (`.norm`); it must not change the environment.
+/// - `propose(ctx, nominal)`: the action the teacher would execute instead of `nominal`
+///   (`.action`, convertible to A), whether that counts as a correction (`.triggered`, z_t) and the
+///   size of the correction (`.norm`); it must not change the environment.
 /// Optional extras (detected, not required): `candidates(ctx, nominal, proposal)`, `audit()`.
-template <class T, class Context>
-concept Teacher = requires(T& teacher, const T& cteacher, const Context& ctx, const Action& nominal) {
+template <class T, class Context, class A>
+concept TeacherFor = requires(T& teacher, const T& cteacher, const Context& ctx, const A& nominal) {
   { cteacher.name() } -> std::convertible_to<std::string_view>;
   { teacher.reset(ctx) };
   { teacher.propose(ctx, nominal) };
-  { teacher.propose(ctx, nominal).action } -> std::convertible_to<Action>;
+  { teacher.propose(ctx, nominal).action } -> std::convertible_to<A>;
   { teacher.propose(ctx, nominal).triggered } -> std::convertible_to<bool>;
   { teacher.propose(ctx, nominal).norm } -> std::convertible_to<double>;
 };
+
+/// The Stage-1 teacher of the collection loop: TeacherFor with the library's 7-D Action (default:
+/// shield::CbfTeacher with shield::TeacherContext; `.norm` = ‖ã[:3] − u[:3]‖ there). Any context
+/// type works: collect::StepHook takes the context its ContextFn builds (shield::TeacherContext,
+/// shield::JointSpaceContext<7>, a user's own) and logs proposals that convert to
+/// shield::TeacherProposal (JacobianCbfTeacher<7>'s do).
+template <class T, class Context>
+concept Teacher = TeacherFor<T, Context, Action>;
 
 // ---- Env (envs/arena/) ------------------------------------------------------------------------
 /// A simulator or robot the loop collects in.

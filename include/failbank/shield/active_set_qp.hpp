@@ -3,7 +3,8 @@
 //
 //   min_v ½‖v − u‖²   s.t.   g_jᵀ v ≥ b_j  (j < count),   −T ≤ v_i ≤ T  (i = 0, 1, 2),
 //
-// with g_j = ∇h_j(x), b_j = −α h_j(x) and T = max_translation. ActiveSetQp3 is the dual active-set
+// with g_j = ∇h_j(x), b_j = −α h_j(x) and T = max_translation (or one T_i per axis,
+// DenseCbfQpProblem::set_bounds). ActiveSetQp3 is the dual active-set
 // method of Goldfarb & Idnani (1983) specialised to H = I in R³: it starts at the unconstrained
 // minimum v = u, adds the most violated constraint, and keeps the working set primal-feasible
 // and dual-feasible. In R³ at most three linearly independent constraints are ever in the working
@@ -112,13 +113,15 @@ class ActiveSetQp3 {
     out.violation = 0.0;
     out.box_multiplier = Vec3::Zero();
     const int count = problem.count;
-    if (!(count >= 0 && count <= MaxConstraints) || !finite(problem.u) || !std::isfinite(problem.bound) ||
-        !(problem.bound > 0.0)) {
+    per_axis_ = problem.per_variable_bound;
+    if (!(count >= 0 && count <= MaxConstraints) || !finite(problem.u) ||
+        (per_axis_ ? !problem.bounds_valid() : !(std::isfinite(problem.bound) && problem.bound > 0.0))) {
       return invalid(out, count);
     }
+    const double tmax = per_axis_ ? problem.bounds.maxCoeff() : problem.bound;
     // The problem's scale s = 2^e, max(T, ‖u‖∞) ∈ [s, 2s): the tolerances below are in units of s.
     int e = 0;
-    (void)std::frexp(std::max(std::max(problem.bound, std::abs(problem.u.x())),
+    (void)std::frexp(std::max(std::max(tmax, std::abs(problem.u.x())),
                               std::max(std::abs(problem.u.y()), std::abs(problem.u.z()))),
                      &e);
     --e;
@@ -129,6 +132,7 @@ class ActiveSetQp3 {
     // entries cost more than the whole m = 1 solve's arithmetic.
     for (int j = 0; j < count; ++j) out.multiplier[static_cast<std::size_t>(j)] = 0.0;
     bound_ = problem.bound;
+    box_ = per_axis_ ? problem.bounds : Vec3::Constant(problem.bound);
     m_ = count;
     // Normalisation fused with the first violation scan (at v = u, δ = 0): every row is touched
     // once here, so the first most-violated row costs no second pass over the data. Rows keep
@@ -494,6 +498,8 @@ class ActiveSetQp3 {
     Problem& q = rescaled_;
     q.count = problem.count;
     q.bound = std::ldexp(problem.bound, -e);
+    q.per_variable_bound = problem.per_variable_bound;
+    q.bounds = Vec3(std::ldexp(problem.bounds.x(), -e), std::ldexp(problem.bounds.y(), -e), std::ldexp(problem.bounds.z(), -e));
     q.u = Vec3(std::ldexp(problem.u.x(), -e), std::ldexp(problem.u.y(), -e), std::ldexp(problem.u.z(), -e));
     for (int j = 0; j < problem.count; ++j) {
       q.normal[idx(j)] = problem.normal[idx(j)];
@@ -509,7 +515,7 @@ class ActiveSetQp3 {
     return st;
   }
 
-  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_; }
+  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -box_[(-1 - code) / 2]; }
 
   Vec3 normal_of(int code) const {
     if (code >= 0) return Vec3(gx_[idx(code)], gy_[idx(code)], gz_[idx(code)]);
@@ -537,7 +543,7 @@ class ActiveSetQp3 {
       r = run(u, delta, w, false);
     }
     if (r != Run::optimal) {
-      const Vec3 c = u.cwiseMax(-bound_).cwiseMin(bound_);
+      const Vec3 c = u.cwiseMax(-box_).cwiseMin(box_);
       double hi = 0.0;
       for (int j = 0; j < m_; ++j)
         hi = std::max(hi, b_[idx(j)] - (gx_[idx(j)] * c.x() + gy_[idx(j)] * c.y() + gz_[idx(j)] * c.z()));
@@ -764,14 +770,20 @@ class ActiveSetQp3 {
       }
       // The box rows: one branch-free minimum of the six slacks and one (well predicted) branch;
       // which side of which axis only when a box row is the most violated.
-      if (std::min(std::min(std::min(v0, v1), v2) + t, t - std::max(std::max(v0, v1), v2)) < worst) {
+      // (Per-axis bounds T_i: the same minimum over v_i + T_i and T_i − v_i; with equal T_i both
+      // forms give the same bits, rounding being monotonic.)
+      const bool box_violated =
+          per_axis_ ? std::min(std::min(std::min(v0 + box_[0], v1 + box_[1]), v2 + box_[2]),
+                               std::min(std::min(box_[0] - v0, box_[1] - v1), box_[2] - v2)) < worst
+                    : std::min(std::min(std::min(v0, v1), v2) + t, t - std::max(std::max(v0, v1), v2)) < worst;
+      if (box_violated) {
         for (int a = 0; a < 3; ++a) {
-          const double lo = w.v[a] + t;
+          const double lo = w.v[a] + box_[a];
           if (lo < worst) {
             worst = lo;
             p = -1 - 2 * a;
           }
-          const double hi = t - w.v[a];
+          const double hi = box_[a] - w.v[a];
           if (hi < worst) {
             worst = hi;
             p = -2 - 2 * a;
@@ -880,6 +892,8 @@ class ActiveSetQp3 {
   alignas(32) double b_[kPadded + kScanWidth];
   int m_ = 0;
   double bound_ = 1.0;
+  Vec3 box_ = Vec3::Ones();  // T_i (all bound_ unless per_axis_)
+  bool per_axis_ = false;
   double tol_scale_ = 1.0;  // s = 2^e of the problem being solved (see the header)
   Problem rescaled_{};      // solve_rescaled()'s copy
 };

@@ -30,7 +30,7 @@ class BruteForceQp3 {
   QpStatus solve(const Problem& p, Solution& out) const {
     out = Solution{};
     const int count = p.count;
-    bool ok = count >= 0 && count <= MaxConstraints && p.u.allFinite() && std::isfinite(p.bound) && p.bound > 0.0;
+    bool ok = count >= 0 && count <= MaxConstraints && p.u.allFinite() && p.bounds_valid();
     for (int j = 0; ok && j < count; ++j) ok = p.normal[ix(j)].allFinite() && std::isfinite(p.rhs[ix(j)]);
     if (!ok) {
       out.status = QpStatus::invalid_input;
@@ -48,15 +48,15 @@ class BruteForceQp3 {
       rows.add(p.normal[ix(j)] / nrm, p.rhs[ix(j)] / nrm, j, nrm, true);
     }
     for (int a = 0; a < 3; ++a) {
-      rows.add(Vec3::Unit(a), -p.bound, -1 - 2 * a, 1.0, false);
-      rows.add(-Vec3::Unit(a), -p.bound, -2 - 2 * a, 1.0, false);
+      rows.add(Vec3::Unit(a), -p.bound_of(a), -1 - 2 * a, 1.0, false);
+      rows.add(-Vec3::Unit(a), -p.bound_of(a), -2 - 2 * a, 1.0, false);
     }
     double delta = 0.0;
     if (!project(p.u, rows, 0.0, out)) {
       delta = min_relaxation(rows);
       if (!project(p.u, rows, delta, out)) {
         out.status = QpStatus::infeasible;  // only through rounding; report the clipped nominal
-        out.v = p.u.cwiseMax(-p.bound).cwiseMin(p.bound);
+        for (int a = 0; a < 3; ++a) out.v[a] = std::clamp(p.u[a], -p.bound_of(a), p.bound_of(a));
         out.violation = std::max(delta, unfixable);
         return out.status;
       }

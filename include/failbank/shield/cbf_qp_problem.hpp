@@ -2,13 +2,15 @@
 // The CBF QP's data in any dimension (the paper's QP, App. E.1.1, with the action space of the
 // user's robot):
 //
-//   min_v ½‖v − u‖²   s.t.   g_jᵀ v ≥ b_j  (j < count),   −T ≤ v_i ≤ T  (i < dim),
+//   min_v ½‖v − u‖²   s.t.   g_jᵀ v ≥ b_j  (j < count),   −T_i ≤ v_i ≤ T_i  (i < dim),
 //
-// DenseCbfQpProblem<N> for N variables known at compile time (N = 3: the translation command of
+// with one bound T for every variable (`bound`, the paper's per-axis action limit) or one per
+// variable (set_bounds(): a joint-velocity limit per joint). DenseCbfQpProblem<N> for N variables known at compile time (N = 3: the translation command of
 // the paper, CbfQpProblem), DenseCbfQpProblem<Eigen::Dynamic, M, MaxDim> for a dimension chosen at
 // run time (resize(dim) once; every storage is fixed-capacity, so nothing is ever allocated).
 // The CBF rows of a joint-space barrier are g_j = J_k(q)ᵀ ∇h_j, b_j = −α h_j (shield/jacobian_teacher.hpp).
 #include <array>
+#include <cmath>
 #include <cstddef>
 
 #include <Eigen/Core>
@@ -44,7 +46,11 @@ struct DenseCbfQpProblem {
   using Vector = QpVector<N, MaxDim>;
 
   Vector u = detail::qp_zero<Vector>();  ///< nominal action (N = Eigen::Dynamic: size set by resize)
-  double bound = 1.0;                    ///< T: |v_i| ≤ T, must be finite and > 0
+  double bound = 1.0;                    ///< T: |v_i| ≤ T for every i, must be finite and > 0
+  /// Per-variable bounds |v_i| ≤ bounds_i instead of `bound` (set by set_bounds(); every entry
+  /// must be finite and > 0, else the solvers return invalid_input). False: `bound` for every i.
+  bool per_variable_bound = false;
+  Vector bounds = detail::qp_zero<Vector>();  ///< T_i when per_variable_bound (size dim())
   int count = 0;                         ///< number of CBF rows in use
   std::array<Vector, MaxConstraints> normal{};  ///< g_j (each of size dim())
   std::array<double, MaxConstraints> rhs{};     ///< b_j
@@ -56,8 +62,35 @@ struct DenseCbfQpProblem {
     if (dim < 1 || dim > MaxDim || (N != Eigen::Dynamic && dim != N)) return false;
     u.setZero(dim);
     count = 0;
+    per_variable_bound = false;
     return true;
   }
+  /// One bound T for every variable (clears per-variable bounds).
+  void set_bound(double t) noexcept {
+    bound = t;
+    per_variable_bound = false;
+  }
+  /// |v_i| ≤ t_i per variable (e.g. joint-velocity limits); false (nothing changed) when t is not
+  /// of size dim(). Validity (finite, > 0) is the solver's check.
+  template <class Derived>
+  bool set_bounds(const Eigen::MatrixBase<Derived>& t) noexcept {
+    if (t.size() != u.size()) return false;
+    bounds = t;
+    per_variable_bound = true;
+    return true;
+  }
+  /// The bound of variable i.
+  double bound_of(int i) const noexcept { return per_variable_bound ? bounds[i] : bound; }
+  /// Every bound finite and > 0 (and of the right size).
+  bool bounds_valid() const noexcept {
+    if (!per_variable_bound) return std::isfinite(bound) && bound > 0.0;
+    if (bounds.size() != u.size()) return false;
+    for (int i = 0; i < bounds.size(); ++i)
+      if (!(std::isfinite(bounds[i]) && bounds[i] > 0.0)) return false;
+    return true;
+  }
+  /// The largest bound (the problem's box scale).
+  double max_bound() const noexcept { return per_variable_bound && bounds.size() > 0 ? bounds.maxCoeff() : bound; }
   void clear() noexcept { count = 0; }
   /// Appends gᵀv ≥ b; false (and nothing added) when full or when g is not of size dim().
   template <class Derived>
@@ -71,8 +104,8 @@ struct DenseCbfQpProblem {
 };
 
 /// The solution and its KKT certificate: v − u = Σ_j multiplier_j g_j + box_multiplier with
-/// multiplier_j ≥ 0 (zero unless row j is active) and box_multiplier_i > 0 only at v_i = −T,
-/// < 0 only at v_i = +T. For an infeasible problem the certificate is that of the relaxed problem
+/// multiplier_j ≥ 0 (zero unless row j is active) and box_multiplier_i > 0 only at v_i = −T_i,
+/// < 0 only at v_i = +T_i. For an infeasible problem the certificate is that of the relaxed problem
 /// (rows b_j − δ*·‖g_j‖).
 template <int N, int MaxConstraints = 32, int MaxDim = N>
 struct DenseCbfQpSolution {

@@ -2,8 +2,9 @@
 // The exact CBF projection in any dimension: DenseActiveSetQp<N> solves DenseCbfQpProblem<N>
 // (shield/cbf_qp_problem.hpp),
 //
-//   min_v ½‖v − u‖²   s.t.   g_jᵀ v ≥ b_j  (j < count),   −T ≤ v_i ≤ T  (i < dim),
+//   min_v ½‖v − u‖²   s.t.   g_jᵀ v ≥ b_j  (j < count),   −T_i ≤ v_i ≤ T_i  (i < dim),
 //
+// (T_i = T, or per variable: DenseCbfQpProblem::set_bounds, e.g. joint-velocity limits)
 // by the dual active-set method of Goldfarb & Idnani (1983) with H = I, the method of
 // ActiveSetQp3 without its R³ closed forms: the working set (at most dim linearly independent
 // rows) is kept as a QR factorisation W = Q R (classical Gram–Schmidt with one re-orthogonalisation,
@@ -15,8 +16,8 @@
 // - rows are normalised to unit normals (‖g‖ taken scaled by its largest entry, and a row with
 //   ‖g‖ > 1e300 is divided by that entry first, so any finite row is fine); a row with ‖g‖ ≤ zero_row_norm cannot be acted on: it is dropped if
 //   b ≤ 0, otherwise the status is infeasible with violation ≥ b;
-// - tolerances are relative: the problem is solved in units of s = 2^⌈log2 max(T, ‖u‖∞)⌉ (an exact
-//   power-of-two scaling), where rows count as violated below −1e-12 and dependent below
+// - tolerances are relative: the problem is solved in units of s = 2^⌈log2 max(T_i, ‖u‖∞)⌉ (an exact
+//   power-of-two scaling), where rows count as violated below −1e-12·max(1, δ) and dependent below
 //   ‖z‖ ≤ 1e-12; results are mapped back exactly;
 // - infeasible sets: QpStatus::infeasible with the least-violation point — δ* = the smallest δ ≥ 0
 //   for which {|v_i| ≤ T, ĝ_jᵀv ≥ b̂_j − δ} is non-empty, v = the projection of u on that set —
@@ -62,8 +63,7 @@ class DenseActiveSetQp {
     const int n = problem.dim();
     if (!(n >= 1 && n <= MaxDim)) return invalid(out, 0, count);
     out.box_multiplier.setZero(n);
-    if (!(count >= 0 && count <= MaxConstraints) || !problem.u.allFinite() || !std::isfinite(problem.bound) ||
-        !(problem.bound > 0.0))
+    if (!(count >= 0 && count <= MaxConstraints) || !problem.u.allFinite() || !problem.bounds_valid())
       return invalid(out, n, count);
     for (int j = 0; j < count; ++j) {
       const Vector& g = problem.normal[idx(j)];
@@ -73,10 +73,13 @@ class DenseActiveSetQp {
     m_ = count;
     // Exact power-of-two scale: max(T, ‖u‖∞) maps into [0.5, 1).
     int e = 0;
-    (void)std::frexp(std::max(problem.bound, problem.u.cwiseAbs().maxCoeff()), &e);
+    (void)std::frexp(std::max(problem.max_bound(), problem.u.cwiseAbs().maxCoeff()), &e);
     scale_ = std::ldexp(1.0, e);
     const double inv_scale = std::ldexp(1.0, -e);
-    bound_ = problem.bound * inv_scale;
+    if (problem.per_variable_bound)
+      bounds_ = problem.bounds * inv_scale;
+    else
+      bounds_.setConstant(n, problem.bound * inv_scale);
     u_ = problem.u * inv_scale;
 
     g_.resize(m_, n_);
@@ -177,7 +180,7 @@ class DenseActiveSetQp {
     return out.status;
   }
 
-  double rhs_of(int code) const { return code >= 0 ? b_[code] : -bound_; }
+  double rhs_of(int code) const { return code >= 0 ? b_[code] : -bounds_[(-1 - code) / 2]; }
   bool is_cbf(int code) const { return code >= 0; }
 
   void normal_of(int code, Vector& a) const {
@@ -306,7 +309,7 @@ class DenseActiveSetQp {
       r = run(delta, w, false);
     }
     if (r != Run::optimal) {
-      const Vector c = u_.cwiseMax(-bound_).cwiseMin(bound_);
+      const Vector c = u_.cwiseMax(-bounds_).cwiseMin(bounds_);
       double hi = 0.0;
       for (int j = 0; j < m_; ++j) hi = std::max(hi, b_[j] - g_.row(j).dot(c.transpose()));
       double lo = delta;
@@ -339,11 +342,10 @@ class DenseActiveSetQp {
     init(w);
     int raises = 0;
     const int cap = 6 * (m_ + 2 * n_) + 32;
-    const double t = bound_;
     Vector a, z, h, r;
     for (;;) {
       // Most violated row: CBF slacks ĝ_jᵀv − b̂_j + δ, then the box.
-      double worst = -kFeasTol;
+      double worst = -kFeasTol * std::max(1.0, delta);
       int p = 1 << 30;
       if (m_ > 0) {
         int j = 0;
@@ -354,12 +356,12 @@ class DenseActiveSetQp {
         }
       }
       for (int i = 0; i < n_; ++i) {
-        const double lo = w.v[i] + t;
+        const double lo = w.v[i] + bounds_[i];
         if (lo < worst) {
           worst = lo;
           p = -1 - 2 * i;
         }
-        const double hi = t - w.v[i];
+        const double hi = bounds_[i] - w.v[i];
         if (hi < worst) {
           worst = hi;
           p = -2 - 2 * i;
@@ -426,7 +428,7 @@ class DenseActiveSetQp {
   Vector u_ = detail::qp_zero<Vector>();
   int n_ = 0;
   int m_ = 0;
-  double bound_ = 1.0;
+  Vector bounds_ = detail::qp_zero<Vector>();  // T_i / s
   double scale_ = 1.0;
 };
 

@@ -15,6 +15,12 @@
 // default: exact, allocation-free; any solver of the QpSolver concept, e.g. AlglibQp<N>), with the
 // box |v_i| ≤ config.max_translation (here: the per-axis action limit).
 //
+// Per-dimension bounds (joint-velocity limits, options.action_bounds) replace the one bound T.
+// The teacher satisfies failbank::TeacherFor<JacobianCbfTeacher<N>, JointSpaceContext<N>,
+// Eigen::Matrix<double, N, 1>>; with N = 7 (the library's Action size, e.g. a 7-DoF arm's joint
+// velocities) its proposal converts to TeacherProposal, so collect::StepHook and the recorder take
+// it as they take the paper's teacher (tests/collect/joint_space_step_hook.test.cpp).
+//
 // The paper's translation-only teacher is the instance N = 3, one point (the end effector) with
 // J = I: the same rows and the same solver (ActiveSetQp3), hence the same result bit for bit as
 // PaperCbfTeacher (tests/shield/jacobian_teacher.test.cpp checks this). Observe-only: propose()
@@ -30,6 +36,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <nlohmann/json.hpp>
 
 #include "failbank/core/concepts.hpp"
 #include "failbank/core/error.hpp"
@@ -100,11 +107,40 @@ struct JointSpaceProposal {
   int rows = 0;            ///< CBF rows built (parts × obstacles)
   int active_constraints = 0;
   double min_barrier = 0.0;  ///< smallest h over all rows (m, or the barrier's units)
+  int iterations = 0;        ///< the QP's active-set changes
+
+  /// The form collect::StepHook and the recorder log (N = kActionDim = 7, e.g. joint velocities of a
+  /// 7-DoF arm): ã as the full action, z_t, ‖ã − u‖, and the projection (status, smallest barrier,
+  /// active rows, δ*). ProjectionResult::translation — the record format's translation field —
+  /// holds ã[0:3], whatever those three dimensions mean for this action space.
+  operator TeacherProposal() const
+    requires(N == kActionDim)
+  {
+    TeacherProposal p;
+    p.action = action;
+    p.triggered = triggered;
+    p.norm = norm;
+    ProjectionResult r;
+    r.translation = action.template head<kTranslationDim>();
+    r.status = projection;
+    if (rows > 0) r.min_barrier = min_barrier;
+    r.active_constraints = active_constraints;
+    r.violation = violation;
+    r.iterations = iterations;
+    p.projection = r;
+    p.metadata["rows"] = rows;
+    return p;
+  }
 };
 
 struct JacobianTeacherOptions {
   CbfConfig config{};  ///< α, margin; max_translation is the per-axis action bound T
   std::string name = "cbf_jacobian";
+  /// Per-dimension bounds |v_i| ≤ action_bounds[i] (joint-velocity limits of each joint, in the
+  /// action's units): empty (the default) uses config.max_translation for every dimension;
+  /// otherwise exactly N entries, each finite and > 0 (the constructor throws otherwise). The
+  /// bounds are hard (the QP's box): an infeasible set relaxes the barrier rows, never a bound.
+  std::vector<double> action_bounds;
 };
 
 template <int N, BarrierFamily B = EllipsoidQuadraticBarrier, class Solver = ActiveSetQp<N, 64>>
@@ -119,11 +155,39 @@ class JacobianCbfTeacher {
   explicit JacobianCbfTeacher(JacobianTeacherOptions options = {}, Solver solver = Solver{})
       : options_(std::move(options)), solver_(std::move(solver)) {
     options_.config.validate(ErrorSite{"", options_.name, "config"});
+    const std::vector<double>& t = options_.action_bounds;
+    if (!t.empty()) {
+      if (t.size() != static_cast<std::size_t>(N))
+        throw dimension_error(ErrorSite{"", options_.name, "action_bounds"},
+                              "needs " + std::to_string(N) + " entries (one per action dimension), got " + std::to_string(t.size()));
+      for (std::size_t i = 0; i < t.size(); ++i) {
+        if (!(std::isfinite(t[i]) && t[i] > 0.0))
+          failbank::detail::throw_invalid(ErrorSite{"", options_.name, "action_bounds[" + std::to_string(i) + "]"},
+                                          "must be finite and > 0");
+        bounds_[static_cast<Eigen::Index>(i)] = t[i];
+      }
+    }
   }
 
   const std::string& name() const { return options_.name; }
   const JacobianTeacherOptions& options() const { return options_; }
   Solver& solver() { return solver_; }
+
+  /// A new episode starts (failbank::TeacherFor): clears the per-episode counts of audit().
+  void reset(const JointSpaceContext<N>& /*ctx*/) {
+    steps_ = 0;
+    triggers_ = 0;
+    norm_sum_ = 0.0;
+  }
+
+  /// The per-episode summary (steps, triggers, trigger rate, mean ‖ã − u‖), as CbfTeacher's.
+  nlohmann::json audit() const {
+    return {{"teacher", options_.name},
+            {"steps", steps_},
+            {"triggers", triggers_},
+            {"trigger_rate", steps_ > 0 ? static_cast<double>(triggers_) / static_cast<double>(steps_) : 0.0},
+            {"norm_mean", steps_ > 0 ? norm_sum_ / static_cast<double>(steps_) : 0.0}};
+  }
 
   /// The correction for `nominal`. Throws invalid_argument for NaN/Inf in the nominal or in a
   /// part's position/Jacobian/radius (the message names the part), an unusable obstacle shape,
@@ -142,7 +206,10 @@ class JacobianCbfTeacher {
                                                    " CBF rows exceed the QP solver's capacity " + std::to_string(max_rows));
     problem_.clear();
     problem_.u = nominal;
-    problem_.bound = cfg.max_translation;
+    if (options_.action_bounds.empty())
+      problem_.set_bound(cfg.max_translation);
+    else
+      problem_.set_bounds(bounds_);
     JointSpaceProposal<N> out;
     out.min_barrier = std::numeric_limits<double>::infinity();
     CbfConfig part_cfg = cfg;
@@ -186,11 +253,13 @@ class JacobianCbfTeacher {
       out.min_barrier = std::min(out.min_barrier, bar.value.h);
     }
     out.rows = problem_.count;
-    if (out.rows == 0) {
-      out.action = nominal;
+    ++steps_;
+    if (out.rows == 0 && options_.action_bounds.empty()) {
+      out.action = nominal;  // nothing to protect (the box alone does not trigger, as in CbfTeacher)
       out.min_barrier = 0.0;
       return out;
     }
+    if (out.rows == 0) out.min_barrier = 0.0;
     out.status = solver_.solve(problem_, solution_);
     if (out.status == QpStatus::invalid_input) {
       out.action = nominal;  // cannot happen after the checks above; the nominal, never NaN
@@ -199,12 +268,15 @@ class JacobianCbfTeacher {
     out.action = solution_.v;
     out.violation = solution_.violation;
     out.active_constraints = solution_.active_count;
+    out.iterations = solution_.iterations;
     out.norm = (out.action - nominal).norm();
     out.projection = out.status == QpStatus::infeasible ? ProjectionStatus::infeasible
                      : out.active_constraints > 0      ? ProjectionStatus::projected
                                                        : ProjectionStatus::nominal_safe;
     // z_t as the paper's teacher (shield/trigger.hpp): an active or infeasible QP that moved the action.
     out.triggered = (out.projection != ProjectionStatus::nominal_safe) && out.norm > cfg.override_eps;
+    triggers_ += out.triggered ? 1 : 0;
+    norm_sum_ += out.norm;
     return out;
   }
 
@@ -242,6 +314,10 @@ class JacobianCbfTeacher {
   Solution solution_{};
   std::vector<std::size_t> order_;
   std::vector<std::size_t> barrier_order_;
+  Action bounds_ = Action::Zero();  // options_.action_bounds when given
+  long steps_ = 0;
+  long triggers_ = 0;
+  double norm_sum_ = 0.0;
 };
 
 }  // namespace failbank::shield
