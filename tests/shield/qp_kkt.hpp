@@ -31,13 +31,14 @@ std::string kkt_failure(const DenseCbfQpProblem<N, M, D>& p, const DenseCbfQpSol
     stat -= lam * g;
   }
   for (int i = 0; i < p.dim(); ++i) {
-    if (std::abs(s.v[i]) > p.bound + tol) why << "box " << i << " v " << s.v[i] << "; ";
+    const double t = p.bound_of(i);
+    if (std::abs(s.v[i]) > t + tol) why << "box " << i << " v " << s.v[i] << "; ";
     const double mu = s.box_multiplier[i];
     // As for the rows: a degenerate vertex (the relaxed set at δ* of an infeasible problem) can
     // carry |μ| ~ 1e4 on a box row whose slack is rounding.
     const double mtol = tol * std::max(1.0, std::abs(mu));
-    if (mu > 0.0 && std::abs(mu * (s.v[i] + p.bound)) > mtol) why << "box complementarity lower " << i << "; ";
-    if (mu < 0.0 && std::abs(mu * (p.bound - s.v[i])) > mtol) why << "box complementarity upper " << i << "; ";
+    if (mu > 0.0 && std::abs(mu * (s.v[i] + t)) > mtol) why << "box complementarity lower " << i << "; ";
+    if (mu < 0.0 && std::abs(mu * (t - s.v[i])) > mtol) why << "box complementarity upper " << i << "; ";
   }
   if (stat.cwiseAbs().maxCoeff() > tol) why << "stationarity residual " << stat.transpose() << "; ";
   if (!s.v.allFinite()) why << "non-finite v; ";

@@ -73,9 +73,8 @@ class AlglibQp {
 
  private:
   using Rows = Eigen::Matrix<double, MaxConstraints, MaxDim>;
-  using Fit = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::ColMajor, MaxDim, MaxConstraints>;
-  using FitRhs = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, MaxDim, 1>;
-  using FitSol = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, MaxConstraints, 1>;
+  using Fit = Eigen::Matrix<double, N, Eigen::Dynamic, Eigen::ColMajor, MaxDim, MaxConstraints + MaxDim>;
+  using FitSol = Eigen::Matrix<double, Eigen::Dynamic, 1, Eigen::ColMajor, MaxConstraints + MaxDim, 1>;
 
   static std::size_t ix(int i) { return static_cast<std::size_t>(i); }
 
@@ -176,60 +175,103 @@ class AlglibQp {
   }
 
   // BLEIC reports no Lagrange multipliers (ALGLIB: "LagBC/LagLC not filled by QP-BLEIC"), so they
-  // are recovered from its point: on the rows with slack ≤ active_tol (of the relaxed problem) and
-  // the free coordinates (|v_i| < T_i − active_tol), v − u = Σ λ_j ĝ_j is solved for λ ≥ 0 by
-  // least squares (rows whose λ comes out negative are dropped and the fit repeated); the bound
-  // multipliers are the residual on the coordinates at a bound. For a non-degenerate active set
-  // (independent active rows) this is the unique KKT certificate to the accuracy of ALGLIB's point;
-  // a degenerate set gets one valid choice. Filled for optimal and infeasible (relaxed) problems.
+  // are recovered from its point: with the rows of slack ≤ active_tol (of the relaxed problem, for
+  // an infeasible one) and the coordinates within active_tol of a bound, the stationarity
+  // v − u = Σ λ_j ĝ_j + Σ μ_i (±e_i) is solved for λ, μ ≥ 0 by non-negative least squares
+  // (Lawson–Hanson, allocation-free). For a non-degenerate active set this is the unique KKT
+  // certificate, to the accuracy of ALGLIB's point; a degenerate one (the single point of an
+  // infeasible set relaxed by δ*, say) gets one valid certificate, not necessarily the exact
+  // solver's. Mapped back to the caller's rows: multiplier_j = s·λ̂_j/‖g_j‖.
   void multipliers(const Vector& v, double delta, double s, Solution& out) {
     const int n = n_;
-    std::array<int, MaxConstraints> act{};
-    int k = 0;
+    std::array<int, MaxConstraints + MaxDim> col{};  // ≥ 0: usable row; −1 − i: lower bound i; −1 − n − i: upper
+    int k = 0, rows_active = 0;
     for (int j = 0; j < rows_; ++j)
-      if (slack(j, v) + delta <= active_tol) act[ix(k++)] = j;
-    out.active_count = k;
-    std::array<bool, MaxDim> at_free{};
-    int nf = 0;
+      if (slack(j, v) + delta <= active_tol) col[ix(k++)] = j;
+    rows_active = k;
     for (int i = 0; i < n; ++i) {
-      at_free[ix(i)] = std::abs(v[i]) < t_[i] - active_tol;
-      nf += at_free[ix(i)] ? 1 : 0;
+      if (v[i] <= -t_[i] + active_tol) col[ix(k++)] = -1 - i;
+      else if (v[i] >= t_[i] - active_tol) col[ix(k++)] = -1 - n - i;
+    }
+    out.active_count = rows_active;
+    if (k == 0) return;
+    Fit a(n, k);
+    for (int c = 0; c < k; ++c) {
+      const int code = col[ix(c)];
+      if (code >= 0) {
+        a.col(c) = g_.row(code).head(n).transpose();
+      } else {
+        a.col(c).setZero();
+        const int i = -1 - code;
+        if (i < n) a(i, c) = 1.0;            // v_i ≥ −T_i
+        else a(i - n, c) = -1.0;             // −v_i ≥ −T_i
+      }
     }
     const Vector d = v - u_;
-    FitSol lam;
-    lam.setZero(k);
-    for (int pass = 0; pass <= k && k > 0 && nf > 0; ++pass) {
-      Fit a(nf, k);
-      FitRhs r(nf);
-      int f = 0;
-      for (int i = 0; i < n; ++i) {
-        if (!at_free[ix(i)]) continue;
-        for (int c = 0; c < k; ++c) a(f, c) = act[ix(c)] >= 0 ? g_(act[ix(c)], i) : 0.0;
-        r[f] = d[i];
-        ++f;
-      }
-      lam = a.colPivHouseholderQr().solve(r);
-      int worst = -1;
-      for (int c = 0; c < k; ++c)
-        if (act[ix(c)] >= 0 && lam[c] < 0.0 && (worst < 0 || lam[c] < lam[worst])) worst = c;
-      if (worst < 0) break;
-      act[ix(worst)] = -1;  // λ < 0: not part of the certificate; fit again without it
-      lam[worst] = 0.0;
-    }
-    Vector stat = d;
+    FitSol x;
+    nnls(a, d, x);
     for (int c = 0; c < k; ++c) {
-      if (act[ix(c)] < 0 || !(lam[c] > 0.0)) continue;
-      const int j = act[ix(c)];
-      stat -= lam[c] * g_.row(j).head(n).transpose();
-      const double big = norm_big_[ix(j)], hn = norm_unit_[ix(j)];
-      // multiplier of the caller's row g_j: s·λ̂/‖g_j‖ (ĝ = g/‖g‖ and v, u in units of s)
-      out.multiplier[ix(row_of_[ix(j)])] = big * hn <= 1e300 ? lam[c] * s / (big * hn) : ((lam[c] * s) / big) / hn;
+      const int code = col[ix(c)];
+      if (!(x[c] > 0.0)) continue;
+      if (code >= 0) {
+        const double big = norm_big_[ix(code)], hn = norm_unit_[ix(code)];
+        out.multiplier[ix(row_of_[ix(code)])] = big * hn <= 1e300 ? x[c] * s / (big * hn) : ((x[c] * s) / big) / hn;
+      } else {
+        const int i = -1 - code;
+        // DenseCbfQpSolution's convention: > 0 at v_i = −T_i, < 0 at +T_i
+        if (i < n) out.box_multiplier[i] = x[c] * s;
+        else out.box_multiplier[i - n] = -x[c] * s;
+      }
     }
-    for (int i = 0; i < n; ++i) {
-      if (at_free[ix(i)]) continue;
-      // v_i at −T_i: multiplier ≥ 0; at +T_i: ≤ 0 (DenseCbfQpSolution's sign convention)
-      const double mu = stat[i];
-      out.box_multiplier[i] = (v[i] < 0.0 ? std::max(0.0, mu) : std::min(0.0, mu)) * s;
+  }
+
+  // Lawson–Hanson: x = argmin ‖A x − r‖ s.t. x ≥ 0 (A: n × k, k ≤ MaxConstraints + MaxDim).
+  static void nnls(const Fit& a, const Vector& r, FitSol& x) {
+    const int k = static_cast<int>(a.cols());
+    x.setZero(k);
+    std::array<bool, MaxConstraints + MaxDim> in{};
+    FitSol z;
+    Fit sub;
+    Vector res;
+    for (int outer = 0; outer < 3 * k + 3; ++outer) {
+      res = r - a * x;
+      const FitSol w = a.transpose() * res;
+      int t = -1;
+      for (int c = 0; c < k; ++c)
+        if (!in[ix(c)] && w[c] > 1e-14 && (t < 0 || w[c] > w[t])) t = c;
+      if (t < 0) return;
+      in[ix(t)] = true;
+      for (int inner = 0; inner < 3 * k + 3; ++inner) {
+        // least squares on the passive set
+        std::array<int, MaxConstraints + MaxDim> pc{};
+        int np = 0;
+        for (int c = 0; c < k; ++c)
+          if (in[ix(c)]) pc[ix(np++)] = c;
+        sub.resize(a.rows(), np);
+        for (int q = 0; q < np; ++q) sub.col(q) = a.col(pc[ix(q)]);
+        const FitSol zp = sub.colPivHouseholderQr().solve(r);
+        z.setZero(k);
+        for (int q = 0; q < np; ++q) z[pc[ix(q)]] = zp[q];
+        bool positive = true;
+        for (int q = 0; q < np; ++q) positive = positive && z[pc[ix(q)]] > 0.0;
+        if (positive) {
+          x = z;
+          break;
+        }
+        double alpha = 1.0;
+        for (int q = 0; q < np; ++q) {
+          const int c = pc[ix(q)];
+          if (z[c] <= 0.0) alpha = std::min(alpha, x[c] / (x[c] - z[c]));
+        }
+        x += alpha * (z - x);
+        for (int q = 0; q < np; ++q) {
+          const int c = pc[ix(q)];
+          if (x[c] <= 1e-15) {
+            x[c] = 0.0;
+            in[ix(c)] = false;
+          }
+        }
+      }
     }
   }
 

@@ -1,6 +1,7 @@
 // The outside solver (ALGLIB minqp/minlp, failbank::alglib) against the exact one on the same instances.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <string>
@@ -13,6 +14,7 @@
 #include "failbank/shield/exact_projection.hpp"
 #include "failbank/shield/jacobian_teacher.hpp"
 #include "failbank/shield/sphere_barrier.hpp"
+#include "../qp_kkt.hpp"
 
 using namespace failbank;
 using namespace failbank::shield;
@@ -155,4 +157,101 @@ TEST_CASE("JacobianCbfTeacher runs on the ALGLIB adapter and agrees with the exa
     corrected += a.triggered ? 1 : 0;
   }
   REQUIRE(corrected >= 20);
+}
+
+namespace {
+
+// Multipliers (recovered from ALGLIB's point, see AlglibQp::multipliers) against the exact
+// solver's on the same instances, and the KKT conditions of ALGLIB's answer on its own.
+template <int N>
+void multipliers_agree(std::uint64_t seed, int trials) {
+  Rng rng(seed);
+  ActiveSetQp<N, kMax> exact;
+  AlglibQp<N, kMax> outside;
+  DenseCbfQpProblem<N, kMax> p;
+  DenseCbfQpSolution<N, kMax> a, b;
+  int failures = 0, with_active = 0;
+  double worst = 0.0;
+  for (int trial = 0; trial < trials; ++trial) {
+    CbfQpInstanceOptions opt;
+    if (trial % 4 == 3) {  // infeasible sets: the relaxed problem's multipliers
+      opt.h_min = -0.5;
+      opt.h_max = 0.05;
+    } else if (trial % 4 == 2) {
+      opt.scale_min = 0.05;
+      opt.scale_max = 40.0;
+    }
+    const int m = 1 + static_cast<int>(rng.uniform_index(kMax));
+    random_dense_cbf_qp(rng, N, m, p, opt);
+    exact.solve(p, a);
+    outside.solve(p, b);
+    std::string why = shield::qp_test::kkt_failure(p, b, 1e-6);
+    for (int j = 0; j < m; ++j) {
+      const double la = a.multiplier[static_cast<std::size_t>(j)], lb = b.multiplier[static_cast<std::size_t>(j)];
+      worst = std::max(worst, std::abs(la - lb) / std::max(1.0, std::abs(la)));
+      if (!(std::abs(la - lb) <= 1e-5 * std::max(1.0, std::abs(la))))
+        why += "lambda " + std::to_string(j) + " " + std::to_string(la) + " vs " + std::to_string(lb) + "; ";
+    }
+    if (!((a.box_multiplier - b.box_multiplier).cwiseAbs().maxCoeff() <= 1e-5 * std::max(1.0, a.box_multiplier.cwiseAbs().maxCoeff())))
+      why += "box multipliers differ; ";
+    with_active += a.active_count > 0 ? 1 : 0;
+    if (!why.empty() && ++failures <= 5) FAIL_CHECK("N " << N << " trial " << trial << " m " << m << " " << why);
+  }
+  WARN("N " << N << ": worst relative multiplier difference " << worst);
+  REQUIRE(failures == 0);
+  REQUIRE(with_active >= trials / 2);
+}
+
+}  // namespace
+
+TEST_CASE("ALGLIB adapter reports multipliers that agree with the exact solver", "[shield][qp][alglib]") {
+  SECTION("N = 3") { multipliers_agree<3>(33, 1000); }
+  SECTION("N = 7") { multipliers_agree<7>(77, 1000); }
+}
+
+TEST_CASE("ALGLIB adapter reuses its state without carrying anything between solves", "[shield][qp][alglib]") {
+  // The same problem on a fresh adapter and on one that solved others (of other sizes and
+  // dimensions, feasible and not) in between: the same bits.
+  Rng rng(5);
+  DynamicCbfQpProblem<kMax, 8> p, other;
+  DynamicCbfQpSolution<kMax, 8> fresh, reused;
+  AlglibQp<Eigen::Dynamic, kMax, 8> busy;
+  for (int trial = 0; trial < 60; ++trial) {
+    random_dense_cbf_qp(rng, 3 + trial % 5, 1 + static_cast<int>(rng.uniform_index(kMax)), p);
+    CbfQpInstanceOptions hard;
+    hard.h_min = -0.5;
+    random_dense_cbf_qp(rng, 2 + trial % 6, 1 + static_cast<int>(rng.uniform_index(kMax)), other, hard);
+    AlglibQp<Eigen::Dynamic, kMax, 8> once;
+    const QpStatus s1 = once.solve(p, fresh);
+    busy.solve(other, reused);
+    const QpStatus s2 = busy.solve(p, reused);
+    INFO("trial " << trial);
+    CHECK(s1 == s2);
+    CHECK(fresh.v == reused.v);
+    CHECK(fresh.violation == reused.violation);
+    for (int j = 0; j < p.count; ++j) CHECK(fresh.multiplier[static_cast<std::size_t>(j)] == reused.multiplier[static_cast<std::size_t>(j)]);
+  }
+}
+
+TEST_CASE("ALGLIB adapter honours per-variable bounds like the exact solver", "[shield][qp][alglib]") {
+  Rng rng(8);
+  ActiveSetQp<7, kMax> exact;
+  AlglibQp<7, kMax> outside;
+  DenseCbfQpProblem<7, kMax> p;
+  DenseCbfQpSolution<7, kMax> a, b;
+  for (int trial = 0; trial < 300; ++trial) {
+    random_dense_cbf_qp(rng, 7, 1 + static_cast<int>(rng.uniform_index(kMax)), p);
+    DenseCbfQpProblem<7, kMax>::Vector t;
+    for (int i = 0; i < 7; ++i) t[i] = rng.uniform(0.1, 1.5);
+    REQUIRE(p.set_bounds(t));
+    const QpStatus sa = exact.solve(p, a);
+    const QpStatus sb = outside.solve(p, b);
+    INFO("trial " << trial);
+    REQUIRE(sa != QpStatus::invalid_input);
+    CHECK(sa == sb);
+    if (sa == QpStatus::optimal) CHECK((a.v - b.v).norm() <= 1e-6);
+    else CHECK(std::abs(a.violation - b.violation) <= 1e-6);
+    CHECK(shield::qp_test::kkt_failure(p, a, 1e-9).empty());
+    for (int i = 0; i < 7; ++i) CHECK(std::abs(b.v[i]) <= t[i]);
+  }
 }
