@@ -22,8 +22,9 @@
 namespace failbank {
 
 // ---- QpSolver (shield/) ---------------------------------------------------------------------
-/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T ≤ v ≤ T (shield's CBF QP), in
-/// any dimension.
+/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T_i ≤ v_i ≤ T_i (shield's CBF QP;
+/// one T for all i, or one per variable: DenseCbfQpProblem::set_bounds / bound_of(i)), in any
+/// dimension.
 /// - `S::Problem` / `S::Solution`: the solver's problem and result types. The shield's projections
 ///   and teachers use shield::DenseCbfQpProblem<N> / shield::DenseCbfQpSolution<N>
 ///   (shield/cbf_qp_problem.hpp; N = 3: CbfQpProblem, the paper's translation QP) and also need
@@ -34,13 +35,17 @@ namespace failbank {
 /// Writing an adapter to an outside solver (shield/alglib_qp.hpp is a complete one, ~250 lines):
 ///   1. `using Problem = shield::DenseCbfQpProblem<N, M>; using Solution = ...Solution<N, M>;
 ///      static constexpr int max_constraints = M;`
-///   2. check u, every row, b and T for NaN/Inf (and T > 0): else invalid_input, v = 0;
-///   3. hand the backend ½vᵀv − uᵀv, the rows G v ≥ b and the box; catch its exceptions;
+///   2. check u, every row and b for NaN/Inf and the bounds (problem.bounds_valid()): else
+///      invalid_input, v = 0;
+///   3. hand the backend ½vᵀv − uᵀv, the rows G v ≥ b and the box (bound_of(i)); catch its exceptions;
 ///   4. measure the returned point against every row yourself: only a point that meets them (to
 ///      your tolerance) is "optimal", whatever the backend's return code says;
 ///   5. otherwise find the least uniform relaxation δ* of the unit-normalised rows (an LP) and
 ///      project on the relaxed set: QpStatus::infeasible, violation = δ*.
-///   Fill v, status, violation, active_count and iterations (multipliers if the backend has them).
+///   Fill v, status, violation, active_count and iterations, and the multipliers (from the
+///   backend, or recovered from its point as AlglibQp does).
+///   Tolerances should be relative to the problem's scale (ActiveSetQp3: a power of two s with
+///   max(T, ‖u‖∞) ∈ [s, 2s)), so that a problem scaled by 2^k gives 2^k times the answer.
 /// Defaults: shield::ActiveSetQp<N> (exact, allocation-free: ActiveSetQp3 for N = 3,
 /// DenseActiveSetQp<N> otherwise), shield::BruteForceQp3 (the R³ oracle); optional
 /// shield::AlglibQp<N> (failbank::alglib).

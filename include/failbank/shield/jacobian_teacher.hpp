@@ -13,7 +13,9 @@
 // witness moves along the segment, but at the minimum that changes the distance only to second
 // order). The rows are projected by a QpSolver on DenseCbfQpProblem<N> (ActiveSetQp<N> by
 // default: exact, allocation-free; any solver of the QpSolver concept, e.g. AlglibQp<N>), with the
-// box |v_i| ≤ config.max_translation (here: the per-axis action limit).
+// box |v_i| ≤ config.max_translation (here: the per-axis action limit) or one limit per dimension
+// (options.action_bounds). Rows for links and points against FCL shapes (boxes, cylinders,
+// meshes): geometry/fcl_links.hpp appends them to JointSpaceContext::barriers.
 //
 // Per-dimension bounds (joint-velocity limits, options.action_bounds) replace the one bound T.
 // The teacher satisfies failbank::TeacherFor<JacobianCbfTeacher<N>, JointSpaceContext<N>,
