@@ -108,31 +108,39 @@ class ActiveSetQp3 {
   /// Solves `problem` into `out`. Never throws, never writes NaN: non-finite data or a bad bound
   /// gives QpStatus::invalid_input with v = 0.
   QpStatus solve(const Problem& problem, Solution& out) noexcept {
+    return problem.per_variable_bound ? solve_impl<true>(problem, out) : solve_impl<false>(problem, out);
+  }
+
+ private:
+  // PerAxis: one bound per axis (a template parameter, so the paper's scalar-bound path carries
+  // no test for it).
+  template <bool PerAxis>
+  QpStatus solve_impl(const Problem& problem, Solution& out) noexcept {
     out.iterations = 0;
     out.active_count = 0;
     out.violation = 0.0;
     out.box_multiplier = Vec3::Zero();
     const int count = problem.count;
-    per_axis_ = problem.per_variable_bound;
+    per_axis_ = PerAxis;
     if (!(count >= 0 && count <= MaxConstraints) || !finite(problem.u) ||
-        (per_axis_ ? !problem.bounds_valid() : !(std::isfinite(problem.bound) && problem.bound > 0.0))) {
+        (PerAxis ? !problem.bounds_valid() : !(std::isfinite(problem.bound) && problem.bound > 0.0))) {
       return invalid(out, count);
     }
-    const double tmax = per_axis_ ? problem.bounds.maxCoeff() : problem.bound;
+    const double tmax = PerAxis ? problem.bounds.maxCoeff() : problem.bound;
     // The problem's scale s = 2^e, max(T, ‖u‖∞) ∈ [s, 2s): the tolerances below are in units of s.
-    int e = 0;
-    (void)std::frexp(std::max(std::max(tmax, std::abs(problem.u.x())),
-                              std::max(std::abs(problem.u.y()), std::abs(problem.u.z()))),
-                     &e);
-    --e;
+    // e is the biased exponent field of that (finite, > 0) maximum; s is built from it directly
+    // (frexp/ldexp are library calls: they cost more than an m = 1 solve's arithmetic).
+    const double mx =
+        std::max(std::max(tmax, std::abs(problem.u.x())), std::max(std::abs(problem.u.y()), std::abs(problem.u.z())));
+    const int e = static_cast<int>((std::bit_cast<std::uint64_t>(mx) >> 52) & 0x7ff) - 1023;
     if (e < -kMaxScaleExp || e > kMaxScaleExp) [[unlikely]]
       return solve_rescaled(problem, out, e);
-    tol_scale_ = std::ldexp(1.0, e);  // exactly 1.0 for max(T, ‖u‖∞) ∈ [1, 2)
+    tol_scale_ = std::bit_cast<double>(static_cast<std::uint64_t>(e + 1023) << 52);  // 2^e; 1.0 for mx ∈ [1, 2)
     // Only [0, count) is part of the answer (see CbfQpSolution); clearing all MaxConstraints
     // entries cost more than the whole m = 1 solve's arithmetic.
     for (int j = 0; j < count; ++j) out.multiplier[static_cast<std::size_t>(j)] = 0.0;
     bound_ = problem.bound;
-    box_ = per_axis_ ? problem.bounds : Vec3::Constant(problem.bound);
+    if constexpr (PerAxis) box_ = problem.bounds;  // (read only when per_axis_)
     m_ = count;
     // Normalisation fused with the first violation scan (at v = u, δ = 0): every row is touched
     // once here, so the first most-violated row costs no second pass over the data. Rows keep
@@ -145,6 +153,8 @@ class ActiveSetQp3 {
     else
 #endif
       normalise(problem, st);
+    if (st.huge) [[unlikely]]
+      normalise_huge_rows(problem, st);
     const double poison = st.poison;
     const double unfixable = st.unfixable;
     const bool all_unit = st.all_unit;
@@ -160,7 +170,7 @@ class ActiveSetQp3 {
     }
     Working w;
     double delta = 0.0;
-    Run r = run(problem.u, delta, w, true, first_raw, first_p);
+    Run r = run<PerAxis>(problem.u, delta, w, true, first_raw, first_p);
     if (r == Run::optimal) {
       out.violation = delta;
     } else {
@@ -240,7 +250,41 @@ class ActiveSetQp3 {
     bool all_unit = true;  // every usable row was taken as it is (‖g‖ = 1 to 1e-14): λ needs no rescaling
     double unfixable = 0.0;
     double poison = 0.0;
+    bool huge = false;  // some row has ‖g‖² > 1e300 or NaN: normalise_huge_rows() takes it
   };
+
+  // The rows with ‖g‖² beyond 1e300, +∞ or NaN, after the normalisation pass (out of line: never
+  // on the benchmark's path): a finite row is normalised through its largest entry
+  // (ĝ = (g/big)/‖g/big‖, b̂ = (b/big)/‖g/big‖; nothing overflows); NaN/Inf data is refused.
+  __attribute__((noinline, cold)) void normalise_huge_rows(const Problem& problem, Norm& st) noexcept {
+    for (int j = 0; j < problem.count; ++j) {
+      const Vec3& g = problem.normal[idx(j)];
+      if (g.x() * g.x() + g.y() * g.y() + g.z() * g.z() <= kMaxNorm2) continue;  // as normalise_row saw it
+      normalise_huge_row(problem, j, st);
+    }
+  }
+  void normalise_huge_row(const Problem& problem, int j, Norm& st) noexcept {
+    const std::size_t k = static_cast<std::size_t>(j);
+    const Vec3& g = problem.normal[k];
+    const double b = problem.rhs[k];
+    if (!finite(g) || !std::isfinite(b)) {
+      st.poison = kNaN;
+      return;
+    }
+    const double big = std::max(std::max(std::abs(g.x()), std::abs(g.y())), std::abs(g.z()));
+    const Vec3 h = g / big;
+    const double hn = h.norm();
+    st.all_unit = false;
+    gx_[k] = h.x() / hn;
+    gy_[k] = h.y() / hn;
+    gz_[k] = h.z() / hn;
+    b_[k] = (b / big) / hn;
+    const double sl = gx_[k] * problem.u.x() + gy_[k] * problem.u.y() + gz_[k] * problem.u.z() - b_[k];
+    if (sl < st.first_raw) {
+      st.first_raw = sl;
+      st.first_p = j;
+    }
+  }
 
   // One row on its own (degenerate or non-finite pairs, the odd last row).
   __attribute__((always_inline)) inline void normalise_row(const Problem& problem, int j, Norm& st) noexcept {
@@ -249,27 +293,11 @@ class ActiveSetQp3 {
     const double b = problem.rhs[k];
     const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
     if (!(nn <= kMaxNorm2)) [[unlikely]] {
-      // ‖g‖² beyond 1e300, +∞ or NaN: a finite row is normalised through its largest entry
-      // (ĝ = (g/big)/‖g/big‖, b̂ = (b/big)/‖g/big‖; nothing overflows); NaN/Inf data is refused.
-      if (!finite(g) || !std::isfinite(b)) {
-        st.poison = kNaN;
-        gx_[k] = gy_[k] = gz_[k] = 0.0;
-        b_[k] = -kInf;
-        return;
-      }
-      const double big = std::max(std::max(std::abs(g.x()), std::abs(g.y())), std::abs(g.z()));
-      const Vec3 h = g / big;
-      const double hn = h.norm();
-      st.all_unit = false;
-      gx_[k] = h.x() / hn;
-      gy_[k] = h.y() / hn;
-      gz_[k] = h.z() / hn;
-      b_[k] = (b / big) / hn;
-      const double sl = gx_[k] * problem.u.x() + gy_[k] * problem.u.y() + gz_[k] * problem.u.z() - b_[k];
-      if (sl < st.first_raw) {
-        st.first_raw = sl;
-        st.first_p = j;
-      }
+      // Deferred to normalise_huge_rows() after the pass (no call inside the hot loop): the row
+      // never binds until then.
+      st.huge = true;
+      gx_[k] = gy_[k] = gz_[k] = 0.0;
+      b_[k] = -kInf;
       return;
     }
     // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for a NaN/Inf b: one check after the
@@ -494,7 +522,7 @@ class ActiveSetQp3 {
   }
 
   // Beyond s = 2^±kMaxScaleExp: solve the problem multiplied by 2^−e (exact) and map back.
-  QpStatus solve_rescaled(const Problem& problem, Solution& out, int e) noexcept {
+  __attribute__((noinline, cold)) QpStatus solve_rescaled(const Problem& problem, Solution& out, int e) noexcept {
     Problem& q = rescaled_;
     q.count = problem.count;
     q.bound = std::ldexp(problem.bound, -e);
@@ -515,7 +543,8 @@ class ActiveSetQp3 {
     return st;
   }
 
-  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -box_[(-1 - code) / 2]; }
+  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_of(-1 - code); }
+  double bound_of(int c) const { return per_axis_ ? box_[c / 2] : bound_; }  // c = 2·axis + side
 
   Vec3 normal_of(int code) const {
     if (code >= 0) return Vec3(gx_[idx(code)], gy_[idx(code)], gz_[idx(code)]);
@@ -540,17 +569,18 @@ class ActiveSetQp3 {
       if (!(next > delta * (1.0 + 1e-13) + 1e-15 * ts)) next = delta * (1.0 + 1e-12) + 1e-14 * ts;
       if (!(next < kInf)) break;
       delta = next;
-      r = run(u, delta, w, false);
+      r = run_any(u, delta, w);
     }
     if (r != Run::optimal) {
-      const Vec3 c = u.cwiseMax(-box_).cwiseMin(box_);
+      const Vec3 tb = per_axis_ ? box_ : Vec3::Constant(bound_);
+      const Vec3 c = u.cwiseMax(-tb).cwiseMin(tb);
       double hi = 0.0;
       for (int j = 0; j < m_; ++j)
         hi = std::max(hi, b_[idx(j)] - (gx_[idx(j)] * c.x() + gy_[idx(j)] * c.y() + gz_[idx(j)] * c.z()));
       double lo = delta;
       hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14 * ts;
       Working trial;
-      if (run(u, hi, trial, false) != Run::optimal) {  // cannot happen with finite data; never NaN
+      if (run_any(u, hi, trial) != Run::optimal) {  // cannot happen with finite data; never NaN
         w.k = 0;
         w.v = c;
         delta_out = hi;
@@ -559,7 +589,7 @@ class ActiveSetQp3 {
       w = trial;
       for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(ts, hi); ++it) {
         double mid = 0.5 * (lo + hi);
-        if (run(u, mid, trial, false) == Run::optimal) {
+        if (run_any(u, mid, trial) == Run::optimal) {
           hi = mid;
           w = trial;
         } else {
@@ -735,6 +765,12 @@ class ActiveSetQp3 {
   // pivot the failing row in (pivot_in; reseat when that is not possible) and go on; the run then ends optimal for the smallest feasible δ.
   // first_raw/first_p: the row scan at v = u, δ = 0 when the caller has it (solve() fuses it with
   // normalisation); NaN means "scan yourself".
+  // (PerAxis: the box has one bound per axis, box_; a template parameter so the scalar-bound path
+  // — the paper's — carries no test for it.)
+  Run run_any(const Vec3& u, double& delta, Working& w) const noexcept {
+    return per_axis_ ? run<true>(u, delta, w, false) : run<false>(u, delta, w, false);
+  }
+  template <bool PerAxis>
   Run run(const Vec3& u, double& delta, Working& w, bool elastic, double first_raw = kNaN, int first_p = 0) const noexcept {
     w.v = u;
     w.k = 0;
@@ -742,6 +778,7 @@ class ActiveSetQp3 {
     int raises = 0;
     const int cap = 6 * (m_ + 6) + 32;
     const double t = bound_;
+    double tol = kFeasTol * std::max(tol_scale_, delta);  // updated where δ changes
     for (;;) {
       // Most violated row (the scan is the whole cost when u is already safe).
       const double v0 = w.v.x(), v1 = w.v.y(), v2 = w.v.z();
@@ -760,7 +797,7 @@ class ActiveSetQp3 {
       }
       first_raw = kNaN;
       // Violated: below −1e-12 in units of the problem's scale (or of δ, whichever is larger).
-      double worst = -kFeasTol * std::max(tol_scale_, delta);
+      double worst = -tol;
       int p = 1 << 30;
       // The choice uses the tagged slack (it is within 2^-(52-kTagBits) relative of the true one);
       // the step uses the exact slack, computed off the branch's dependency chain.
@@ -773,17 +810,18 @@ class ActiveSetQp3 {
       // (Per-axis bounds T_i: the same minimum over v_i + T_i and T_i − v_i; with equal T_i both
       // forms give the same bits, rounding being monotonic.)
       const bool box_violated =
-          per_axis_ ? std::min(std::min(std::min(v0 + box_[0], v1 + box_[1]), v2 + box_[2]),
+          PerAxis ? std::min(std::min(std::min(v0 + box_[0], v1 + box_[1]), v2 + box_[2]),
                                std::min(std::min(box_[0] - v0, box_[1] - v1), box_[2] - v2)) < worst
                     : std::min(std::min(std::min(v0, v1), v2) + t, t - std::max(std::max(v0, v1), v2)) < worst;
       if (box_violated) {
         for (int a = 0; a < 3; ++a) {
-          const double lo = w.v[a] + box_[a];
+          const double ta = PerAxis ? box_[a] : t;
+          const double lo = w.v[a] + ta;
           if (lo < worst) {
             worst = lo;
             p = -1 - 2 * a;
           }
-          const double hi = box_[a] - w.v[a];
+          const double hi = ta - w.v[a];
           if (hi < worst) {
             worst = hi;
             p = -2 - 2 * a;
@@ -859,6 +897,7 @@ class ActiveSetQp3 {
           const bool exact_bound = next > delta * (1.0 + 1e-13) + 1e-15 * tol_scale_;
           if (!exact_bound) next = delta * (1.0 + 1e-12) + 1e-14 * tol_scale_;
           delta = next;
+          tol = kFeasTol * std::max(tol_scale_, delta);
           // p is tight at the new δ only when δ is the bound itself (not nudged).
           if (!exact_bound || !certificate_pivot || !pivot_in(u, delta, w, p, a, r)) reseat(u, delta, w);
           break;  // rescan at the new δ
