@@ -22,8 +22,9 @@
 namespace failbank {
 
 // ---- QpSolver (shield/) ---------------------------------------------------------------------
-/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T ≤ v ≤ T (shield's CBF QP), in
-/// any dimension.
+/// A small dense QP solver: min ½‖v − u‖²  s.t.  G v ≥ b  and  −T_i ≤ v_i ≤ T_i (shield's CBF QP;
+/// one T for all i, or one per variable: DenseCbfQpProblem::set_bounds / bound_of(i)), in any
+/// dimension.
 /// - `S::Problem` / `S::Solution`: the solver's problem and result types. The shield's projections
 ///   and teachers use shield::DenseCbfQpProblem<N> / shield::DenseCbfQpSolution<N>
 ///   (shield/cbf_qp_problem.hpp; N = 3: CbfQpProblem, the paper's translation QP) and also need
@@ -34,13 +35,17 @@ namespace failbank {
 /// Writing an adapter to an outside solver (shield/alglib_qp.hpp is a complete one, ~250 lines):
 ///   1. `using Problem = shield::DenseCbfQpProblem<N, M>; using Solution = ...Solution<N, M>;
 ///      static constexpr int max_constraints = M;`
-///   2. check u, every row, b and T for NaN/Inf (and T > 0): else invalid_input, v = 0;
-///   3. hand the backend ½vᵀv − uᵀv, the rows G v ≥ b and the box; catch its exceptions;
+///   2. check u, every row and b for NaN/Inf and the bounds (problem.bounds_valid()): else
+///      invalid_input, v = 0;
+///   3. hand the backend ½vᵀv − uᵀv, the rows G v ≥ b and the box (bound_of(i)); catch its exceptions;
 ///   4. measure the returned point against every row yourself: only a point that meets them (to
 ///      your tolerance) is "optimal", whatever the backend's return code says;
 ///   5. otherwise find the least uniform relaxation δ* of the unit-normalised rows (an LP) and
 ///      project on the relaxed set: QpStatus::infeasible, violation = δ*.
-///   Fill v, status, violation, active_count and iterations (multipliers if the backend has them).
+///   Fill v, status, violation, active_count and iterations, and the multipliers (from the
+///   backend, or recovered from its point as AlglibQp does).
+///   Tolerances should be relative to the problem's scale (ActiveSetQp3: a power of two s with
+///   max(T, ‖u‖∞) ∈ [s, 2s)), so that a problem scaled by 2^k gives 2^k times the answer.
 /// Defaults: shield::ActiveSetQp<N> (exact, allocation-free: ActiveSetQp3 for N = 3,
 /// DenseActiveSetQp<N> otherwise), shield::BruteForceQp3 (the R³ oracle); optional
 /// shield::AlglibQp<N> (failbank::alglib).
@@ -50,22 +55,32 @@ concept QpSolver = requires(S& solver, const typename S::Problem& problem, typen
 };
 
 // ---- Teacher (shield/) ----------------------------------------------------------------------
-/// The observe-only teacher of Stage 1 (default: shield::CbfTeacher, context shield::TeacherContext).
+/// An observe-only teacher for actions of type A in any dimension (a 7-D arena action, a 6-D
+/// twist, the joint velocities of an arm: shield::JacobianCbfTeacher<N> with
+/// shield::JointSpaceContext<N> and A = Eigen::Matrix<double, N, 1>).
 /// - `name()`: what the logs call it ("oracle_geometry" for the release's teacher).
 /// - `reset(ctx)`: a new episode starts (clears per-episode state).
-/// - `propose(ctx, nominal)`: the action the teacher would execute instead of `nominal` (`.action`,
-///   full 7-D), whether that counts as a correction (`.triggered`, z_t) and ‖ã[:3] − u[:3]‖
-///   (`.norm`); it must not change the environment.
+/// - `propose(ctx, nominal)`: the action the teacher would execute instead of `nominal`
+///   (`.action`, convertible to A), whether that counts as a correction (`.triggered`, z_t) and the
+///   size of the correction (`.norm`); it must not change the environment.
 /// Optional extras (detected, not required): `candidates(ctx, nominal, proposal)`, `audit()`.
-template <class T, class Context>
-concept Teacher = requires(T& teacher, const T& cteacher, const Context& ctx, const Action& nominal) {
+template <class T, class Context, class A>
+concept TeacherFor = requires(T& teacher, const T& cteacher, const Context& ctx, const A& nominal) {
   { cteacher.name() } -> std::convertible_to<std::string_view>;
   { teacher.reset(ctx) };
   { teacher.propose(ctx, nominal) };
-  { teacher.propose(ctx, nominal).action } -> std::convertible_to<Action>;
+  { teacher.propose(ctx, nominal).action } -> std::convertible_to<A>;
   { teacher.propose(ctx, nominal).triggered } -> std::convertible_to<bool>;
   { teacher.propose(ctx, nominal).norm } -> std::convertible_to<double>;
 };
+
+/// The Stage-1 teacher of the collection loop: TeacherFor with the library's 7-D Action (default:
+/// shield::CbfTeacher with shield::TeacherContext; `.norm` = ‖ã[:3] − u[:3]‖ there). Any context
+/// type works: collect::StepHook takes the context its ContextFn builds (shield::TeacherContext,
+/// shield::JointSpaceContext<7>, a user's own) and logs proposals that convert to
+/// shield::TeacherProposal (JacobianCbfTeacher<7>'s do).
+template <class T, class Context>
+concept Teacher = TeacherFor<T, Context, Action>;
 
 // ---- Env (envs/arena/) ------------------------------------------------------------------------
 /// A simulator or robot the loop collects in.

@@ -3,7 +3,8 @@
 //
 //   min_v ½‖v − u‖²   s.t.   g_jᵀ v ≥ b_j  (j < count),   −T ≤ v_i ≤ T  (i = 0, 1, 2),
 //
-// with g_j = ∇h_j(x), b_j = −α h_j(x) and T = max_translation. ActiveSetQp3 is the dual active-set
+// with g_j = ∇h_j(x), b_j = −α h_j(x) and T = max_translation (or one T_i per axis,
+// DenseCbfQpProblem::set_bounds). ActiveSetQp3 is the dual active-set
 // method of Goldfarb & Idnani (1983) specialised to H = I in R³: it starts at the unconstrained
 // minimum v = u, adds the most violated constraint, and keeps the working set primal-feasible
 // and dual-feasible. In R³ at most three linearly independent constraints are ever in the working
@@ -33,7 +34,16 @@
 // (chosen at run time, bit-identical results); unit normals are stored without multiplies. From
 // m = 12 the normalisation pass also runs four rows at a time with AVX (same dispatch and option).
 // A row with ‖g_j‖ ≤ 1e-12 cannot be acted on: if b_j ≤ 0 it always holds and is dropped,
-// otherwise the status is infeasible and the violation is at least b_j.
+// otherwise the status is infeasible and the violation is at least b_j. A finite row whose ‖g_j‖²
+// overflows (‖g_j‖² > 1e300) is normalised through its largest entry instead (exact, slow path):
+// only NaN/Inf data, a count out of range or a bound that is not finite and > 0 is invalid_input.
+//
+// Tolerances are relative to the problem's scale s = 2^e with max(T, ‖u‖∞) ∈ [s, 2s) (issue 14):
+// a row counts as violated below −1e-12·max(s, δ), and the δ nudges are in units of s. s is a
+// power of two, so a problem with u, T and every b_j multiplied by 2^k gives exactly 2^k times the
+// answer (v, δ*, multipliers), and s = 1 for max(T, ‖u‖∞) ∈ [1, 2) (the benchmark instances: the
+// same bits as the absolute tolerance of earlier versions). Beyond s = 2^±400 the problem is first
+// rescaled by 1/s exactly (a copy) so no intermediate over- or underflows, and the answer is mapped back.
 #include <algorithm>
 #include <array>
 #include <bit>
@@ -98,19 +108,39 @@ class ActiveSetQp3 {
   /// Solves `problem` into `out`. Never throws, never writes NaN: non-finite data or a bad bound
   /// gives QpStatus::invalid_input with v = 0.
   QpStatus solve(const Problem& problem, Solution& out) noexcept {
+    return problem.per_variable_bound ? solve_impl<true>(problem, out) : solve_impl<false>(problem, out);
+  }
+
+ private:
+  // PerAxis: one bound per axis (a template parameter, so the paper's scalar-bound path carries
+  // no test for it).
+  template <bool PerAxis>
+  QpStatus solve_impl(const Problem& problem, Solution& out) noexcept {
     out.iterations = 0;
     out.active_count = 0;
     out.violation = 0.0;
     out.box_multiplier = Vec3::Zero();
     const int count = problem.count;
-    if (!(count >= 0 && count <= MaxConstraints) || !finite(problem.u) || !std::isfinite(problem.bound) ||
-        !(problem.bound > 0.0)) {
+    per_axis_ = PerAxis;
+    if (!(count >= 0 && count <= MaxConstraints) || !finite(problem.u) ||
+        (PerAxis ? !problem.bounds_valid() : !(std::isfinite(problem.bound) && problem.bound > 0.0))) {
       return invalid(out, count);
     }
+    const double tmax = PerAxis ? problem.bounds.maxCoeff() : problem.bound;
+    // The problem's scale s = 2^e, max(T, ‖u‖∞) ∈ [s, 2s): the tolerances below are in units of s.
+    // e is the biased exponent field of that (finite, > 0) maximum; s is built from it directly
+    // (frexp/ldexp are library calls: they cost more than an m = 1 solve's arithmetic).
+    const double mx =
+        std::max(std::max(tmax, std::abs(problem.u.x())), std::max(std::abs(problem.u.y()), std::abs(problem.u.z())));
+    const int e = static_cast<int>((std::bit_cast<std::uint64_t>(mx) >> 52) & 0x7ff) - 1023;
+    if (e < -kMaxScaleExp || e > kMaxScaleExp) [[unlikely]]
+      return solve_rescaled(problem, out, e);
+    tol_scale_ = std::bit_cast<double>(static_cast<std::uint64_t>(e + 1023) << 52);  // 2^e; 1.0 for mx ∈ [1, 2)
     // Only [0, count) is part of the answer (see CbfQpSolution); clearing all MaxConstraints
     // entries cost more than the whole m = 1 solve's arithmetic.
     for (int j = 0; j < count; ++j) out.multiplier[static_cast<std::size_t>(j)] = 0.0;
     bound_ = problem.bound;
+    if constexpr (PerAxis) box_ = problem.bounds;  // (read only when per_axis_)
     m_ = count;
     // Normalisation fused with the first violation scan (at v = u, δ = 0): every row is touched
     // once here, so the first most-violated row costs no second pass over the data. Rows keep
@@ -123,6 +153,8 @@ class ActiveSetQp3 {
     else
 #endif
       normalise(problem, st);
+    if (st.huge) [[unlikely]]
+      normalise_huge_rows(problem, st);
     const double poison = st.poison;
     const double unfixable = st.unfixable;
     const bool all_unit = st.all_unit;
@@ -138,7 +170,7 @@ class ActiveSetQp3 {
     }
     Working w;
     double delta = 0.0;
-    Run r = run(problem.u, delta, w, true, first_raw, first_p);
+    Run r = run<PerAxis>(problem.u, delta, w, true, first_raw, first_p);
     if (r == Run::optimal) {
       out.violation = delta;
     } else {
@@ -151,7 +183,7 @@ class ActiveSetQp3 {
     for (int i = 0; i < w.k; ++i) {
       const int code = w.code[i];
       if (code >= 0) {
-        out.multiplier[idx(code)] = all_unit ? w.lambda[i] : w.lambda[i] * inv_norm(problem.normal[idx(code)]);
+        out.multiplier[idx(code)] = all_unit ? w.lambda[i] : unnormalised(w.lambda[i], problem.normal[idx(code)]);
         ++out.active_count;
       } else {
         const int axis = (-1 - code) / 2;
@@ -162,7 +194,11 @@ class ActiveSetQp3 {
   }
 
  private:
-  static constexpr double kFeasTol = 1e-12;  // a row counts as violated below −kFeasTol
+  static constexpr double kFeasTol = 1e-12;  // a row counts as violated below −kFeasTol·max(s, δ)
+  // ‖g‖² above this (or +∞) is taken through the row's largest entry (normalise_row).
+  static constexpr double kMaxNorm2 = 1e300;
+  // |e| of the scale s = 2^e beyond which solve() first rescales the problem by 1/s.
+  static constexpr int kMaxScaleExp = 400;
   // ‖z‖² below this: a_p depends on the working set. z is formed without cancellation beyond
   // ~1e-16 per component (unit rows), so 1e-24 (‖z‖ < 1e-12) only catches true dependence; a
   // larger threshold wrongly reports thin-but-solid feasible sets as infeasible.
@@ -190,6 +226,7 @@ class ActiveSetQp3 {
 #if defined(__SSE2__)
   alignas(16) static constexpr double kOne[2] = {1.0, 1.0};
   alignas(16) static constexpr double kTiny[2] = {1e-24, 1e-24};
+  alignas(16) static constexpr double kHuge[2] = {kMaxNorm2, kMaxNorm2};
   alignas(16) static constexpr double kUnitTol[2] = {1e-14, 1e-14};
   alignas(16) static constexpr std::uint64_t kAbsMaskBits[2] = {0x7fffffffffffffffULL, 0x7fffffffffffffffULL};
   alignas(16) static constexpr std::uint64_t kTwoI[2] = {2, 2};
@@ -213,7 +250,41 @@ class ActiveSetQp3 {
     bool all_unit = true;  // every usable row was taken as it is (‖g‖ = 1 to 1e-14): λ needs no rescaling
     double unfixable = 0.0;
     double poison = 0.0;
+    bool huge = false;  // some row has ‖g‖² > 1e300 or NaN: normalise_huge_rows() takes it
   };
+
+  // The rows with ‖g‖² beyond 1e300, +∞ or NaN, after the normalisation pass (out of line: never
+  // on the benchmark's path): a finite row is normalised through its largest entry
+  // (ĝ = (g/big)/‖g/big‖, b̂ = (b/big)/‖g/big‖; nothing overflows); NaN/Inf data is refused.
+  __attribute__((noinline, cold)) void normalise_huge_rows(const Problem& problem, Norm& st) noexcept {
+    for (int j = 0; j < problem.count; ++j) {
+      const Vec3& g = problem.normal[idx(j)];
+      if (g.x() * g.x() + g.y() * g.y() + g.z() * g.z() <= kMaxNorm2) continue;  // as normalise_row saw it
+      normalise_huge_row(problem, j, st);
+    }
+  }
+  void normalise_huge_row(const Problem& problem, int j, Norm& st) noexcept {
+    const std::size_t k = static_cast<std::size_t>(j);
+    const Vec3& g = problem.normal[k];
+    const double b = problem.rhs[k];
+    if (!finite(g) || !std::isfinite(b)) {
+      st.poison = kNaN;
+      return;
+    }
+    const double big = std::max(std::max(std::abs(g.x()), std::abs(g.y())), std::abs(g.z()));
+    const Vec3 h = g / big;
+    const double hn = h.norm();
+    st.all_unit = false;
+    gx_[k] = h.x() / hn;
+    gy_[k] = h.y() / hn;
+    gz_[k] = h.z() / hn;
+    b_[k] = (b / big) / hn;
+    const double sl = gx_[k] * problem.u.x() + gy_[k] * problem.u.y() + gz_[k] * problem.u.z() - b_[k];
+    if (sl < st.first_raw) {
+      st.first_raw = sl;
+      st.first_p = j;
+    }
+  }
 
   // One row on its own (degenerate or non-finite pairs, the odd last row).
   __attribute__((always_inline)) inline void normalise_row(const Problem& problem, int j, Norm& st) noexcept {
@@ -221,8 +292,16 @@ class ActiveSetQp3 {
     const Vec3& g = problem.normal[k];
     const double b = problem.rhs[k];
     const double nn = g.x() * g.x() + g.y() * g.y() + g.z() * g.z();
-    // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for any NaN/Inf (nn overflows to Inf
-    // or is NaN): one check after the loop instead of four per row.
+    if (!(nn <= kMaxNorm2)) [[unlikely]] {
+      // Deferred to normalise_huge_rows() after the pass (no call inside the hot loop): the row
+      // never binds until then.
+      st.huge = true;
+      gx_[k] = gy_[k] = gz_[k] = 0.0;
+      b_[k] = -kInf;
+      return;
+    }
+    // (nn + |b|) − (nn + |b|) is 0 for finite rows and NaN for a NaN/Inf b: one check after the
+    // loop instead of one per row.
     const double probe = nn + std::abs(b);
     st.poison += probe - probe;
     if (!(nn > 1e-24)) {
@@ -268,12 +347,13 @@ class ActiveSetQp3 {
     const __m128d abs_mask = _mm_load_pd(abs_mask_ptr());
     const __m128d is_unit = _mm_cmple_pd(_mm_and_pd(_mm_sub_pd(nn, _mm_load_pd(kOne)), abs_mask), _mm_load_pd(kUnitTol));
     if (_mm_movemask_pd(is_unit) != 3) {
-      if (_mm_movemask_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny))) != 3) {
+      // Degenerate (‖g‖² ≤ 1e-24), huge (‖g‖² > 1e300, +∞) or NaN rows go one at a time.
+      if (_mm_movemask_pd(_mm_and_pd(_mm_cmpgt_pd(nn, _mm_load_pd(kTiny)), _mm_cmple_pd(nn, _mm_load_pd(kHuge)))) != 3) {
         normalise_row(problem, j, st);
         normalise_row(problem, j + 1, st);
         return;
       }
-      // nn = ∞ (a huge or infinite g) must be refused like a NaN: (nn + |b|) − itself is NaN then.
+      // g is finite here; a NaN/Inf b makes (nn + |b|) − itself NaN.
       st.all_unit = false;
       const __m128d probe = _mm_add_pd(nn, _mm_and_pd(bb, abs_mask));
       pois = _mm_add_pd(pois, _mm_sub_pd(probe, probe));
@@ -337,6 +417,7 @@ class ActiveSetQp3 {
     const __m256d x0 = _mm256_set1_pd(u0), x1 = _mm256_set1_pd(u1), x2 = _mm256_set1_pd(u2);
     const __m128d p0 = _mm_set1_pd(u0), p1 = _mm_set1_pd(u1), p2 = _mm_set1_pd(u2);
     const __m256d one = _mm256_set1_pd(1.0), unit_tol = _mm256_set1_pd(1e-14), tiny = _mm256_set1_pd(1e-24);
+    const __m256d huge = _mm256_set1_pd(kMaxNorm2);
     const __m256d abs_mask = _mm256_castsi256_pd(_mm256_set1_epi64x(0x7fffffffffffffffLL));
     const __m256d keep = _mm256_castsi256_pd(_mm256_set1_epi64x(static_cast<long long>(~kTagMask)));
     __m256d pois4 = _mm256_setzero_pd(), mn4 = _mm256_set1_pd(kInf);
@@ -357,7 +438,7 @@ class ActiveSetQp3 {
       const __m256d nn = _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(x, x), _mm256_mul_pd(y, y)), _mm256_mul_pd(z, z));
       const __m256d is_unit = _mm256_cmp_pd(_mm256_and_pd(_mm256_sub_pd(nn, one), abs_mask), unit_tol, _CMP_LE_OS);
       if (_mm256_movemask_pd(is_unit) != 15) {
-        if (_mm256_movemask_pd(_mm256_cmp_pd(nn, tiny, _CMP_GT_OS)) != 15) {
+        if (_mm256_movemask_pd(_mm256_and_pd(_mm256_cmp_pd(nn, tiny, _CMP_GT_OS), _mm256_cmp_pd(nn, huge, _CMP_LE_OS))) != 15) {
           normalise_pair(problem, j, p0, p1, p2, pair_tag(j), mn, pois, st);
           normalise_pair(problem, j + 2, p0, p1, p2, pair_tag(j + 2), mn, pois, st);
           continue;
@@ -429,13 +510,41 @@ class ActiveSetQp3 {
     return out.status;
   }
 
-  // 1/‖g‖ exactly as the normalisation took it (unit normals within 1e-14 are used as they are).
-  static double inv_norm(const Vec3& g) noexcept {
+  // λ/‖g‖ with 1/‖g‖ exactly as the normalisation took it (unit normals within 1e-14 are used
+  // as they are; huge rows through their largest entry).
+  static double unnormalised(double lambda, const Vec3& g) noexcept {
     const double nn = g.squaredNorm();
-    return std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn);
+    if (!(nn <= kMaxNorm2)) [[unlikely]] {
+      const double big = g.cwiseAbs().maxCoeff();
+      return (lambda / big) / (g / big).norm();
+    }
+    return lambda * (std::abs(nn - 1.0) <= 1e-14 ? 1.0 : 1.0 / std::sqrt(nn));
   }
 
-  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_; }
+  // Beyond s = 2^±kMaxScaleExp: solve the problem multiplied by 2^−e (exact) and map back.
+  __attribute__((noinline, cold)) QpStatus solve_rescaled(const Problem& problem, Solution& out, int e) noexcept {
+    Problem& q = rescaled_;
+    q.count = problem.count;
+    q.bound = std::ldexp(problem.bound, -e);
+    q.per_variable_bound = problem.per_variable_bound;
+    q.bounds = Vec3(std::ldexp(problem.bounds.x(), -e), std::ldexp(problem.bounds.y(), -e), std::ldexp(problem.bounds.z(), -e));
+    q.u = Vec3(std::ldexp(problem.u.x(), -e), std::ldexp(problem.u.y(), -e), std::ldexp(problem.u.z(), -e));
+    for (int j = 0; j < problem.count; ++j) {
+      q.normal[idx(j)] = problem.normal[idx(j)];
+      q.rhs[idx(j)] = std::ldexp(problem.rhs[idx(j)], -e);
+    }
+    const QpStatus st = solve(q, out);
+    if (st == QpStatus::invalid_input) return st;
+    out.v = Vec3(std::ldexp(out.v.x(), e), std::ldexp(out.v.y(), e), std::ldexp(out.v.z(), e));
+    out.violation = std::ldexp(out.violation, e);
+    for (int j = 0; j < problem.count; ++j) out.multiplier[idx(j)] = std::ldexp(out.multiplier[idx(j)], e);
+    for (int a = 0; a < 3; ++a) out.box_multiplier[a] = std::ldexp(out.box_multiplier[a], e);
+    if (!finite(out.v) || !std::isfinite(out.violation)) return invalid(out, problem.count);  // never NaN
+    return st;
+  }
+
+  double rhs_of(int code) const { return code >= 0 ? b_[idx(code)] : -bound_of(-1 - code); }
+  double bound_of(int c) const { return per_axis_ ? box_[c / 2] : bound_; }  // c = 2·axis + side
 
   Vec3 normal_of(int code) const {
     if (code >= 0) return Vec3(gx_[idx(code)], gy_[idx(code)], gz_[idx(code)]);
@@ -454,31 +563,33 @@ class ActiveSetQp3 {
   // a bisection from the clipped nominal (feasible at its own worst violation) is the safety net.
   void least_violation(const Vec3& u, Run r, Working& w, double& delta_out) const noexcept {
     double delta = 0.0;
+    const double ts = tol_scale_;
     for (int it = 0; it < 24 && r != Run::optimal; ++it) {
       double next = r == Run::infeasible ? w.cert_delta : kInf;
-      if (!(next > delta * (1.0 + 1e-13) + 1e-15)) next = delta * (1.0 + 1e-12) + 1e-14;
+      if (!(next > delta * (1.0 + 1e-13) + 1e-15 * ts)) next = delta * (1.0 + 1e-12) + 1e-14 * ts;
       if (!(next < kInf)) break;
       delta = next;
-      r = run(u, delta, w, false);
+      r = run_any(u, delta, w);
     }
     if (r != Run::optimal) {
-      const Vec3 c = u.cwiseMax(-bound_).cwiseMin(bound_);
+      const Vec3 tb = per_axis_ ? box_ : Vec3::Constant(bound_);
+      const Vec3 c = u.cwiseMax(-tb).cwiseMin(tb);
       double hi = 0.0;
       for (int j = 0; j < m_; ++j)
         hi = std::max(hi, b_[idx(j)] - (gx_[idx(j)] * c.x() + gy_[idx(j)] * c.y() + gz_[idx(j)] * c.z()));
       double lo = delta;
-      hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14;
+      hi = std::max(hi, lo) * (1.0 + 1e-12) + 1e-14 * ts;
       Working trial;
-      if (run(u, hi, trial, false) != Run::optimal) {  // cannot happen with finite data; never NaN
+      if (run_any(u, hi, trial) != Run::optimal) {  // cannot happen with finite data; never NaN
         w.k = 0;
         w.v = c;
         delta_out = hi;
         return;
       }
       w = trial;
-      for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(1.0, hi); ++it) {
+      for (int it = 0; it < 200 && hi - lo > 1e-13 * std::max(ts, hi); ++it) {
         double mid = 0.5 * (lo + hi);
-        if (run(u, mid, trial, false) == Run::optimal) {
+        if (run_any(u, mid, trial) == Run::optimal) {
           hi = mid;
           w = trial;
         } else {
@@ -654,6 +765,12 @@ class ActiveSetQp3 {
   // pivot the failing row in (pivot_in; reseat when that is not possible) and go on; the run then ends optimal for the smallest feasible δ.
   // first_raw/first_p: the row scan at v = u, δ = 0 when the caller has it (solve() fuses it with
   // normalisation); NaN means "scan yourself".
+  // (PerAxis: the box has one bound per axis, box_; a template parameter so the scalar-bound path
+  // — the paper's — carries no test for it.)
+  Run run_any(const Vec3& u, double& delta, Working& w) const noexcept {
+    return per_axis_ ? run<true>(u, delta, w, false) : run<false>(u, delta, w, false);
+  }
+  template <bool PerAxis>
   Run run(const Vec3& u, double& delta, Working& w, bool elastic, double first_raw = kNaN, int first_p = 0) const noexcept {
     w.v = u;
     w.k = 0;
@@ -661,6 +778,7 @@ class ActiveSetQp3 {
     int raises = 0;
     const int cap = 6 * (m_ + 6) + 32;
     const double t = bound_;
+    double tol = kFeasTol * std::max(tol_scale_, delta);  // updated where δ changes
     for (;;) {
       // Most violated row (the scan is the whole cost when u is already safe).
       const double v0 = w.v.x(), v1 = w.v.y(), v2 = w.v.z();
@@ -678,7 +796,8 @@ class ActiveSetQp3 {
           scan_rows(v0, v1, v2, raw, p_raw);
       }
       first_raw = kNaN;
-      double worst = -kFeasTol;
+      // Violated: below −1e-12 in units of the problem's scale (or of δ, whichever is larger).
+      double worst = -tol;
       int p = 1 << 30;
       // The choice uses the tagged slack (it is within 2^-(52-kTagBits) relative of the true one);
       // the step uses the exact slack, computed off the branch's dependency chain.
@@ -688,14 +807,21 @@ class ActiveSetQp3 {
       }
       // The box rows: one branch-free minimum of the six slacks and one (well predicted) branch;
       // which side of which axis only when a box row is the most violated.
-      if (std::min(std::min(std::min(v0, v1), v2) + t, t - std::max(std::max(v0, v1), v2)) < worst) {
+      // (Per-axis bounds T_i: the same minimum over v_i + T_i and T_i − v_i; with equal T_i both
+      // forms give the same bits, rounding being monotonic.)
+      const bool box_violated =
+          PerAxis ? std::min(std::min(std::min(v0 + box_[0], v1 + box_[1]), v2 + box_[2]),
+                               std::min(std::min(box_[0] - v0, box_[1] - v1), box_[2] - v2)) < worst
+                    : std::min(std::min(std::min(v0, v1), v2) + t, t - std::max(std::max(v0, v1), v2)) < worst;
+      if (box_violated) {
         for (int a = 0; a < 3; ++a) {
-          const double lo = w.v[a] + t;
+          const double ta = PerAxis ? box_[a] : t;
+          const double lo = w.v[a] + ta;
           if (lo < worst) {
             worst = lo;
             p = -1 - 2 * a;
           }
-          const double hi = t - w.v[a];
+          const double hi = ta - w.v[a];
           if (hi < worst) {
             worst = hi;
             p = -2 - 2 * a;
@@ -705,7 +831,7 @@ class ActiveSetQp3 {
       if (p == (1 << 30)) return Run::optimal;
 
       const Vec3 a = normal_of(p);
-      // Slack of row p, < 0 (a tagged slack below −kFeasTol has an exact one below −kFeasTol·(1 − 1e-11)).
+      // Slack of row p, < 0 (a tagged slack below −tol has an exact one below −tol·(1 − 1e-11)).
       double s = p >= 0 ? exact_slack(p, w.v) + delta : worst;
       double lam_p = 0.0;
       for (;;) {
@@ -768,9 +894,10 @@ class ActiveSetQp3 {
           if (!elastic || !(w.cert_delta < kInf) || ++raises > 24) return Run::infeasible;
           double next = w.cert_delta;
           // Rounding can hand back the current δ; nudge it so the next certificate must improve.
-          const bool exact_bound = next > delta * (1.0 + 1e-13) + 1e-15;
-          if (!exact_bound) next = delta * (1.0 + 1e-12) + 1e-14;
+          const bool exact_bound = next > delta * (1.0 + 1e-13) + 1e-15 * tol_scale_;
+          if (!exact_bound) next = delta * (1.0 + 1e-12) + 1e-14 * tol_scale_;
           delta = next;
+          tol = kFeasTol * std::max(tol_scale_, delta);
           // p is tight at the new δ only when δ is the bound itself (not nudged).
           if (!exact_bound || !certificate_pivot || !pivot_in(u, delta, w, p, a, r)) reseat(u, delta, w);
           break;  // rescan at the new δ
@@ -804,6 +931,10 @@ class ActiveSetQp3 {
   alignas(32) double b_[kPadded + kScanWidth];
   int m_ = 0;
   double bound_ = 1.0;
+  Vec3 box_ = Vec3::Ones();  // T_i (all bound_ unless per_axis_)
+  bool per_axis_ = false;
+  double tol_scale_ = 1.0;  // s = 2^e of the problem being solved (see the header)
+  Problem rescaled_{};      // solve_rescaled()'s copy
 };
 
 }  // namespace failbank::shield
