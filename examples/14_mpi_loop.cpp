@@ -59,7 +59,7 @@ int main(int argc, char** argv) try {
   if (base_dir.empty()) base_dir = out / "base";
   std::optional<loop::ArenaBase> base;
   if (root) base = loop::load_or_train_arena_base(base_dir, recipe);
-  if (!serial) MPI_Barrier(MPI_COMM_WORLD);
+  if (!serial) mpi::barrier();
   if (!root) base = loop::load_arena_base(base_dir);
 
   loop::ArenaLoopOptions lo;

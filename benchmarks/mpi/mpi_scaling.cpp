@@ -34,7 +34,7 @@ int main(int argc, char** argv) {
   opt.recorder.durable = false;
   collect::RunnerOptions ro;
   ro.durable = false;
-  MPI_Barrier(MPI_COMM_WORLD);
+  mpi::barrier();
   const auto t0 = std::chrono::steady_clock::now();
   collect::RunSummary s;
   if (mode == "trivial") {

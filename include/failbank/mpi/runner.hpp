@@ -19,9 +19,11 @@
 // (collect::adopt_committed), so rerunning the same command runs only the missing cells and
 // nothing is duplicated. A rank that dies takes the job down (MPI's default error handler); its
 // unfinished cell has no COMPLETE episode (the store's writers never publish half an episode).
-// Threading: MPI_THREAD_FUNNELED is enough, only the main thread of each rank calls MPI.
+// Threading: MPI_THREAD_FUNNELED is enough, only the main thread of each rank calls MPI. No wait
+// spins (detail::wait): a rank waiting for work sleeps instead of busy-polling a core.
 #include <mpi.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cstdint>
@@ -86,12 +88,49 @@ namespace detail {
 inline constexpr int kTagRequest = 7101;  ///< worker -> rank 0: "my last result; give me a cell"
 inline constexpr int kTagAssign = 7102;   ///< rank 0 -> worker: a cell index, or -1 when done
 
-inline void send_string(const std::string& s, int dest, int tag, MPI_Comm comm) {
-  MPI_Send(s.data(), static_cast<int>(s.size()), MPI_CHAR, dest, tag, comm);
+/// Wait for a request without spinning. Open MPI's blocking calls busy-poll a core; on a machine
+/// with as many ranks as cores that steals the core a computing rank (or rank 0's own worker
+/// thread, or rank 0's update while the others wait for the next job) needs. So every wait here
+/// tests and sleeps, backing off from 20 µs to 1 ms: a latency far below an episode's.
+inline void wait(MPI_Request& req) {
+  auto pause = std::chrono::microseconds(20);
+  for (;;) {
+    int done = 0;
+    MPI_Test(&req, &done, MPI_STATUS_IGNORE);
+    if (done) return;
+    std::this_thread::sleep_for(pause);
+    pause = std::min(pause * 2, std::chrono::microseconds(1000));
+  }
 }
+
+inline void send_string(const std::string& s, int dest, int tag, MPI_Comm comm) {
+  MPI_Request req;
+  MPI_Isend(s.data(), static_cast<int>(s.size()), MPI_CHAR, dest, tag, comm, &req);
+  wait(req);
+}
+inline void send_index(long long k, int dest, int tag, MPI_Comm comm) {
+  MPI_Request req;
+  MPI_Isend(&k, 1, MPI_LONG_LONG, dest, tag, comm, &req);
+  wait(req);
+}
+inline long long recv_index(int source, int tag, MPI_Comm comm) {
+  long long k = -1;
+  MPI_Request req;
+  MPI_Irecv(&k, 1, MPI_LONG_LONG, source, tag, comm, &req);
+  wait(req);
+  return k;
+}
+/// The next message with `tag` from anyone (polls with MPI_Iprobe and sleeps, see wait()).
 inline std::string recv_string(int source, int tag, MPI_Comm comm, MPI_Status* status_out = nullptr) {
   MPI_Status st;
-  MPI_Probe(source, tag, comm, &st);
+  auto pause = std::chrono::microseconds(20);
+  for (;;) {
+    int flag = 0;
+    MPI_Iprobe(source, tag, comm, &flag, &st);
+    if (flag) break;
+    std::this_thread::sleep_for(pause);
+    pause = std::min(pause * 2, std::chrono::microseconds(1000));
+  }
   int n = 0;
   MPI_Get_count(&st, MPI_CHAR, &n);
   std::string s(static_cast<std::size_t>(n), '\0');
@@ -101,9 +140,12 @@ inline std::string recv_string(int source, int tag, MPI_Comm comm, MPI_Status* s
 }
 inline std::string bcast_string(std::string s, int root, MPI_Comm comm) {
   long long n = static_cast<long long>(s.size());
-  MPI_Bcast(&n, 1, MPI_LONG_LONG, root, comm);
+  MPI_Request req;
+  MPI_Ibcast(&n, 1, MPI_LONG_LONG, root, comm, &req);
+  wait(req);
   s.resize(static_cast<std::size_t>(n));
-  MPI_Bcast(s.data(), static_cast<int>(n), MPI_CHAR, root, comm);
+  MPI_Ibcast(s.data(), static_cast<int>(n), MPI_CHAR, root, comm, &req);
+  wait(req);
   return s;
 }
 
@@ -171,6 +213,13 @@ collect::CellResult run_one(const collect::Cell& cell, RunCell& run_cell, std::s
 }
 }  // namespace detail
 
+/// MPI_Barrier without spinning (the others may wait minutes, e.g. while rank 0 trains the base).
+inline void barrier(MPI_Comm comm = MPI_COMM_WORLD) {
+  MPI_Request req;
+  MPI_Ibarrier(comm, &req);
+  detail::wait(req);
+}
+
 /// The engine under run_cells and Pool::map (collective over `comm`): task k of [0, n) runs
 /// fn(k) -> JSON text on whichever rank asks first; rank 0's main thread hands out tasks while
 /// a second thread of rank 0 runs tasks too. `on_done(k, text)` is called on rank 0, one call at a
@@ -183,8 +232,7 @@ std::vector<std::string> distribute(std::size_t n, Fn&& fn, OnDone&& on_done, MP
     std::string last;
     for (;;) {
       detail::send_string(last, 0, detail::kTagRequest, comm);
-      long long k = -1;
-      MPI_Recv(&k, 1, MPI_LONG_LONG, 0, detail::kTagAssign, comm, MPI_STATUS_IGNORE);
+      const long long k = detail::recv_index(0, detail::kTagAssign, comm);
       if (k < 0) return {};
       last = nlohmann::json{{"k", k}, {"r", fn(static_cast<std::size_t>(k))}}.dump();
     }
@@ -211,7 +259,7 @@ std::vector<std::string> distribute(std::size_t n, Fn&& fn, OnDone&& on_done, MP
     const std::size_t k = next++;
     long long assign = k < n ? static_cast<long long>(k) : -1;
     if (assign < 0) --active;
-    MPI_Send(&assign, 1, MPI_LONG_LONG, st.MPI_SOURCE, detail::kTagAssign, comm);
+    detail::send_index(assign, st.MPI_SOURCE, detail::kTagAssign, comm);
   }
   local.join();
   return out;
