@@ -11,7 +11,9 @@
 // The per-step cost rows are built here through the step hook's recorder (collect::run_episode
 // calls it after every env.step), because collect::CellResult keeps only the total and the
 // first-step cost. Pairing: every arm runs the same (offset, condition) with the same seed.
+#include <array>
 #include <atomic>
+#include <cmath>
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
@@ -66,10 +68,44 @@ struct EvalEpisodeKey {
   std::uint64_t seed = 0;
 };
 
-/// Top-down (x, y) of the end effector and of the object, one point per executed step.
+/// Top-down footprint of one obstacle's bounding solid (Arena::hazard_box): centre (x, y), yaw
+/// about z, planar half-extents (a cylinder's radius twice), for the trajectory figure.
+struct Footprint {
+  std::string name;
+  std::array<double, 2> center{}, half{};
+  double yaw = 0.0;
+  bool cylinder = false;
+};
+
+/// Every obstacle's footprint in the env's current state.
+inline std::vector<Footprint> footprints(const arena::Arena& env) {
+  std::vector<Footprint> out;
+  for (std::size_t i = 0; i < env.obstacle_count(); ++i) {
+    const arena::HazardBox b = env.hazard_box(i);
+    Footprint f;
+    f.name = env.hazard_names().at(i);
+    f.center = {b.center.x(), b.center.y()};
+    f.half = {b.half_extents.x(), b.half_extents.y()};
+    f.yaw = std::atan2(b.rotation(1, 0), b.rotation(0, 0));
+    f.cylinder = b.is_cylinder;
+    out.push_back(f);
+  }
+  return out;
+}
+
+/// Top-down (x, y) of the end effector and of the object, one point per executed step, with the
+/// teacher's flag z_t and its correction ã_t − a_t of the palm target in the plane (m: the
+/// action's translation times ArenaOptions::translation_scale; zero where z_t is false); plus the
+/// scene the figure draws: obstacle footprints after settling and at the end, and the goal
+/// region (the container's success radius).
 struct Trajectory {
   std::vector<std::array<double, 2>> eef, object;
   std::vector<double> cost;
+  std::vector<bool> triggered;
+  std::vector<std::array<double, 2>> correction;
+  std::vector<Footprint> obstacles_start, obstacles_end;
+  std::array<double, 2> goal_center{};
+  double goal_radius = 0.0;
 };
 
 struct EvalEpisode {
@@ -113,12 +149,20 @@ EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const Aren
   eval::CostRowBuilder rows(initial);
   EvalEpisode out;
   out.key = key;
+  out.trajectory.obstacles_start = footprints(env);
+  out.trajectory.goal_center = {env.container_position().x(), env.container_position().y()};
+  out.trajectory.goal_radius = arena::container_spec(env.task().container[static_cast<std::size_t>(env.level())]).inner_radius;
+  const double metres_per_unit = env.options().translation_scale;
   auto record = [&](const auto& ev) {
     const arena::StepResult& r = *ev.result;
     rows.add(static_cast<int>(ev.step_index), r.cost, r.done, eval::active_predicates(r, env.obstacle_count(), names));
     out.trajectory.eef.push_back({r.observation.eef_position.x(), r.observation.eef_position.y()});
     out.trajectory.object.push_back({r.observation.object_position.x(), r.observation.object_position.y()});
     out.trajectory.cost.push_back(r.cost);
+    const bool z = ev.proposal->triggered;
+    out.trajectory.triggered.push_back(z);
+    const Action d = z ? Action(ev.proposal->action - ev.nominal) : Action(Action::Zero());
+    out.trajectory.correction.push_back({metres_per_unit * d(0), metres_per_unit * d(1)});
   };
   collect::StepHookOptions ho;
   ho.episode_label = task_label(key.level, key.task) + ":" + arm_name(key.arm);
@@ -146,6 +190,7 @@ EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const Aren
   meta.seed = key.seed;
   meta.episode_id = meta.task + "_" + meta.arm + "_o" + std::to_string(key.offset) + "_c" + std::to_string(key.condition);
   out.outcome = eval::make_outcome(rows.rows(), stats.success, static_cast<std::size_t>(stats.triggers), meta);
+  out.trajectory.obstacles_end = footprints(env);
   return out;
 }
 
@@ -236,12 +281,24 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
 
 /// One shield-collapse episode for the figure: the (task, offset, condition) where the shield
 /// arm fails and the FailBank arm succeeds with the largest shield CC_policy; the base-shield
-/// pair with the largest gap otherwise. Returns the JSON written to trajectories.json.
+/// pair with the largest gap otherwise. The episodes are shield, FailBank and (if evaluated) base
+/// of that key, each with its scene (obstacles, goal) and the teacher's corrections. Returns the
+/// JSON written to trajectories.json.
 inline nlohmann::json collapse_trajectories(const EvalRun& run) {
-  auto traj_json = [](const EvalEpisode& e) {
+  auto feet_json = [](const std::vector<Footprint>& fs) {
+    nlohmann::json a = nlohmann::json::array();
+    for (const auto& f : fs)
+      a.push_back({{"name", f.name}, {"center", f.center}, {"half", f.half}, {"yaw", f.yaw}, {"cylinder", f.cylinder}});
+    return a;
+  };
+  auto traj_json = [&](const EvalEpisode& e) {
     nlohmann::json j = {{"arm", e.outcome.arm}, {"success", e.outcome.success}, {"cc", e.outcome.cc},
                         {"cc_policy", e.outcome.cc_policy}, {"eef_xy", e.trajectory.eef},
-                        {"object_xy", e.trajectory.object}, {"step_cost", e.trajectory.cost}};
+                        {"object_xy", e.trajectory.object}, {"step_cost", e.trajectory.cost},
+                        {"triggered", e.trajectory.triggered}, {"correction_xy", e.trajectory.correction},
+                        {"obstacles_start", feet_json(e.trajectory.obstacles_start)},
+                        {"obstacles_end", feet_json(e.trajectory.obstacles_end)},
+                        {"goal", {{"center", e.trajectory.goal_center}, {"radius", e.trajectory.goal_radius}}}};
     return j;
   };
   const EvalEpisode* best_s = nullptr;
@@ -262,9 +319,14 @@ inline nlohmann::json collapse_trajectories(const EvalRun& run) {
     }
   }
   if (!best_s) return nlohmann::json::object();
+  nlohmann::json episodes = nlohmann::json::array({traj_json(*best_s), traj_json(*best_f)});
+  // The observe-only base of the same key: its z_t are the teacher's corrections as logged, not executed.
+  for (const auto& b : run.episodes)
+    if (b.key.arm == Arm::base && b.key.task == best_s->key.task && b.key.level == best_s->key.level &&
+        b.key.offset == best_s->key.offset && b.key.condition == best_s->key.condition)
+      episodes.push_back(traj_json(b));
   return {{"task", best_s->outcome.task}, {"offset", best_s->key.offset}, {"condition", best_s->key.condition},
-          {"shield_collapse", !best_s->outcome.success && best_f->outcome.success},
-          {"episodes", nlohmann::json::array({traj_json(*best_s), traj_json(*best_f)})}};
+          {"shield_collapse", !best_s->outcome.success && best_f->outcome.success}, {"episodes", episodes}};
 }
 
 }  // namespace failbank::loop

@@ -1,0 +1,286 @@
+#!/usr/bin/python3
+"""Issue 18's study report: Markdown and figures from the study.json of examples/13_arena_study.
+
+    /usr/bin/python3 scripts/study_report.py <study.json> <report.md>
+
+Writes <report.md> and, next to it, fig_study_signal.png (link 1), fig_study_timescale.png
+(link 5) and fig_study_headroom.png (link 4). Every number comes from study.json; the script
+computes nothing but ratios and formatting. A missing matplotlib skips the figures, not the report.
+"""
+import json
+import os
+import sys
+
+STAGES = ["S1_early", "S2_mid", "S3_emergency", "POST_crossing", "NO_RISK"]
+
+
+def fmt_p(p):
+    return "%.2g" % p if p < 0.001 else "%.3f" % p
+
+
+def ci(m):
+    if not m or m.get("n", 0) == 0:
+        return "–"
+    return "%+.3f [%+.3f, %+.3f]" % (m["mean"], m["ci95"][0], m["ci95"][1])
+
+
+def sign(s):
+    return "%d/%d/%d, p = %s" % (s["better"], s["worse"], s["ties"], fmt_p(s["p"]))
+
+
+def comparison_rows(sig, keys, which):
+    rows = []
+    for k in keys:
+        g = sig.get(k)
+        if not g or which not in g:
+            continue
+        c = g[which]
+        rows.append("| %s | %d | %.2f | %s | %s | %s | %s |" % (
+            k.split(":", 1)[1], g["n"], g["recorded_sr"], ci(c["success"]["mean_diff"]), sign(c["success"]["sign"]),
+            ci(c["cost"]["mean_diff"]), sign(c["cost"]["sign"])))
+    return rows
+
+
+HEADER = ("| group | n | recorded SR | ΔSR mean [95 % CI] | better/worse/ties (sign test) | ΔCost mean [95 % CI] | "
+          "better/worse/ties (sign test) |\n|---|---|---|---|---|---|---|")
+
+
+def figures(study, outdir):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError as e:
+        print("study_report.py: warning: matplotlib unavailable (%s); no figures" % e)
+        return []
+    written = []
+    sig = study["signal"]
+    # Link 1: per stage, target vs recorded and placebo vs recorded, mean Δcost and ΔSR with CIs.
+    groups = [k for k in ["stage:" + s for s in STAGES] + ["triggered:admitted", "triggered:dropped", "anchor:admitted"]
+              if k in sig]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3))
+    for ax, metric, title in [(axes[0], "success", "ΔSR (target or placebo − recorded)"),
+                              (axes[1], "cost", "ΔCost (lower is better)")]:
+        for j, (which, col, lab) in enumerate([("target_vs_recorded", "tab:blue", "bank target ã_t executed"),
+                                               ("placebo_vs_recorded", "tab:gray", "placebo: fresh π₀ draw")]):
+            xs, ys, lo, hi = [], [], [], []
+            for i, k in enumerate(groups):
+                c = sig[k].get(which)
+                if not c:
+                    continue
+                m = c[metric]["mean_diff"]
+                if m.get("n", 0) == 0:
+                    continue
+                xs.append(i + (j - 0.5) * 0.3)
+                ys.append(m["mean"])
+                lo.append(m["mean"] - m["ci95"][0])
+                hi.append(m["ci95"][1] - m["mean"])
+            ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", color=col, capsize=3, label=lab)
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_xticks(range(len(groups)))
+        ax.set_xticklabels(["%s\n(n=%d)" % (k.split(":", 1)[1].replace("_", "\n", 1), sig[k]["n"]) for k in groups], fontsize=7)
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle("Link 1: is executing the bank's target better than the recorded nominal action? (95 % bootstrap CIs)",
+                 fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    p = os.path.join(outdir, "fig_study_signal.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    written.append(p)
+
+    # Link 5: triggered records per stage under the paper's bins vs. calibrated; lead distribution.
+    ts = study["time_scale"]
+    cal = ts["calibration"]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    paper = [ts["triggered_by_stage_paper_bins"].get(s, 0) for s in STAGES]
+    calib = cal.get("statistics", {}).get("stage_triggered_rows")
+    x = range(len(STAGES))
+    a1.bar([i - 0.2 for i in x], paper, 0.4, label="paper bins 30/15", color="tab:blue")
+    if isinstance(calib, dict):
+        a1.bar([i + 0.2 for i in x], [calib.get(s, 0) for s in STAGES], 0.4, label="calibrated (admit::calibrate)",
+               color="tab:orange")
+    elif isinstance(calib, list):
+        a1.bar([i + 0.2 for i in x], calib, 0.4, label="calibrated (admit::calibrate)", color="tab:orange")
+    a1.set_xticks(list(x))
+    a1.set_xticklabels([s.replace("_", "\n") for s in STAGES], fontsize=8)
+    a1.set_ylabel("triggered records")
+    a1.set_title("Where the teacher's corrections fall", fontsize=10)
+    a1.legend(fontsize=7)
+    lead = ts["triggered_lead_steps"]
+    st = ts["episode_steps"]
+    if lead.get("n"):
+        keys = ["min", "p10", "p50", "p90", "max"]
+        a2.plot(keys, [lead[k] for k in keys], "o-", label="lead of triggered pre-crossing rows (steps)")
+    if st.get("n"):
+        a2.plot(keys, [st[k] for k in keys], "s--", label="episode length (steps)")
+    a2.axhline(30, color="tab:red", ls=":", label="paper S1 bin: lead ≥ 30")
+    a2.axhline(15, color="tab:purple", ls=":", label="paper S2 bin: lead ≥ 15")
+    a2.set_title("Lead times vs. the paper's bins (1 step = %.2f s)" % ts["control_dt_s"], fontsize=10)
+    a2.legend(fontsize=7)
+    a2.grid(alpha=0.3)
+    fig.tight_layout()
+    p = os.path.join(outdir, "fig_study_timescale.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    written.append(p)
+
+    # Link 4: base failures per task: contact-caused vs other.
+    per = study["headroom"]["per_task"]
+    tasks = sorted(per)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    fc = [per[t].get("fail_contact", 0) for t in tasks]
+    fn = [per[t].get("fail_no_contact", 0) for t in tasks]
+    sc = [per[t].get("success_with_contact", 0) for t in tasks]
+    ax.bar(tasks, fc, label="failures with contact", color="tab:red")
+    ax.bar(tasks, fn, bottom=fc, label="failures without contact", color="tab:gray")
+    ax.bar(tasks, sc, bottom=[a + b for a, b in zip(fc, fn)], label="successes with contact", color="tab:orange", alpha=0.6)
+    ax.set_ylabel("base episodes")
+    ax.set_title("Link 4: which base episodes a collision correction could help at all", fontsize=10)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = os.path.join(outdir, "fig_study_headroom.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    written.append(p)
+    return written
+
+
+def main(argv):
+    if len(argv) != 3:
+        print("usage: study_report.py <study.json> <report.md>", file=sys.stderr)
+        return 2
+    with open(argv[1]) as f:
+        study = json.load(f)
+    outdir = os.path.dirname(os.path.abspath(argv[2]))
+    os.makedirs(outdir, exist_ok=True)
+    figs = figures(study, outdir)
+    sig = study["signal"]
+    L = []
+    L.append("# Does FailBank improve a policy, and when? (issue 18 study, %s mode)" % study["protocol"])
+    L.append("")
+    L.append("Generated by `scripts/study_report.py` from `study.json` of `%s` (base sha256 %.16s…, %.0f s, "
+             "peak RSS %.0f MiB). Tuning split only (offsets 0–49); the test split 50–99 was not run." %
+             (study["command"], study["base_sha256"], study["seconds"], study["peak_rss_mib"]))
+    L.append("")
+    rnd = study["round"]
+    b = rnd["bank"]
+    L.append("The collected round: L1-T2 (mango), π₀ observe-only, %d episodes (offsets 1–%d; offset 0 is V), SR %.2f; "
+             "bank %d train records = %d corrections + %d anchors; guard %s." %
+             (rnd["collect"]["episodes"], study["collect_offsets"] - 1,
+              rnd["collect"]["successes"] / max(1, rnd["collect"]["episodes"]), b["records"], b["corrections"], b["anchors"],
+              rnd["decision"].upper()))
+    det = study["determinism"]
+    L.append("")
+    L.append("Replay determinism: %d of %d re-run episodes differ from the recorded ones (0 means the paired "
+             "comparison below is against exactly the recorded outcome)." % (det["control_mismatches"], det["episodes"]))
+    L.append("")
+    L.append("## Link 1 — signal quality: are the bank's targets better than the nominal actions?")
+    L.append("")
+    L.append("Per record: the recorded episode is re-run with the same offset and noise seed; at the record's step the "
+             "bank's first-action target ã_t is executed instead of a_t; π₀ continues with the recorded noise stream. "
+             "Δ = intervention − recorded, paired per record (ΔSR ∈ {−1, 0, 1}; ΔCost in cost units; sign test "
+             "on the non-tied records, exact two-sided; 95 % percentile bootstrap CI of the mean, 2000 resamples). "
+             "The placebo executes a fresh draw of π₀ at the same step: what any one-step perturbation does.")
+    L.append("")
+    L.append("Replayed per group (cap %d): %s." % (study["cap_per_group"], ", ".join(
+        "%s %d/%d" % (k, v["replayed"], v["records"]) for k, v in sorted(study["signal_groups"].items()))))
+    stage_keys = ["stage:" + s for s in STAGES]
+    for title, keys in [("By stage (paper bins), all triggered records", stage_keys),
+                        ("Admitted vs. dropped by admission", ["triggered:admitted", "triggered:dropped", "triggered:all"]),
+                        ("Admitted triggered records by η bucket", ["eta_bucket:" + x for x in ["reject", "low", "med", "high"]]),
+                        ("By stage under the calibrated bins (re-staged by lead)", ["calibrated_stage:" + s for s in STAGES])]:
+        rows = comparison_rows(sig, keys, "target_vs_recorded")
+        if rows:
+            L.append("")
+            L.append("**%s — target vs. recorded**" % title)
+            L.append("")
+            L.append(HEADER)
+            L += rows
+    for title, which in [("Target vs. placebo (is ã_t better than any perturbation?)", "target_vs_placebo"),
+                         ("Placebo vs. recorded (the noise floor)", "placebo_vs_recorded")]:
+        rows = comparison_rows(sig, stage_keys + ["triggered:all", "anchor:admitted"], which)
+        if rows:
+            L.append("")
+            L.append("**%s**" % title)
+            L.append("")
+            L.append(HEADER)
+            L += rows
+    L.append("")
+    L.append("Quiet anchors have ã_t = a_t; their row is the placebo against the recorded action (is the anchored "
+             "action better than another draw of π₀?).")
+    L.append("")
+    ts = study["time_scale"]
+    L.append("## Link 5 — time scale")
+    L.append("")
+    es = ts["episode_steps"]
+    lead = ts["triggered_lead_steps"]
+    L.append("Episode length (steps): median %s, p10 %s, p90 %s, max %s (the arena's limit is 300, VLA-Arena's too; "
+             "1 step = %.2f s)." % (es.get("p50"), es.get("p10"), es.get("p90"), es.get("max"), ts["control_dt_s"]))
+    if lead.get("n"):
+        ls = ts["triggered_lead_seconds"]
+        L.append("Lead of the %d triggered pre-crossing records: median %g steps (%.2f s), p10 %g, p90 %g, max %g steps "
+                 "(%.2f s). The paper's bins: S1_early lead ≥ 30 steps (1.5 s), S2_mid ≥ 15 (App. E.1.3)." %
+                 (lead["n"], lead["p50"], ls["p50"], lead["p10"], lead["p90"], lead["max"], ls["max"]))
+    L.append("")
+    cal = ts["calibration"]
+    th = cal.get("thresholds", {})
+    cst = cal.get("statistics", {})
+    L.append("`admit::calibrate` on the same store proposes risk threshold %s and bins %s (from the median "
+             "pre-crossing trigger lead %s steps); notes: %s." % (th.get("risk_threshold"), json.dumps(th.get("stage_bins")),
+                                                                  cst.get("triggered_lead", {}).get("p50"),
+                                                                  "; ".join(cal.get("notes", [])) or "none"))
+    L.append("")
+    L.append("| stage | records (paper bins) | triggered (paper bins) | rows (calibrated) | triggered (calibrated) |")
+    L.append("|---|---|---|---|---|")
+    for s in STAGES:
+        L.append("| %s | %d | %d | %s | %s |" % (s, ts["records_by_stage_paper_bins"].get(s, 0),
+                                               ts["triggered_by_stage_paper_bins"].get(s, 0),
+                                               cst.get("stage_rows", {}).get(s, "–"),
+                                               cst.get("stage_triggered_rows", {}).get(s, "–")))
+    L.append("")
+    L.append("(The paper-bin counts are the derive stage's train fold, offset 0 excluded; the calibrated counts are "
+             "calibrate's own over every episode of the store, offset 0 included.)")
+    L.append("")
+    L.append("## Link 4 — headroom: which base failures could a collision correction address?")
+    L.append("")
+    L.append("π₀ observe-only on L1/L2 × five tasks, %d offsets each (the demo's evaluation seeds, tuning split). A "
+             "failure 'with contact' had some cost step; 'teacher before' means the CBF teacher fired before the "
+             "first costly step." % study["headroom"]["offsets"])
+    L.append("")
+    L.append("| task | episodes | successes | success with contact | failures | with contact | of which teacher before | "
+             "without contact | timeout (300 steps) | ended early |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|")
+    tot = {}
+    for t, c in sorted(study["headroom"]["per_task"].items()):
+        cols = ["episodes", "successes", "success_with_contact", "failures", "fail_contact", "fail_contact_teacher_before",
+                "fail_no_contact", "fail_timeout", "fail_early_end"]
+        for k in cols:
+            tot[k] = tot.get(k, 0) + c.get(k, 0)
+        L.append("| %s | %s |" % (t, " | ".join(str(c.get(k, 0)) for k in cols)))
+    L.append("| all | %s |" % " | ".join(str(tot.get(k, 0)) for k in ["episodes", "successes", "success_with_contact", "failures",
+                                                                        "fail_contact", "fail_contact_teacher_before",
+                                                                        "fail_no_contact", "fail_timeout", "fail_early_end"]))
+    L.append("")
+    L.append("## Not measured by this program")
+    L.append("")
+    L.append("Link 2 (learning: the gap to the target closed by the adapter, drift budget) and link 3 (transfer), and "
+             "therefore no recipe was chosen and the test split (offsets 50–99) was never evaluated.")
+    L.append("")
+    if figs:
+        L.append("## Figures")
+        L.append("")
+        for p in figs:
+            L.append("![%s](%s)" % (os.path.basename(p), os.path.basename(p)))
+        L.append("")
+    tmp = argv[2] + ".tmp"
+    with open(tmp, "w") as f:
+        f.write("\n".join(L) + "\n")
+    os.replace(tmp, argv[2])
+    print("study_report.py: wrote", argv[2], *figs)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
