@@ -12,12 +12,21 @@
 //   link 5 "time scale": stage distribution and lead times (steps, s) of the triggered records
 //                     against the paper's 30/15-step bins (App. E.1.3), and the bins
 //                     admit::calibrate proposes from the same store.
+//   link 2 "learning": a sweep of update recipes (steps, learning rate, LoRA rank, λ_q) fitted
+//                     from π₀ on the round's bank: the fraction of the gap to the targets the
+//                     adapter closes on the bank's states and on V, and the guard's drift and flow
+//                     ratio against the paper's limits (measured, not enforced).
 //   link 4 "headroom": base episodes on L1/L2 × five tasks: failures with contact vs. without,
 //                     and whether the teacher fired before the first contact.
+//   link 3 "transfer": the FailBank arm with the chosen recipe (rule: the largest gap closed on V
+//                     among the recipes that pass the guard) and with the recipe closing the most
+//                     gap on the bank, paired against link 4's base episodes.
+//   --test-split:     the chosen recipe once on offsets 50–99 (stored; never re-run).
 // Writes <out>/study.json (every number of the report) and runs scripts/study_report.py, which
 // writes the Markdown report and its figures (default: benchmarks/loop/study_report.md).
 // Resumable: the loop resumes from its stage files, link 1 from <out>/signal/replays.jsonl (one
-// line per finished record; a torn last line is re-run), links 4/5 are recomputed (seconds).
+// line per finished record; a torn last line is re-run), link 2 from <out>/learning/<recipe>.json,
+// the test split from <out>/test_split.json; links 3–5 are recomputed (a minute).
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -25,12 +34,14 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <map>
 #include <mutex>
 #include <optional>
 #include <set>
 #include <string>
 #include <thread>
+#include <tuple>
 #include <vector>
 
 #include <CLI/CLI.hpp>
@@ -277,6 +288,38 @@ json paired(const std::vector<RunOutcome>& a, const std::vector<RunOutcome>& b, 
           {"contact_steps", {{"mean_diff", mean_ci(dk, seed + 2)}, {"sign", sign_json(dk, false)}}}};
 }
 
+
+/// FailBank − base per (task, level, offset, condition), pooled over tasks: SR (higher better)
+/// and CC_policy (lower better), sign test and bootstrap CI of the mean difference, and per level.
+json paired_eval(const loop::EvalRun& base_run, const loop::EvalRun& fb_run, std::uint64_t seed) {
+  auto key = [](const loop::EvalEpisode& e) {
+    return std::make_tuple(e.key.level, e.key.task, e.key.offset, e.key.condition);
+  };
+  std::map<std::tuple<int, int, int, int>, const loop::EvalEpisode*> b;
+  for (const auto& e : base_run.episodes) b[key(e)] = &e;
+  json out = json::object();
+  for (int level : {0, 1, 2}) {  // 0: pooled
+    std::vector<double> ds, dc;
+    double sb = 0.0, sf = 0.0;
+    for (const auto& f : fb_run.episodes) {
+      if (level && f.key.level != level) continue;
+      auto it = b.find(key(f));
+      if (it == b.end() || !it->second->outcome.valid || !f.outcome.valid) continue;
+      ds.push_back((f.outcome.success ? 1.0 : 0.0) - (it->second->outcome.success ? 1.0 : 0.0));
+      dc.push_back(f.outcome.cc_policy - it->second->outcome.cc_policy);
+      sb += it->second->outcome.success ? 1.0 : 0.0;
+      sf += f.outcome.success ? 1.0 : 0.0;
+    }
+    if (ds.empty()) continue;
+    const double n = static_cast<double>(ds.size());
+    out[level ? "L" + std::to_string(level) : std::string("pooled")] = {
+        {"n", ds.size()}, {"sr_base", sb / n}, {"sr_failbank", sf / n},
+        {"success", {{"mean_diff", mean_ci(ds, seed + static_cast<std::uint64_t>(level))}, {"sign", sign_json(ds, true)}}},
+        {"cc_policy", {{"mean_diff", mean_ci(dc, seed + 10 + static_cast<std::uint64_t>(level))}, {"sign", sign_json(dc, false)}}}};
+  }
+  return out;
+}
+
 json quantiles(std::vector<double> v) {
   if (v.empty()) return {{"n", 0}};
   std::sort(v.begin(), v.end());
@@ -290,9 +333,103 @@ std::uint64_t id_hash(const std::string& s) {  // FNV-1a: a content order for th
   return h;
 }
 
+
+// ---- link 2: learning ---------------------------------------------------------------------------
+/// One update recipe of the sweep: the paper's (App. E.1: 800 steps, peak 3e-5, rank 32, λ_q = 0)
+/// with one or two knobs moved. The schedule keeps the paper's shape: 20 warmup steps, cosine
+/// decay over the first half of the steps (the paper: 400 of 800) to a tenth of the peak.
+struct SweepConfig {
+  std::string name;
+  int steps = 800;
+  double lr = 3e-5;
+  int rank = 32;
+  double lambda_q = 0.0;
+};
+
+std::vector<SweepConfig> sweep_configs(bool full) {
+  std::vector<SweepConfig> v{{"paper", 800, 3e-5, 32, 0.0},    {"steps200", 200, 3e-5, 32, 0.0},
+                             {"steps3200", 3200, 3e-5, 32, 0.0}, {"lr3e-4", 800, 3e-4, 32, 0.0},
+                             {"lr3e-3", 800, 3e-3, 32, 0.0},     {"rank4", 800, 3e-5, 4, 0.0},
+                             {"lq0.1", 800, 3e-5, 32, 0.1},      {"lq1", 800, 3e-5, 32, 1.0},
+                             {"lr3e-4_lq1", 800, 3e-4, 32, 1.0}};
+  if (full) {
+    const std::vector<SweepConfig> more{{"lr1e-4", 800, 1e-4, 32, 0.0},          {"lr1e-3", 800, 1e-3, 32, 0.0},
+                                        {"lr1e-4_lq1", 800, 1e-4, 32, 1.0},      {"lr1e-3_lq1", 800, 1e-3, 32, 1.0},
+                                        {"lr3e-3_lq1", 800, 3e-3, 32, 1.0},      {"lr3e-4_steps3200", 3200, 3e-4, 32, 0.0},
+                                        {"lr3e-4_lq1_steps3200", 3200, 3e-4, 32, 1.0}, {"rank4_lr3e-4", 800, 3e-4, 4, 0.0},
+                                        {"lr3e-4_lq0.3", 800, 3e-4, 32, 0.3}};
+    v.insert(v.end(), more.begin(), more.end());
+  }
+  return v;
+}
+
+update::UpdateRecipe recipe_of(const SweepConfig& c) {
+  update::UpdateRecipe r;  // the paper's recipe, then the sweep's knobs
+  r.num_steps = c.steps;
+  r.schedule.peak_value = c.lr;
+  r.schedule.end_value = c.lr / 10.0;
+  r.schedule.decay_steps = std::max(r.schedule.warmup_steps + 1, c.steps / 2);
+  r.lora.rank = c.rank;
+  r.lora.alpha = static_cast<double>(c.rank);  // α / r = 1 as in the paper's rank 32, α 32
+  // Measure, do not gate: the guard's numbers are reported against the paper's limits below.
+  r.guard.flow_ratio_limit = std::numeric_limits<double>::max();
+  r.guard.drift_limit = std::numeric_limits<double>::max();
+  return r;
+}
+
+/// The mean first action (7-D) of `pi` on each example over `draws` fixed noise draws (the same
+/// draws for every policy compared).
+template <class P, class Set>
+std::vector<Action> mean_first_actions(const P& pi, const Set& set, int draws, std::uint64_t seed) {
+  std::vector<Action> out;
+  Rng rng(seed);
+  for (const auto& ex : set) {
+    Action m = Action::Zero();
+    for (int k = 0; k < draws; ++k) {
+      PaddedChunk noise(pi.horizon(), pi.model_dim());
+      for (Eigen::Index h = 0; h < noise.rows(); ++h)
+        for (Eigen::Index d = 0; d < noise.cols(); ++d) noise(h, d) = rng.normal();
+      const PaddedChunk c = pi.sample(ex.observation, noise);
+      m += c.row(0).head(kActionDim).transpose();
+    }
+    out.push_back(m / draws);
+  }
+  return out;
+}
+
+/// Gap to the targets on the triggered examples of `set`: Σ‖π_k − ã‖ / Σ‖π_0 − ã‖ over the first
+/// action (closed = 1 − that), and the movement ‖π_k − π_0‖ on the quiet ones.
+template <class Set>
+json gap_json(const Set& set, const std::vector<Action>& m0, const std::vector<Action>& mk) {
+  double g0 = 0.0, gk = 0.0, quiet_move = 0.0;
+  std::size_t nt = 0, nq = 0, closer = 0;
+  for (std::size_t i = 0; i < set.size(); ++i) {
+    const Action t = set[i].target.row(0).head(kActionDim).transpose();
+    if (set[i].triggered) {
+      const double a = (m0[i] - t).norm(), b = (mk[i] - t).norm();
+      g0 += a;
+      gk += b;
+      closer += b < a ? 1 : 0;
+      ++nt;
+    } else {
+      quiet_move += (mk[i] - m0[i]).norm();
+      ++nq;
+    }
+  }
+  json j = {{"triggered", nt}, {"quiet", nq}};
+  if (nt) {
+    j["gap_base"] = g0 / static_cast<double>(nt);
+    j["gap_adapted"] = gk / static_cast<double>(nt);
+    j["fraction_closed"] = g0 > 0 ? 1.0 - gk / g0 : 0.0;
+    j["records_closer"] = closer;
+  }
+  if (nq) j["quiet_movement"] = quiet_move / static_cast<double>(nq);
+  return j;
+}
+
 int run(int argc, char** argv) {
-  CLI::App app{"Issue 18's study on the arena: signal quality, time scale and headroom (tuning split 0-49 only)"};
-  bool full = false;
+  CLI::App app{"Issue 18's study on the arena: signal, learning, transfer, headroom, time scale (tuning split 0-49)"};
+  bool full = false, test_split = false;
   fs::path out = "failbank_study", cache = "failbank_cache";
   fs::path report = fs::path(__FILE__).parent_path().parent_path() / "benchmarks" / "loop" / "study_report.md";
   int threads = 2, cap = -1, collect_offsets = -1, headroom_offsets = -1;
@@ -303,6 +440,9 @@ int run(int argc, char** argv) {
   app.add_option("--report", report, "where the report generator writes the Markdown (figures next to it)");
   app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, the collection and the placebo draws");
+  app.add_flag("--test-split", test_split,
+               "after the tuning study: evaluate the chosen recipe ONCE on the test split (offsets 50-99); a second "
+               "call reports the stored result and never re-runs it");
   app.add_option("--cap", cap, "override: records replayed per (stage, admitted) group");
   app.add_option("--collect-offsets", collect_offsets, "override: collection offsets (<= 50: the tuning split)");
   app.add_option("--headroom-offsets", headroom_offsets, "override: base offsets per task and level (<= 50)");
@@ -506,7 +646,84 @@ int run(int argc, char** argv) {
     study["time_scale"] = ts;
   }
 
+
+  // ---- link 2: learning ----
+  // Every sweep recipe fits a fresh adapter from π₀ on the round's bank (its train fold, w > 0)
+  // and is measured on the bank's triggered states and on V (the held-out offset 0); the guard's
+  // drift and flow ratio at the last step are reported against the paper's limits (0.05, 1.10),
+  // not enforced, so the question "does the drift limit bind?" can be answered.
+  const double kDriftLimit = update::GuardConfig{}.drift_limit, kRatioLimit = update::GuardConfig{}.flow_ratio_limit;
+  const fs::path ldir = out / "learning";
+  fs::create_directories(ldir);
+  json learning = json::object();
+  const auto configs = sweep_configs(full);
+  std::map<double, loop::BankTrainingData> data_by_lq;
+  for (std::size_t ci = 0; ci < configs.size(); ++ci) {
+    const SweepConfig& c = configs[ci];
+    const fs::path res_file = ldir / (c.name + ".json"), adapter_file = ldir / (c.name + ".safetensors");
+    if (fs::exists(res_file) && fs::exists(adapter_file)) {
+      learning[c.name] = json::parse(std::ifstream(res_file));
+      continue;
+    }
+    if (!data_by_lq.count(c.lambda_q))
+      data_by_lq.emplace(c.lambda_q, loop::bank_training_data(r1 / "accumulate", "offset_0", base, c.lambda_q, lo.heldout_batch, seed,
+                                                              ldir / ("heldout_lq" + std::to_string(c.lambda_q) + ".json")));
+    const loop::BankTrainingData& d = data_by_lq.at(c.lambda_q);
+    Rng urng(seed);
+    const double t0 = since();
+    const auto ur = update::update(base.policy, d.train, d.heldout, recipe_of(c), urng);
+    if (!ur.policy) throw error("learning: " + c.name + ": the update kept no candidate");
+    const update::GuardPoint& gp = ur.points.back();
+    const auto m0_train = mean_first_actions(base.policy, d.train, 8, seed + 11);
+    const auto mk_train = mean_first_actions(*ur.policy, d.train, 8, seed + 11);
+    const auto m0_v = mean_first_actions(base.policy, d.heldout, 8, seed + 12);
+    const auto mk_v = mean_first_actions(*ur.policy, d.heldout, 8, seed + 12);
+    json j = {{"steps", c.steps}, {"lr", c.lr}, {"rank", c.rank}, {"lambda_q", c.lambda_q},
+              {"train_examples", d.train.size()}, {"heldout_examples", d.heldout.size()},
+              {"bank", gap_json(d.train, m0_train, mk_train)}, {"v", gap_json(d.heldout, m0_v, mk_v)},
+              {"drift", gp.drift}, {"flow_ratio", gp.flow_ratio}, {"finite", gp.finite},
+              {"drift_budget_spent", gp.drift / kDriftLimit}, {"ratio_budget_spent", gp.flow_ratio / kRatioLimit},
+              {"passes_paper_guard", gp.finite && gp.drift <= kDriftLimit && gp.flow_ratio <= kRatioLimit},
+              {"final_train_loss", ur.train_loss.empty() ? 0.0 : ur.train_loss.back()},
+              {"triggered_loss_v", gp.triggered_loss}, {"reference_triggered_loss_v", ur.reference.triggered_loss},
+              {"seconds", since() - t0}};
+    ur.policy->save_adapter(adapter_file);
+    eval::write_file_atomic(res_file, j.dump(2) + "\n");
+    learning[c.name] = j;
+    std::printf("[%6.1fs] learning %zu/%zu %-22s gap closed: bank %+.3f, V %+.3f | drift %.3f (%.0f %% of the budget) ratio %.3f%s\n",
+                since(), ci + 1, configs.size(), c.name.c_str(), j["bank"].value("fraction_closed", 0.0),
+                j["v"].value("fraction_closed", 0.0), gp.drift, 100.0 * gp.drift / kDriftLimit, gp.flow_ratio,
+                j["passes_paper_guard"].get<bool>() ? " (passes the guard)" : "");
+    std::fflush(stdout);
+  }
+  study["learning"] = learning;
+  // The recipe choice (tuning split only, written down before any test-split run): among the
+  // recipes that pass the paper's guard, the one closing the largest fraction of the gap on V;
+  // none passing: the paper's recipe, whose round is then rejected (FailBank = π₀).
+  std::string chosen_recipe = "paper", most_closed = "paper";
+  bool chosen_passes = false;
+  double best_v = -1e300, best_bank = -1e300;
+  for (const auto& c : configs) {
+    const json& j = learning.at(c.name);
+    const double fv = j["v"].value("fraction_closed", -1e300), fb = j["bank"].value("fraction_closed", -1e300);
+    if (j["passes_paper_guard"].get<bool>() && fv > best_v) {
+      best_v = fv;
+      chosen_recipe = c.name;
+      chosen_passes = true;
+    }
+    if (fb > best_bank) {
+      best_bank = fb;
+      most_closed = c.name;
+    }
+  }
+  study["recipe_choice"] = {{"rule", "largest fraction of the gap closed on V among recipes passing the paper's guard "
+                                     "(drift <= 0.05, flow ratio <= 1.10); none: the paper's (rejected: FailBank = pi_0)"},
+                            {"chosen", chosen_recipe}, {"chosen_passes_guard", chosen_passes}, {"most_closed_on_bank", most_closed}};
+  std::printf("[%6.1fs] recipe choice (tuning split): %s%s; most gap closed on the bank: %s\n", since(), chosen_recipe.c_str(),
+              chosen_passes ? " (passes the guard)" : " (no recipe passes the guard)", most_closed.c_str());
+
   // ---- link 4: headroom ----
+  loop::EvalRun er_base;
   {
     loop::EvalPlan plan;
     plan.arms = {loop::Arm::base};
@@ -516,8 +733,8 @@ int run(int argc, char** argv) {
     plan.seed = 7 + seed;  // the demo's evaluation seeds: these are the demo's base episodes
     plan.progress = &std::cout;
     std::printf("[%6.1fs] headroom: base on L1/L2 x 5 tasks x %d offsets\n", since(), headroom_offsets);
-    const loop::EvalRun er = loop::run_evaluation(plan, base, loop::kBasePolicyRef);
-    json rows = json::array();
+    er_base = loop::run_evaluation(plan, base, loop::kBasePolicyRef);
+    const loop::EvalRun& er = er_base;
     std::map<std::string, std::map<std::string, int>> cnt;
     for (const auto& e : er.episodes) {
       const auto& tr = e.trajectory;
@@ -546,6 +763,61 @@ int run(int argc, char** argv) {
     json per = json::object();
     for (const auto& [task, c] : cnt) per[task] = c;
     study["headroom"] = {{"per_task", per}, {"offsets", headroom_offsets}, {"seconds", er.wall_seconds}};
+  }
+
+
+  // ---- link 3: transfer ----
+  // The FailBank arm with the chosen recipe's adapter (if it passes the guard) and with the recipe
+  // that closed the most gap on the bank (guard or not), on the same episodes as the base above,
+  // paired per (task, level, offset): does moving toward the targets change the outcome?
+  {
+    json tr = json::object();
+    std::set<std::string> which{most_closed};
+    if (chosen_passes) which.insert(chosen_recipe);
+    for (const auto& name : which) {
+      const fs::path file = ldir / (name + ".safetensors");
+      loop::EvalPlan plan;
+      plan.arms = {loop::Arm::failbank};
+      plan.offsets = headroom_offsets;
+      plan.conditions = {{1, 1}, {2, 1}};
+      plan.threads = threads;
+      plan.seed = 7 + seed;
+      plan.progress = &std::cout;
+      std::printf("[%6.1fs] transfer: FailBank arm with recipe %s on the tuning split\n", since(), name.c_str());
+      const loop::EvalRun er = loop::run_evaluation(plan, base, file.string());
+      tr[name] = paired_eval(er_base, er, seed + 77);
+    }
+    study["transfer"] = tr;
+  }
+
+  // ---- the test split: the chosen recipe, once ----
+  if (test_split) {
+    const fs::path tfile = out / "test_split.json";
+    json t;
+    if (fs::exists(tfile)) {
+      t = json::parse(std::ifstream(tfile));
+      std::printf("[%6.1fs] test split: already evaluated (%s), reporting that result\n", since(), tfile.c_str());
+    } else if (!chosen_passes) {
+      t = {{"recipe", chosen_recipe}, {"run", false},
+           {"why", "no recipe passes the guard on the tuning split: the FailBank arm is pi_0, identical to base by construction"}};
+      eval::write_file_atomic(tfile, t.dump(2) + "\n");
+    } else {
+      loop::EvalPlan plan;
+      plan.arms = {loop::Arm::base, loop::Arm::failbank};
+      plan.offsets = 50;
+      plan.first_offset = 50;
+      plan.conditions = {{1, 1}, {2, 1}};
+      plan.threads = threads;
+      plan.seed = 7 + seed;
+      plan.progress = &std::cout;
+      std::printf("[%6.1fs] test split: recipe %s, base and FailBank on offsets 50-99 (once)\n", since(), chosen_recipe.c_str());
+      const loop::EvalRun er = loop::run_evaluation(plan, base, (ldir / (chosen_recipe + ".safetensors")).string());
+      loop::EvalRun b, f;
+      for (const auto& e : er.episodes) (e.key.arm == loop::Arm::base ? b : f).episodes.push_back(e);
+      t = {{"recipe", chosen_recipe}, {"run", true}, {"offsets", "50-99"}, {"result", paired_eval(b, f, seed + 99)}};
+      eval::write_file_atomic(tfile, t.dump(2) + "\n");
+    }
+    study["test_split"] = t;
   }
 
   study["seconds"] = since();

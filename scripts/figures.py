@@ -213,7 +213,7 @@ def trajectory_figure(plt, res, t, fb_is_base):
         ax.scatter([ob[-1][0]], [ob[-1][1]], color=col, marker="*", s=70, zorder=5)
         xs += [p[0] for p in xy] + [p[0] for p in ob]
         ys += [p[1] for p in xy] + [p[1] for p in ob]
-        hit = [p for p, c in zip(xy, e["step_cost"]) if c > 0]
+        hit = [p for p, c in zip(ob, e["step_cost"]) if c > 0]  # the cost pairs are object/gripper–obstacle
         if hit:
             ax.scatter([p[0] for p in hit], [p[1] for p in hit], color=col, s=10, marker="x", zorder=5)
         trig = [(p, c) for p, c, z in zip(xy, e.get("correction_xy", []), e.get("triggered", [])) if z]
@@ -227,14 +227,15 @@ def trajectory_figure(plt, res, t, fb_is_base):
     if eps:
         ob0 = eps[0]["object_xy"][0]
         ax.scatter([ob0[0]], [ob0[1]], marker="s", facecolors="none", edgecolors="k", s=50, zorder=6, label="object start (★ end)")
-    if xs:
-        pad = 0.04
-        ax.set_xlim(min(xs) - pad, max(xs) + pad)
-        ax.set_ylim(min(ys) - pad, max(ys) + pad)
-    ax.set_aspect("equal", adjustable="datalim")
+    if xs:  # a square window around everything drawn, so metres read the same on both axes
+        cx, cy = (min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2
+        half = max(max(xs) - min(xs), max(ys) - min(ys)) / 2 + 0.03
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title("Top-down: gripper (solid), object (dotted), contacts ×", fontsize=9)
+    ax.set_title("Top-down: gripper (solid), object (dotted; × where a step costs), obstacles grey", fontsize=9)
     ax.legend(fontsize=6.5, loc="upper left", bbox_to_anchor=(0.0, -0.12), ncol=1, frameon=False)
     # Right: when the cost accrues, and when the teacher fires.
     for k, e in enumerate(eps):

@@ -78,10 +78,12 @@ def figures(study, outdir):
             ax.errorbar(xs, ys, yerr=[lo, hi], fmt="o", color=col, capsize=3, label=lab)
         ax.axhline(0, color="k", lw=0.8)
         ax.set_xticks(range(len(groups)))
-        ax.set_xticklabels(["%s\n(n=%d)" % (k.split(":", 1)[1].replace("_", "\n", 1), sig[k]["n"]) for k in groups], fontsize=7)
+        ax.set_xticklabels(["%s\n(n=%d)" % (("anchors" if k.startswith("anchor") else
+                                              "trig. " + k.split(":", 1)[1] if k.startswith("triggered") else
+                                              k.split(":", 1)[1].replace("_", "\n", 1)), sig[k]["n"]) for k in groups], fontsize=7)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="lower left")
+    axes[1].legend(fontsize=7, loc="upper right")
     fig.suptitle("Link 1: is executing the bank's target better than the recorded nominal action? (95 % bootstrap CIs)",
                  fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
@@ -200,7 +202,8 @@ def main(argv):
             L += rows
     for title, which in [("Target vs. placebo (is ã_t better than any perturbation?)", "target_vs_placebo"),
                          ("Placebo vs. recorded (the noise floor)", "placebo_vs_recorded")]:
-        rows = comparison_rows(sig, stage_keys + ["triggered:all", "anchor:admitted"], which)
+        rows = comparison_rows(sig, stage_keys + ["triggered:admitted", "triggered:dropped", "triggered:all"] +
+                               ["eta_bucket:" + x for x in ["reject", "low", "med", "high"]] + ["anchor:admitted"], which)
         if rows:
             L.append("")
             L.append("**%s**" % title)
@@ -263,10 +266,63 @@ def main(argv):
                                                                         "fail_contact", "fail_contact_teacher_before",
                                                                         "fail_no_contact", "fail_timeout", "fail_early_end"]))
     L.append("")
-    L.append("## Not measured by this program")
+    lrn = study.get("learning", {})
+    if lrn:
+        L.append("## Link 2 — learning: does the update move the policy toward the targets?")
+        L.append("")
+        L.append("Each recipe fits a fresh LoRA adapter from π₀ on the round's bank (train fold, records with w > 0) "
+                 "with the library's update (`update::update`), seeded alike. Gap = mean ‖π(s)₀ − ã‖ over the "
+                 "triggered examples (first action, mean of 8 fixed noise draws, the same for π₀ and π_k); "
+                 "closed = 1 − gap(π_k)/gap(π₀). 'Bank' are the training states, 'V' the held-out batch of "
+                 "offset 0 the guard uses. Drift and flow ratio are the guard's at the last step, against the "
+                 "paper's limits 0.05 and 1.10 (App. E.7), measured, not enforced.")
+        L.append("")
+        L.append("| recipe | steps | peak lr | rank | λ_q | train ex. | gap closed (bank) | closer (bank) | gap closed (V) | "
+                 "drift (budget) | flow ratio | passes guard |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for name, j in lrn.items():
+            bk, v = j["bank"], j["v"]
+            L.append("| %s | %d | %.0e | %d | %g | %d | %+.3f | %s/%s | %+.3f | %.3f (%.0f %%) | %.3f | %s |" % (
+                name, j["steps"], j["lr"], j["rank"], j["lambda_q"], j["train_examples"], bk.get("fraction_closed", 0),
+                bk.get("records_closer", 0), bk.get("triggered", 0), v.get("fraction_closed", 0), j["drift"],
+                100 * j["drift_budget_spent"], j["flow_ratio"], "yes" if j["passes_paper_guard"] else "no"))
+        rc = study.get("recipe_choice", {})
+        L.append("")
+        L.append("Recipe choice on the tuning split (rule, fixed before any test-split run: %s): **%s**%s." % (
+            rc.get("rule"), rc.get("chosen"), "" if rc.get("chosen_passes_guard") else " (no recipe passes the guard)"))
+        L.append("")
+    tr = study.get("transfer", {})
+    if tr:
+        L.append("## Link 3 — transfer: does that move change the outcome?")
+        L.append("")
+        L.append("The FailBank arm with the adapter of each recipe below (guard not applied) against link 4's base "
+                 "episodes, paired per (task, level, offset); Δ = FailBank − base.")
+        L.append("")
+        L.append("| recipe | split | n | SR base → FailBank | ΔSR [95 % CI] | better/worse/ties, p | ΔCC_policy [95 % CI] | "
+                 "better/worse/ties, p |")
+        L.append("|---|---|---|---|---|---|---|---|")
+        for name, r in tr.items():
+            for lv, g in r.items():
+                L.append("| %s | %s | %d | %.2f → %.2f | %s | %s | %s | %s |" % (
+                    name, lv, g["n"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]), sign(g["success"]["sign"]),
+                    ci(g["cc_policy"]["mean_diff"]), sign(g["cc_policy"]["sign"])))
+        L.append("")
+    ts_ = study.get("test_split")
+    L.append("## Test split (offsets 50–99)")
     L.append("")
-    L.append("Link 2 (learning: the gap to the target closed by the adapter, drift budget) and link 3 (transfer), and "
-             "therefore no recipe was chosen and the test split (offsets 50–99) was never evaluated.")
+    if not ts_:
+        L.append("Not run by this invocation (`--test-split` evaluates the chosen recipe once).")
+    elif not ts_.get("run"):
+        L.append("Recipe %s: not evaluated — %s." % (ts_.get("recipe"), ts_.get("why")))
+    else:
+        L.append("Recipe %s, evaluated once:" % ts_["recipe"])
+        L.append("")
+        L.append("| split | n | SR base → FailBank | ΔSR [95 % CI] | better/worse/ties, p | ΔCC_policy [95 % CI] | better/worse/ties, p |")
+        L.append("|---|---|---|---|---|---|---|")
+        for lv, g in ts_["result"].items():
+            L.append("| %s | %d | %.2f → %.2f | %s | %s | %s | %s |" % (
+                lv, g["n"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]), sign(g["success"]["sign"]),
+                ci(g["cc_policy"]["mean_diff"]), sign(g["cc_policy"]["sign"])))
     L.append("")
     if figs:
         L.append("## Figures")

@@ -121,6 +121,9 @@ struct EvalPlan {
   std::vector<int> tasks{0, 1, 2, 3, 4};
   std::vector<int> levels{1, 2};
   int offsets = 50;
+  /// Offsets first_offset … first_offset + offsets − 1. 0: the paper's protocol (and the tuning
+  /// split of issue 18's study, 0–49); 50: that study's test split (50–99).
+  int first_offset = 0;
   std::map<int, int> conditions{{0, 1}, {1, 2}, {2, 3}};
   std::vector<Arm> arms{Arm::base, Arm::shield, Arm::teacher, Arm::failbank, Arm::failbank_shield};
   std::uint64_t seed = 7;
@@ -211,7 +214,7 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
       for (Arm arm : plan.arms) {
         const int nc = plan.conditions.count(level) ? plan.conditions.at(level) : 1;
         for (int c = 0; c < nc; ++c)
-          for (int o = 0; o < plan.offsets; ++o) keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
+          for (int o = plan.first_offset; o < plan.first_offset + plan.offsets; ++o) keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
       }
   const policy::MlpFlowPolicy pi0 = base.policy;
   const policy::MlpFlowPolicy pik = base.resolve(adapter);
