@@ -45,6 +45,114 @@ HEADER = ("| group | n | recorded SR | ΔSR mean [95 % CI] | better/worse/ties (
           "better/worse/ties (sign test) |\n|---|---|---|---|---|---|---|")
 
 
+def git_commit(path):
+    import subprocess
+    try:
+        d = os.path.dirname(os.path.abspath(path))
+        c = subprocess.run(["git", "-C", d, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", d, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip()
+        return c + ("+uncommitted changes" if dirty else "")
+    except Exception:  # not a checkout: the report says so
+        return "unknown"
+
+
+def significant(c, metric, alpha=0.05):
+    """'better' / 'worse' / 'no difference' of a paired comparison at alpha (sign test)."""
+    s = c[metric]["sign"]
+    if s["p"] >= alpha:
+        return "no significant difference"
+    return "better" if s["better"] > s["worse"] else "worse"
+
+
+def answer_lines(study):
+    """The report's answers: every verdict word is computed from the numbers it quotes."""
+    sig = study["signal"]
+    A = []
+    link_ok = {}
+    adm = sig.get("triggered:admitted")
+    if adm and "target_vs_recorded" in adm:
+        c, p = adm["target_vs_recorded"], adm["target_vs_placebo"]
+        v = [significant(c, "success"), significant(c, "cost")]
+        verdict = "Yes" if "better" in v and "worse" not in v else ("No, worse" if "worse" in v else "Not measurably")
+        vp = [significant(p, "success"), significant(p, "cost")]
+        link_ok[1] = "better" in vp and "worse" not in vp
+        A.append("1. **Are the targets better than the nominal actions where they are admitted?** %s. On %d admitted "
+                 "corrections (recorded SR of their episodes %.2f), executing ã_t instead of a_t changes SR by %s "
+                 "(sign test p = %s: %s) and cost by %s (p = %s: %s). Against the placebo (a fresh π₀ draw at the "
+                 "same step) ã_t is: SR %s (p = %s), cost %s (p = %s)." % (
+                     verdict, adm["n"], adm["recorded_sr"], ci(c["success"]["mean_diff"]), fmt_p(c["success"]["sign"]["p"]), v[0],
+                     ci(c["cost"]["mean_diff"]), fmt_p(c["cost"]["sign"]["p"]), v[1], vp[0], fmt_p(p["success"]["sign"]["p"]),
+                     vp[1], fmt_p(p["cost"]["sign"]["p"])))
+    allt = sig.get("triggered:all")
+    if allt and "target_vs_placebo" in allt:
+        p = allt["target_vs_placebo"]
+        A.append("   Over all %d replayed triggered records (admitted or not), ã_t against the placebo: ΔSR %s (p = %s), "
+                 "ΔCost %s (p = %s)." % (allt["n"], ci(p["success"]["mean_diff"]), fmt_p(p["success"]["sign"]["p"]),
+                                        ci(p["cost"]["mean_diff"]), fmt_p(p["cost"]["sign"]["p"])))
+    lrn = study.get("learning", {})
+    if "paper" in lrn:
+        j = lrn["paper"]
+        fb, fv = j["bank"].get("fraction_closed", 0), j["v"].get("fraction_closed", 0)
+        binds = ("the drift limit binds" if j["drift"] > 0.05 and j["flow_ratio"] <= 1.10 else
+                 "the flow-ratio limit binds" if j["flow_ratio"] > 1.10 and j["drift"] <= 0.05 else
+                 "both limits bind" if j["drift"] > 0.05 else "the guard passes")
+        best = max(lrn.items(), key=lambda kv: kv[1]["bank"].get("fraction_closed", -1e9))
+        passing = [v["bank"].get("fraction_closed", 0) for v in lrn.values() if v["passes_paper_guard"]]
+        link_ok[2] = fv > 0 and j["passes_paper_guard"]
+        A.append("2. **Does the update move the policy toward them?** The paper's recipe closes %+.1f %% of the gap on "
+                 "the bank's own states and %+.1f %% on V (%s), spending %.0f %% of the drift budget (drift %.3f, flow "
+                 "ratio %.3f: %s). The most gap closed on the bank in the sweep is %+.1f %% (%s), at drift %.3f and "
+                 "%+.1f %% on V; the recipes that pass the guard close at most %s on the bank." % (
+                     100 * fb, 100 * fv, "toward V's targets" if fv > 0 else "away from V's targets", 100 * j["drift_budget_spent"],
+                     j["drift"], j["flow_ratio"], binds, 100 * best[1]["bank"].get("fraction_closed", 0), best[0],
+                     best[1]["drift"], 100 * best[1]["v"].get("fraction_closed", 0),
+                     ("%+.1f %%" % (100 * max(passing))) if passing else "– (none passes)"))
+    tr = study.get("transfer", {})
+    if tr:
+        parts = []
+        for name, r in tr.items():
+            g = r.get("pooled")
+            if g:
+                parts.append("%s: SR %.2f → %.2f, ΔSR %s (p = %s), ΔCC_policy %s (p = %s)" % (
+                    name, g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]), fmt_p(g["success"]["sign"]["p"]),
+                    ci(g["cc_policy"]["mean_diff"]), fmt_p(g["cc_policy"]["sign"]["p"])))
+        ch = study.get("recipe_choice", {}).get("chosen")
+        g = tr.get(ch, {}).get("pooled")
+        link_ok[3] = bool(g) and significant(g, "success") == "better"
+        A.append("3. **Does that move change the outcome?** On the tuning split (pooled L1+L2; the recipe passing the "
+                 "guard, and the one moving most toward the bank's targets): " + "; ".join(parts) + ".")
+    names = {1: "link 1 (the admitted targets are not better than a perturbation of the nominal action)",
+             2: "link 2 (the paper's update does not move π toward held-out targets within the guard)",
+             3: "link 3 (the chosen recipe does not raise SR significantly)"}
+    broken = [k for k in sorted(link_ok) if not link_ok[k]]
+    hd = study.get("headroom", {}).get("per_task", {})
+    fails = sum(c.get("failures", 0) for c in hd.values())
+    fc = sum(c.get("fail_contact", 0) for c in hd.values())
+    ft = sum(c.get("fail_contact_teacher_before", 0) for c in hd.values())
+    ts = study.get("time_scale", {})
+    trig = ts.get("triggered_by_stage_paper_bins", {})
+    ntrig = sum(trig.values())
+    early = trig.get("S1_early", 0) + trig.get("S2_mid", 0)
+    A.append("4. **Where does the chain break?** %s. Context: of %d base failures, %d had a contact (%d with the "
+             "teacher firing before it), %d none (link 4); of %d triggered records only %d fall in S1/S2 under the "
+             "paper's bins (median lead %s steps; link 5)." % (
+                 ("First at " + names[broken[0]] + (", then at " + ", ".join(names[k].split(" (")[0] for k in broken[1:])
+                                                     if broken[1:] else "")) if broken else "Nowhere measured here",
+                 fails, fc, ft, fails - fc, ntrig, early, ts.get("triggered_lead_steps", {}).get("p50")))
+    ts_ = study.get("test_split")
+    if ts_ and ts_.get("run"):
+        g = ts_["result"]["pooled"]
+        A.append("5. **Test split (offsets 50–99, chosen recipe %s, evaluated once):** SR %.2f → %.2f, ΔSR %s "
+                 "(p = %s), ΔCC_policy %s (p = %s), n = %d paired episodes." % (
+                     ts_["recipe"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]),
+                     fmt_p(g["success"]["sign"]["p"]), ci(g["cc_policy"]["mean_diff"]), fmt_p(g["cc_policy"]["sign"]["p"]),
+                     g["n"]))
+    elif ts_:
+        A.append("5. **Test split:** not evaluated: %s." % ts_.get("why"))
+    else:
+        A.append("5. **Test split:** not yet evaluated (`--test-split`).")
+    return A
+
 def figures(study, outdir):
     try:
         import matplotlib
@@ -163,8 +271,13 @@ def main(argv):
     L.append("# Does FailBank improve a policy, and when? (issue 18 study, %s mode)" % study["protocol"])
     L.append("")
     L.append("Generated by `scripts/study_report.py` from `study.json` of `%s` (base sha256 %.16s…, %.0f s, "
-             "peak RSS %.0f MiB). Tuning split only (offsets 0–49); the test split 50–99 was not run." %
+             "peak RSS %.0f MiB). Links 1–5 use the tuning split only (offsets 0–49); the test split (50–99) appears only in its own section." %
              (study["command"], study["base_sha256"], study["seconds"], study["peak_rss_mib"]))
+    L.append("Code: commit %s. Reproduce: `%s`." % (git_commit(argv[2]), study["command"]))
+    L.append("")
+    L.append("## Answers")
+    L.append("")
+    L += answer_lines(study)
     L.append("")
     rnd = study["round"]
     b = rnd["bank"]

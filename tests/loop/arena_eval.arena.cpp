@@ -111,3 +111,46 @@ TEST_CASE("arena evaluation of a clear start holding still has no CC_init", "[lo
   CHECK(e.outcome.cc_init == 0.0);
   CHECK(e.outcome.cc_policy == 0.0);
 }
+
+// The trajectory figure's scene (issue 18): every evaluated episode carries its obstacles'
+// footprints (after settling and at the end), the goal region and, per step, the teacher's flag
+// and correction; EvalPlan::first_offset moves the offsets (the study's test split is 50–99).
+TEST_CASE("arena evaluation records the scene, the teacher's corrections and honours first_offset", "[loop][arena]") {
+  const ArenaBase& base = test::untrained_base();
+  EvalPlan plan;
+  plan.tasks = {2};
+  plan.levels = {1};
+  plan.offsets = 1;
+  plan.first_offset = 50;
+  plan.conditions = {{1, 1}};
+  plan.arms = {Arm::base, Arm::shield, Arm::failbank};
+  const EvalRun run = run_evaluation(plan, base, kBasePolicyRef);
+  REQUIRE(run.episodes.size() == 3);
+  arena::Arena env(2, 1);
+  env.reset(50);
+  for (const auto& e : run.episodes) {
+    CHECK(e.key.offset == 50);
+    CHECK(e.outcome.offset == 50);
+    const Trajectory& t = e.trajectory;
+    REQUIRE(t.obstacles_start.size() == env.obstacle_count());
+    REQUIRE(t.obstacles_end.size() == env.obstacle_count());
+    CHECK(t.obstacles_start[0].center[0] == Approx(env.hazard_box(0).center.x()));
+    CHECK(t.obstacles_start[0].name == env.hazard_names()[0]);
+    CHECK(t.goal_center[0] == Approx(env.container_position().x()));
+    CHECK(t.goal_radius > 0.0);
+    REQUIRE(t.triggered.size() == t.cost.size());
+    REQUIRE(t.correction.size() == t.cost.size());
+    for (std::size_t i = 0; i < t.triggered.size(); ++i)
+      if (!t.triggered[i]) CHECK((t.correction[i][0] == 0.0 && t.correction[i][1] == 0.0));
+  }
+  // The collapse figure's JSON: shield, FailBank and the base of the same key, with their scenes.
+  const nlohmann::json j = collapse_trajectories(run);
+  REQUIRE(j.contains("episodes"));
+  REQUIRE(j["episodes"].size() == 3);
+  CHECK(j["episodes"][2]["arm"] == "base");
+  for (const auto& e : j["episodes"]) {
+    CHECK(e["obstacles_start"].size() == env.obstacle_count());
+    CHECK(e["goal"]["radius"].get<double>() > 0.0);
+    CHECK(e["triggered"].size() == e["step_cost"].size());
+  }
+}
