@@ -495,7 +495,9 @@ int run(int argc, char** argv) {
 
   // ---- link 1: which records to replay ----
   // Every triggered record grouped by (stage, admitted), and the admitted quiet anchors; at most
-  // `cap` per group, the first by a hash of record_id (a content order, not file order).
+  // `cap` per group, the first by a hash of (offset, row): a content order, not file order, and
+  // not record_id, whose episode id carries the collection's clock and pid.
+  auto content_key = [](const Rec& r) { return std::to_string(r.offset) + ":" + std::to_string(r.row); };
   std::map<std::string, std::vector<const Rec*>> groups;
   for (const Rec& r : recs) {
     if (r.triggered) groups[r.stage + (r.admitted ? "|admitted" : "|dropped")].push_back(&r);
@@ -504,8 +506,8 @@ int run(int argc, char** argv) {
   std::vector<const Rec*> chosen;
   json group_sizes = json::object();
   for (auto& [g, v] : groups) {
-    std::sort(v.begin(), v.end(), [](const Rec* a, const Rec* b) {
-      return std::make_pair(id_hash(a->record_id), a->record_id) < std::make_pair(id_hash(b->record_id), b->record_id);
+    std::sort(v.begin(), v.end(), [&](const Rec* a, const Rec* b) {
+      return std::make_pair(id_hash(content_key(*a)), content_key(*a)) < std::make_pair(id_hash(content_key(*b)), content_key(*b));
     });
     group_sizes[g] = {{"records", v.size()}, {"replayed", std::min<std::size_t>(v.size(), static_cast<std::size_t>(cap))}};
     for (std::size_t i = 0; i < v.size() && i < static_cast<std::size_t>(cap); ++i) chosen.push_back(v[i]);
@@ -559,7 +561,7 @@ int run(int argc, char** argv) {
       json j = {{"record_id", r.record_id}};
       if (r.triggered) j["target"] = to_json(replay(base, lo.task, lo.level, e.offset, e.seed, r.row, r.target, std::nullopt));
       j["placebo"] = to_json(replay(base, lo.task, lo.level, e.offset, e.seed, r.row, std::nullopt,
-                                    seed * 0x9E3779B97F4A7C15ULL ^ id_hash(r.record_id)));
+                                    seed * 0x9E3779B97F4A7C15ULL ^ id_hash(content_key(r))));
       std::lock_guard<std::mutex> lock(wmu);
       app_out << j.dump() << '\n' << std::flush;
       finished[r.record_id] = j;
