@@ -187,7 +187,7 @@ def figures(study, outdir):
         ax.axhline(0, color="k", lw=0.8)
         ax.set_xticks(range(len(groups)))
         ax.set_xticklabels(["%s\n(n=%d)" % (("anchors" if k.startswith("anchor") else
-                                              "trig. " + k.split(":", 1)[1] if k.startswith("triggered") else
+                                              "triggered\n" + k.split(":", 1)[1] if k.startswith("triggered") else
                                               k.split(":", 1)[1].replace("_", "\n", 1)), sig[k]["n"]) for k in groups], fontsize=7)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
@@ -246,9 +246,12 @@ def figures(study, outdir):
     ax.bar(tasks, fc, label="failures with contact", color="tab:red")
     ax.bar(tasks, fn, bottom=fc, label="failures without contact", color="tab:gray")
     ax.bar(tasks, sc, bottom=[a + b for a, b in zip(fc, fn)], label="successes with contact", color="tab:orange", alpha=0.6)
+    clean = [per[t].get("successes", 0) - per[t].get("success_with_contact", 0) for t in tasks]
+    ax.bar(tasks, clean, bottom=[a + b + c for a, b, c in zip(fc, fn, sc)], label="successes without contact",
+           color="tab:green", alpha=0.35)
     ax.set_ylabel("base episodes")
     ax.set_title("Link 4: which base episodes a collision correction could help at all", fontsize=10)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     p = os.path.join(outdir, "fig_study_headroom.png")
     fig.savefig(p, dpi=120)
@@ -399,6 +402,14 @@ def main(argv):
                 name, j["steps"], j["lr"], j["rank"], j["lambda_q"], j["train_examples"], bk.get("fraction_closed", 0),
                 bk.get("records_closer", 0), bk.get("triggered", 0), v.get("fraction_closed", 0), j["drift"],
                 100 * j["drift_budget_spent"], j["flow_ratio"], "yes" if j["passes_paper_guard"] else "no"))
+        vps = study["round"].get("candidate", {}).get("metrics", {}).get("validation_points", [])
+        if vps and "paper" in lrn:
+            L.append("")
+            L.append("The loop's own update of this round (the paper's recipe through `loop::GuardedUpdate`, its own "
+                     "seeding of adapter init and batches) ended at drift %.3f and flow ratio %.3f; the sweep's `paper` "
+                     "row, the same recipe seeded by the study, at %.3f and %.3f: the seed-to-seed spread of the drift "
+                     "is of that order." % (vps[-1]["quiet_drift"], vps[-1]["quiet_flow_ratio"], lrn["paper"]["drift"],
+                                            lrn["paper"]["flow_ratio"]))
         rc = study.get("recipe_choice", {})
         L.append("")
         L.append("Recipe choice on the tuning split (rule, fixed before any test-split run: %s): **%s**%s." % (
