@@ -50,7 +50,10 @@ def git_commit(path):
     try:
         d = os.path.dirname(os.path.abspath(path))
         c = subprocess.run(["git", "-C", d, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", d, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout.strip()
+        top = subprocess.run(["git", "-C", d, "rev-parse", "--show-toplevel"], capture_output=True, text=True, check=True).stdout.strip()
+        # The code the numbers come from; the report's own files do not count.
+        dirty = subprocess.run(["git", "-C", top, "status", "--porcelain", "--untracked-files=no", "--", "include", "examples",
+                                "scripts"], capture_output=True, text=True).stdout.strip()
         return c + ("+uncommitted changes" if dirty else "")
     except Exception:  # not a checkout: the report says so
         return "unknown"
