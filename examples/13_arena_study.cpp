@@ -447,7 +447,7 @@ int run(int argc, char** argv) {
   app.add_option("--collect-offsets", collect_offsets, "override: collection offsets (<= 50: the tuning split)");
   app.add_option("--headroom-offsets", headroom_offsets, "override: base offsets per task and level (<= 50)");
   CLI11_PARSE(app, argc, argv);
-  if (cap <= 0) cap = full ? 400 : 60;
+  if (cap <= 0) cap = full ? 1000 : 150;
   if (collect_offsets <= 0) collect_offsets = full ? 50 : 30;
   if (headroom_offsets <= 0) headroom_offsets = full ? 50 : 10;
   if (collect_offsets > 50 || headroom_offsets > 50)

@@ -305,7 +305,9 @@ def main(argv):
              "on the non-tied records, exact two-sided; 95 % percentile bootstrap CI of the mean, 2000 resamples). "
              "The placebo executes a fresh draw of π₀ at the same step: what any one-step perturbation does.")
     L.append("")
-    L.append("Replayed per group (cap %d): %s." % (study["cap_per_group"], ", ".join(
+    L.append("Replayed per group (cap %d; a group above the cap is a subsample, the first records by a hash of "
+             "(offset, row): with cap 60, two subsamples of the 169 S3 records gave ΔSR −0.167 and −0.017, so "
+             "subsampled groups carry that much more noise than their CIs show): %s." % (study["cap_per_group"], ", ".join(
         "%s %d/%d" % (k, v["replayed"], v["records"]) for k, v in sorted(study["signal_groups"].items()))))
     stage_keys = ["stage:" + s for s in STAGES]
     for title, keys in [("By stage (paper bins), all triggered records", stage_keys),
