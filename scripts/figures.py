@@ -107,9 +107,9 @@ def rounds_figure(plt, res, rounds):
     a1b.bar([i + w / 2 for i in x], cc, w, color="tab:red", alpha=0.75, label="collection CC / episode")
     for i, r in enumerate(rounds):
         b = r["bank"]
-        a1.text(i, max(sr) * 1.02 + 2, "%s\nbank %d = %d corr. + %d anch." %
+        a1.text(i, max(sr) * 1.02 + 2, "%s\nbank %d\n%d corr. + %d anch." %
                 ("ACCEPT" if r["decision"] == "accept" else "REJECT", b["records"], b.get("corrections", 0), b.get("anchors", 0)),
-                ha="center", va="bottom", fontsize=7)
+                ha="center", va="bottom", fontsize=7 if len(rounds) <= 3 else 5)
     a1.set_ylim(0, max(100.0, max(sr) * 1.35 + 10))
     a1b.set_ylim(0, max(cc) * 1.6 + 1e-9)
     a1.set_xlim(-0.8, len(ks) - 0.2)
@@ -124,6 +124,8 @@ def rounds_figure(plt, res, rounds):
     # Right: the guard's two tests at every validation point, as a fraction of their limits.
     drift_lim, ratio_lim = 0.05, 1.10
     any_pt = False
+    n_bars = sum(len(r.get("candidate", {}).get("metrics", {}).get("validation_points", [])) for r in rounds)
+    labels = n_bars <= 3  # values inside the bars only while they fit
     for i, r in enumerate(rounds):
         m = r.get("candidate", {}).get("metrics", {})
         drift_lim = m.get("quiet_action_drift_limit", drift_lim)
@@ -136,10 +138,14 @@ def rounds_figure(plt, res, rounds):
             q = vp.get("quiet_flow_ratio")
             if d is not None:
                 a2.bar(i + off - wd / 2, d / drift_lim, wd, color="tab:purple", label="drift / %.2f" % drift_lim if not any_pt else None)
-                a2.text(i + off - wd / 2, d / drift_lim + 0.03, "%.3f\nstep %d" % (d, vp.get("step", 0)), ha="center", fontsize=7)
+                if labels:
+                    a2.text(i + off - wd / 2, min(d / drift_lim / 2, 0.45), "drift\n%.3f\nstep %d" % (d, vp.get("step", 0)), ha="center",
+                            va="center", fontsize=7, color="white")
             if q is not None:
                 a2.bar(i + off + wd / 2, q / ratio_lim, wd, color="tab:green", label="flow ratio / %.2f" % ratio_lim if not any_pt else None)
-                a2.text(i + off + wd / 2, q / ratio_lim + 0.03, "%.3f" % q, ha="center", fontsize=7)
+                if labels:
+                    a2.text(i + off + wd / 2, min(q / ratio_lim / 2, 0.45), "ratio\n%.3f" % q, ha="center", va="center", fontsize=7,
+                            color="white")
             any_pt = True
     a2.axhline(1.0, color="k", ls="--", lw=1, label="limit (above: rejected)")
     a2.set_xticks(x)
