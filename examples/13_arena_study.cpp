@@ -434,7 +434,9 @@ int run(int argc, char** argv) {
   fs::path report = fs::path(__FILE__).parent_path().parent_path() / "benchmarks" / "loop" / "study_report.md";
   int threads = 2, cap = -1, collect_offsets = -1, headroom_offsets = -1;
   std::uint64_t seed = 0;
-  app.add_flag("--full", full, "the full study (< 60 min on 2 cores); default: the reduced one (< 10 min)");
+  app.add_flag("--full", full,
+               "the full study (50 collection and base offsets, every record replayed; not yet timed); default: the "
+               "reduced one (2.5 min from scratch on this 2-core machine)");
   app.add_option("--out", out, "study directory (resumable)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--report", report, "where the report generator writes the Markdown (figures next to it)");
@@ -442,7 +444,7 @@ int run(int argc, char** argv) {
   app.add_option("--seed", seed, "seed of the base, the collection and the placebo draws");
   app.add_flag("--test-split", test_split,
                "after the tuning study: evaluate the chosen recipe ONCE on the test split (offsets 50-99); a second "
-               "call reports the stored result and never re-runs it");
+               "call with the same --out reports the stored result and never re-runs it (a fresh --out would: don't)");
   app.add_option("--cap", cap, "override: records replayed per (stage, admitted) group");
   app.add_option("--collect-offsets", collect_offsets, "override: collection offsets (<= 50: the tuning split)");
   app.add_option("--headroom-offsets", headroom_offsets, "override: base offsets per task and level (<= 50)");

@@ -462,6 +462,16 @@ def main(argv):
                 lv, g["n"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]), sign(g["success"]["sign"]),
                 ci(g["cc_policy"]["mean_diff"]), sign(g["cc_policy"]["sign"])))
     L.append("")
+    L.append("## Not measured here")
+    L.append("")
+    L.append("- A placebo adapter (e.g. SHAM: the same recipe on the bank with the targets replaced by the nominal "
+             "actions) at the chosen recipe's drift, which would say whether a test-split gain comes from the bank's "
+             "signal or from any small perturbation of π₀.")
+    L.append("- The full mode (`--full`: 50 collection offsets, every record replayed, 50 base offsets per task), "
+             "more than one collected round, other seeds of the base, and the generic second environment.")
+    L.append("- Re-deriving the bank with the calibrated thresholds (risk threshold and bins together) and "
+             "re-running admission, learning and transfer on it; link 5 only re-stages the replayed records by lead.")
+    L.append("")
     if figs:
         L.append("## Figures")
         L.append("")

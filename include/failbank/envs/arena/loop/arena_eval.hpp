@@ -214,7 +214,8 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
       for (Arm arm : plan.arms) {
         const int nc = plan.conditions.count(level) ? plan.conditions.at(level) : 1;
         for (int c = 0; c < nc; ++c)
-          for (int o = plan.first_offset; o < plan.first_offset + plan.offsets; ++o) keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
+          for (int o = plan.first_offset; o < plan.first_offset + plan.offsets; ++o)
+            keys.push_back({task, level, o, c, arm, eval_seed(plan, task, level, o, c)});
       }
   const policy::MlpFlowPolicy pi0 = base.policy;
   const policy::MlpFlowPolicy pik = base.resolve(adapter);
