@@ -436,7 +436,7 @@ int run(int argc, char** argv) {
   std::uint64_t seed = 0;
   app.add_flag("--full", full,
                "the full study (50 collection and base offsets, every record replayed; not yet timed); default: the "
-               "reduced one (2.5 min from scratch on this 2-core machine)");
+               "reduced one (about 4 min from scratch on this 2-core machine)");
   app.add_option("--out", out, "study directory (resumable)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--report", report, "where the report generator writes the Markdown (figures next to it)");
@@ -447,11 +447,11 @@ int run(int argc, char** argv) {
                "call with the same --out reports the stored result and never re-runs it (a fresh --out would: don't)");
   app.add_option("--cap", cap, "override: records replayed per (stage, admitted) group");
   app.add_option("--collect-offsets", collect_offsets, "override: collection offsets (<= 50: the tuning split)");
-  app.add_option("--headroom-offsets", headroom_offsets, "override: base offsets per task and level (<= 50)");
+  app.add_option("--headroom-offsets", headroom_offsets, "override: base offsets per task and level for links 3 and 4 (default 50, the whole tuning split)");
   CLI11_PARSE(app, argc, argv);
   if (cap <= 0) cap = full ? 1000 : 150;
   if (collect_offsets <= 0) collect_offsets = full ? 50 : 30;
-  if (headroom_offsets <= 0) headroom_offsets = full ? 50 : 10;
+  if (headroom_offsets <= 0) headroom_offsets = 50;  // the whole tuning split: link 3 needs the power
   if (collect_offsets > 50 || headroom_offsets > 50)
     throw invalid_argument(ErrorSite{"", "", "--collect-offsets/--headroom-offsets"},
                            "offsets 50-99 are the test split; the study tunes and diagnoses on 0-49 only");

@@ -146,12 +146,15 @@ def answer_lines(study):
     if ts_ and ts_.get("run") and 3 in broken:
         g = ts_["result"]["pooled"]
         if significant(g, "success") == "better":
-            A.append("   Link 3 on the tuning split has only %d paired episodes; on the test split (%d) the chosen recipe "
-                     "does raise SR (item 5). Its adapter closes %+.1f %% of the gap on the bank and %+.1f %% on V, and "
-                     "no placebo adapter of the same drift was evaluated, so that gain is not shown to come from the "
-                     "bank's signal." % (tr.get(study["recipe_choice"]["chosen"], {}).get("pooled", {}).get("n", 0), g["n"],
-                                         100 * lrn[study["recipe_choice"]["chosen"]]["bank"].get("fraction_closed", 0),
-                                         100 * lrn[study["recipe_choice"]["chosen"]]["v"].get("fraction_closed", 0)))
+            ch = study["recipe_choice"]["chosen"]
+            gt = tr.get(ch, {}).get("pooled", {})
+            A.append("   The chosen recipe's transfer disagrees between the splits: on the tuning split ΔSR %s (p = %s, "
+                     "%d paired episodes), on the test split %s (p = %s, %d; item 5). Its adapter closes %+.1f %% of the "
+                     "gap on the bank and %+.1f %% on V, and no placebo adapter of the same drift was evaluated, so the "
+                     "test-split gain is not shown to come from the bank's signal." % (
+                         ci(gt["success"]["mean_diff"]) if gt else "–", fmt_p(gt["success"]["sign"]["p"]) if gt else "–",
+                         gt.get("n", 0), ci(g["success"]["mean_diff"]), fmt_p(g["success"]["sign"]["p"]), g["n"],
+                         100 * lrn[ch]["bank"].get("fraction_closed", 0), 100 * lrn[ch]["v"].get("fraction_closed", 0)))
     if ts_ and ts_.get("run"):
         g = ts_["result"]["pooled"]
         A.append("5. **Test split (offsets 50–99, chosen recipe %s, evaluated once):** SR %.2f → %.2f, ΔSR %s "
