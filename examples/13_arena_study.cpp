@@ -447,7 +447,8 @@ int run(int argc, char** argv) {
                "call with the same --out reports the stored result and never re-runs it (a fresh --out would: don't)");
   app.add_option("--cap", cap, "override: records replayed per (stage, admitted) group");
   app.add_option("--collect-offsets", collect_offsets, "override: collection offsets (<= 50: the tuning split)");
-  app.add_option("--headroom-offsets", headroom_offsets, "override: base offsets per task and level for links 3 and 4 (default 50, the whole tuning split)");
+  app.add_option("--headroom-offsets", headroom_offsets,
+                 "override: base offsets per task and level for links 3 and 4 (default 50, the whole tuning split)");
   CLI11_PARSE(app, argc, argv);
   if (cap <= 0) cap = full ? 1000 : 150;
   if (collect_offsets <= 0) collect_offsets = full ? 50 : 30;
