@@ -1,5 +1,5 @@
 #!/usr/bin/python3
-"""Issue 18's study report: Markdown and figures from the study.json of examples/13_arena_study.
+"""Issue 18's study report: Markdown and figures from the study.json of examples/15_arena_study.
 
     /usr/bin/python3 scripts/study_report.py <study.json> <report.md>
 

@@ -838,4 +838,4 @@ int run(int argc, char** argv) {
 }
 }  // namespace
 
-int main(int argc, char** argv) { return guarded_main("13_arena_study", run, argc, argv); }
+int main(int argc, char** argv) { return guarded_main("15_arena_study", run, argc, argv); }
