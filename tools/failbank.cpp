@@ -8,11 +8,18 @@
 //   failbank calibrate STORE [--crossing-fraction 0.5] [--early-fraction 0.5]   (JSON on stdout)
 //   failbank export BANK OUT [--fold offset_0] [--quiet-weight L] [--model-dim 32] ...
 //   failbank guard EXPORT --candidate C.safetensors --reference R.safetensors
+//   failbank store gc STORE [--min-age S] [--dry-run]   (temp files of killed writers)
+//   failbank inspect STORE                               (episodes, steps, COMPLETE/partial, bytes)
+// Every command that writes refuses an output that overlaps an input or exists without its own
+// marker (records/output_guard.hpp) and publishes each output directory with one rename; blobs
+// are verified unless --no-verify-blobs.
 // derive, admit and sensitivity take --thresholds FILE (the JSON calibrate prints, or its
 // "thresholds" object); explicit flags override the file.
 // Errors print "failbank <command>: <message>" on stderr and exit non-zero.
 #include <CLI/CLI.hpp>
 
+#include <chrono>
+#include <cstdint>
 #include <cstdio>
 #include <exception>
 #include <filesystem>
@@ -27,6 +34,8 @@
 #include "failbank/admit/sensitivity.hpp"
 #include "failbank/bank/merge.hpp"
 #include "failbank/bank/export.hpp"
+#include "failbank/records/output_guard.hpp"
+#include "failbank/records/store_sweep.hpp"
 #include "failbank/update/external_guard.hpp"
 
 namespace fs = std::filesystem;
@@ -96,6 +105,16 @@ struct ThresholdFlags {
   }
 };
 
+/// A held-out offset as the release's `--folds` takes it: a non-negative decimal integer.
+void require_offset(const std::string& field, const std::string& v) {
+  if (v.empty() || v.size() > 18 || v.find_first_not_of("0123456789") != std::string::npos)
+    throw failbank::invalid_argument(failbank::ErrorSite{"", "", field},
+                                     "expected a non-negative integer initial-state offset, got '" + v + "'");
+}
+
+/// A fold directory name (offset_0): one plain path component.
+void require_fold(const std::string& field, const std::string& v) { failbank::records::require_plain_name(field, v); }
+
 void print_counts(const std::string& label, const BankCounts& c, double quiet_weight) {
   std::printf("%s: %zu records\n", label.c_str(), c.records);
   for (std::size_t i = 0; i < kStages.size(); ++i)
@@ -122,6 +141,49 @@ BankCounts count_file(const fs::path& file, double quiet_weight) {
   return total;
 }
 
+/// `inspect` of an episode store: every episode verified as derive reads it (checksums, lines,
+/// blobs); prints the counts and every refusal. False if any episode was refused.
+bool inspect_store(const fs::path& root) {
+  namespace rec = failbank::records;
+  rec::ReaderOptions ro;
+  ro.parse_steps = false;  // still parsed (and blobs checked): verify_blobs is on
+  rec::StoreReader reader(root, ro);
+  std::size_t steps = 0;
+  const auto scan = reader.for_each([&](rec::LoadedEpisode&& ep) { steps += static_cast<std::size_t>(ep.manifest.step_count); });
+  auto tree = [](const fs::path& dir, std::size_t& files, std::uintmax_t& bytes, std::size_t* temps) {
+    std::error_code ec;
+    if (!fs::is_directory(dir, ec)) return;
+    for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::recursive_directory_iterator(); it.increment(ec)) {
+      if (!it->is_regular_file(ec)) continue;
+      if (temps && rec::detail::temp_name_pid(it->path().filename().string()) != 0) {
+        ++*temps;
+        continue;
+      }
+      ++files;
+      bytes += it->file_size(ec);
+    }
+  };
+  std::size_t ep_files = 0, blob_files = 0, temps = 0, partial = 0;
+  std::uintmax_t ep_bytes = 0, blob_bytes = 0;
+  tree(reader.layout().episodes(), ep_files, ep_bytes, &temps);
+  tree(reader.layout().blobs(), blob_files, blob_bytes, &temps);
+  {
+    std::error_code ec;
+    for (fs::directory_iterator s(reader.layout().partial(), ec), end; !ec && s != end; s.increment(ec))
+      for (fs::directory_iterator e(s->path(), ec), end2; !ec && e != end2; e.increment(ec)) ++partial;
+  }
+  std::printf("%s: episode store\n", root.string().c_str());
+  std::printf("  episodes (COMPLETE, verified)  %zu\n", scan.episodes_loaded);
+  std::printf("  episodes refused               %zu\n", scan.refusals.size());
+  std::printf("  partial (unfinished, ignored)  %zu\n", partial);
+  std::printf("  steps                          %zu\n", steps);
+  std::printf("  episode bytes                  %ju in %zu files\n", static_cast<std::uintmax_t>(ep_bytes), ep_files);
+  std::printf("  blob bytes                     %ju in %zu blobs\n", static_cast<std::uintmax_t>(blob_bytes), blob_files);
+  std::printf("  temp files (failbank store gc) %zu\n", temps);
+  for (const auto& r : scan.refusals) std::fprintf(stderr, "refused: %s\n", r.message().c_str());
+  return scan.refusals.empty();
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -137,13 +199,26 @@ int main(int argc, char** argv) {
   derive->add_option("store", derive_store_path, "episode store root")->required();
   derive->add_option("--out", derive_out, "write derived/ here instead of into the store");
   derive->add_option("--fold", derive_folds, "held-out initial-state offset (repeatable; default 0)");
+  bool derive_no_verify = false, derive_allow_refused = false;
+  derive->add_flag("--no-verify-blobs", derive_no_verify,
+                   "skip the size + sha256 check of every referenced blob (on by default; for speed on a store "
+                   "verified otherwise)");
+  derive->add_flag("--allow-refused", derive_allow_refused,
+                   "derive the good episodes when some are refused (damaged, unfinished) and list them, as the "
+                   "release does (default: fail, naming each refused episode, and publish nothing)");
   derive_th.add(derive);
 
   // ---- merge ----
   auto* merge = app.add_subcommand("merge", "Stage 3: accumulate rounds into a bank (first round wins on record_id)");
   std::string merge_out, merge_fold = "offset_0";
   std::vector<std::string> merge_rounds;
-  merge->add_option("--out", merge_out, "bank directory (replaced)")->required();
+  merge->add_option("--out", merge_out,
+                    "bank directory: must not overlap a round; an existing one is replaced only if merge wrote it")
+      ->required();
+  bool merge_no_verify = false;
+  merge->add_flag("--no-verify-blobs", merge_no_verify,
+                  "skip hashing the rounds' blobs and checking that every referenced blob and episode exists "
+                  "(on by default)");
   merge->add_option("--round", merge_rounds, "TAG=ROOT, in round order (repeatable)")->required();
   bool merge_per_split = false;
   merge->add_option("--fold", merge_fold, "fold directory name");
@@ -162,6 +237,9 @@ int main(int argc, char** argv) {
   admit->add_option("--fold", admit_fold, "fold directory name");
   admit->add_option("--mode", admit_mode, "s1 | s1s2 (paper) | s1s2nr");
   admit->add_option("--thresholds", admit_th.file, "thresholds JSON (admission reads its identity eps and clip)");
+  bool admit_no_verify = false;
+  admit->add_flag("--no-verify-blobs", admit_no_verify,
+                  "skip checking every referenced blob (size + sha256) and episode of the source (on by default)");
   bool admit_release = false;
   admit->add_flag("--release-compat", admit_release,
                   "write the fold as the release's build_round_records.py does (json.dumps defaults for every "
@@ -171,7 +249,9 @@ int main(int argc, char** argv) {
   auto* inspect = app.add_subcommand("inspect", "counts by stage, triggered/quiet and weight mass");
   std::string inspect_path, inspect_fold = "offset_0";
   double inspect_quiet = 0.0;
-  inspect->add_option("path", inspect_path, "a .jsonl file, a fold directory or a root with derived/folds")->required();
+  inspect->add_option("path", inspect_path,
+                      "a .jsonl file, a fold directory, a root with derived/folds, or an episode store (episodes/)")
+      ->required();
   inspect->add_option("--fold", inspect_fold, "fold directory name when PATH is a root");
   inspect->add_option("--quiet-weight", inspect_quiet, "lambda_q for the weight mass");
 
@@ -182,6 +262,9 @@ int main(int argc, char** argv) {
   sens->add_option("store", sens_store, "episode store root")->required();
   sens->add_option("--heldout", sens_heldout, "held-out offset");
   sens->add_option("--mode", sens_mode, "admission mode");
+  bool sens_no_verify = false, sens_allow_refused = false;
+  sens->add_flag("--allow-refused", sens_allow_refused, "go on without the refused episodes (default: fail)");
+  sens->add_flag("--no-verify-blobs", sens_no_verify, "skip the blob check of every episode (on by default)");
   sens_th.add(sens);
 
   // ---- controls ----
@@ -221,6 +304,21 @@ int main(int argc, char** argv) {
   exp->add_option("--supervise-first-k", exp_opt.loss.supervise_first_k, "k of the weighted first-k loss");
   exp->add_option("--normaliser", exp_normaliser, "bank (paper Eq. 4) or batch (release)");
 
+  // ---- store gc ----
+  auto* store_cmd = app.add_subcommand("store", "episode store maintenance");
+  store_cmd->require_subcommand(1);
+  auto* gc = store_cmd->add_subcommand(
+      "gc", "remove the temp files and work directories of writers that were killed (never a live writer's)");
+  std::string gc_root;
+  long gc_min_age = 600;
+  bool gc_dry = false;
+  gc->add_option("store", gc_root, "store (or any output root) to sweep")->required();
+  gc->add_option("--min-age", gc_min_age,
+                 "seconds since a temp file's last write before it may go (default 600); a file is removed only "
+                 "if the pid in its name is not running here AND it is older than this")
+      ->check(CLI::NonNegativeNumber);
+  gc->add_flag("--dry-run", gc_dry, "list what would be removed, remove nothing");
+
   // ---- guard (verdict from an outside trainer's outputs on V) ----
   auto* grd = app.add_subcommand("guard", "paper App. E.7: accept/reject a candidate from its and the reference's outputs on V");
   std::string grd_export, grd_cand, grd_ref;
@@ -244,7 +342,10 @@ int main(int argc, char** argv) {
       command = "derive";
       DeriveOptions opt;
       opt.thresholds = derive_th.get();
+      for (const auto& f : derive_folds) require_offset("--fold", f);
       opt.heldout_offsets = derive_folds;
+      opt.verify_blobs = !derive_no_verify;
+      opt.fail_on_refusal = !derive_allow_refused;
       const auto s = derive_store(derive_store_path, opt, derive_out);
       std::printf("derived %zu records from %zu episodes\n", s.records, s.episodes);
       for (const auto& f : s.folds)
@@ -261,8 +362,10 @@ int main(int argc, char** argv) {
           throw failbank::invalid_argument(failbank::ErrorSite{"", "", "--round"}, "expected TAG=ROOT, got '" + r + "'");
         rounds.push_back({r.substr(0, eq), r.substr(eq + 1)});
       }
+      require_fold("--fold", merge_fold);
       failbank::bank::MergeOptions mopt;
       mopt.fold = merge_fold;
+      mopt.verify_blobs = !merge_no_verify;
       if (merge_per_split) mopt.dedup = failbank::bank::DedupScope::per_split;
       mopt.release_json = merge_release;
       const auto m = failbank::bank::merge_bank(rounds, merge_out, mopt);
@@ -277,6 +380,8 @@ int main(int argc, char** argv) {
       cfg.mode = parse_mode(admit_mode);
       if (!admit_th.file.empty()) cfg.thresholds = admit_th.get();
       cfg.thresholds.release_json_types = admit_release;
+      cfg.verify_sources = !admit_no_verify;
+      require_fold("--fold", admit_fold);
       const auto s = admit_store(admit_src, admit_dst, admit_fold, cfg);
       std::printf("admitted %zu of %zu train records (mode %s): dropped %zu by stage, %zu failed-episode; %zu "
                   "anchored, %zu real deltas; validation %zu passed through; self-check ok\n",
@@ -293,8 +398,12 @@ int main(int argc, char** argv) {
       for (const auto& w : s.warnings) std::fprintf(stderr, "failbank admit: warning: %s\n", w.c_str());
     } else if (*inspect) {
       command = "inspect";
+      require_fold("--fold", inspect_fold);
       fs::path p = inspect_path;
-      if (fs::is_regular_file(p)) {
+      if (!fs::exists(p)) throw failbank::io_error(failbank::ErrorSite{p.string(), "", ""}, "no such file or directory");
+      if (fs::is_directory(p / "episodes") && !fs::is_directory(p / "derived" / "folds" / inspect_fold)) {
+        if (!inspect_store(p)) return 1;
+      } else if (fs::is_regular_file(p)) {
         print_counts(p.string(), count_file(p, inspect_quiet), inspect_quiet);
       } else {
         if (fs::is_directory(p / "derived" / "folds")) p = p / "derived" / "folds" / inspect_fold;
@@ -308,10 +417,24 @@ int main(int argc, char** argv) {
       }
     } else if (*sens) {
       command = "sensitivity";
+      require_offset("--heldout", sens_heldout);
       std::vector<std::string> refusals;
-      const auto episodes = load_raw_episodes(sens_store, &refusals);
+      failbank::records::ReaderOptions ro;
+      ro.verify_blobs = !sens_no_verify;
+      const auto episodes = load_raw_episodes(sens_store, &refusals, ro);
       for (const auto& r : refusals) std::fprintf(stderr, "refused: %s\n", r.c_str());
+      if (!refusals.empty() && !sens_allow_refused)
+        throw failbank::format_error(failbank::ErrorSite{sens_store, "", ""},
+                                     std::to_string(refusals.size()) + " episode(s) refused (--allow-refused to go on)");
       if (episodes.empty()) throw failbank::format_error("no episode could be loaded from " + sens_store);
+      {
+        bool any = false;
+        for (const auto& e : episodes) any = any || e.outcome.offset == sens_heldout;
+        if (!any)
+          throw failbank::invalid_argument(failbank::ErrorSite{sens_store, "", "--heldout"},
+                                           "no episode has initial-state offset " + sens_heldout +
+                                               " (the held-out fold would be empty)");
+      }
       const auto rows = threshold_sensitivity(episodes, sens_heldout, parse_mode(sens_mode),
                                               paper_perturbations(sens_th.get()));
       std::fputs(format_sensitivity_table(rows).c_str(), stdout);
@@ -323,12 +446,14 @@ int main(int argc, char** argv) {
       for (const auto& r : c.refusals) std::fprintf(stderr, "refused: %s\n", r.c_str());
     } else if (*controls) {
       command = "controls";
+      require_fold("--fold", ctl_fold);
       const auto s = write_controls(ctl_src, ctl_dst, ctl_fold, ctl_seed, ctl_quiet);
       for (const auto& b : s.banks)
         std::printf("  %-16s changed %zu, lambda_q %g -> %s\n", std::string(control_name(b.control)).c_str(), b.changed,
                     b.quiet_weight, (fs::path(ctl_dst) / std::string(control_name(b.control))).string().c_str());
     } else if (*exp) {
       command = "export";
+      require_fold("--fold", exp_opt.fold);
       if (exp_normaliser != "bank" && exp_normaliser != "batch")
         throw failbank::invalid_argument(failbank::ErrorSite{"", "", "--normaliser"}, "expected bank or batch");
       exp_opt.loss.normaliser = exp_normaliser == "bank" ? failbank::update::Normaliser::bank : failbank::update::Normaliser::batch;
@@ -336,6 +461,17 @@ int main(int argc, char** argv) {
       std::printf("exported %zu train records (%zu with w = 0 left out) and V of %zu to %s: H %ld, D %ld, weight mass %.6g\n",
                   s.train_records, s.train_dropped_zero_weight, s.heldout_records, exp_out.c_str(), static_cast<long>(s.horizon),
                   static_cast<long>(s.model_dim), s.bank_weight_mass);
+    } else if (*gc) {
+      command = "store gc";
+      failbank::records::SweepOptions so;
+      so.min_age = std::chrono::seconds(gc_min_age);
+      so.dry_run = gc_dry;
+      const auto r = failbank::records::sweep_store(gc_root, so);
+      for (const auto& p : r.removed) std::printf("%s %s\n", gc_dry ? "would remove" : "removed", p.string().c_str());
+      std::printf("%s %zu temp entries (%ju bytes); kept %zu of live writers, %zu younger than %ld s; %zu .partial "
+                  "episodes (not removed)\n",
+                  gc_dry ? "would remove" : "removed", r.removed.size(), static_cast<std::uintmax_t>(r.bytes), r.kept_live,
+                  r.kept_young, gc_min_age, r.partial_episodes);
     } else if (*grd) {
       command = "guard";
       failbank::update::WeightedLossConfig lc;

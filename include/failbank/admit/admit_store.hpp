@@ -14,12 +14,15 @@
 // admission.json is added. Same records and values as the default mode.
 #include <filesystem>
 #include <string>
+#include <unordered_set>
 
 #include <nlohmann/json.hpp>
 
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/round.hpp"
+#include "failbank/records/episode_path.hpp"
+#include "failbank/records/output_guard.hpp"
 #include "failbank/records/python_dumps.hpp"
 
 namespace failbank::admit {
@@ -40,13 +43,27 @@ inline fs::path fold_path(const fs::path& root, const std::string& fold) { retur
 inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
                                      const AdmitConfig& cfg = {}) {
   cfg.thresholds.validate();
+  records::require_plain_name("fold", fold);
   const fs::path in_dir = detail::fold_path(src, fold);
   const fs::path train_in = in_dir / "train.jsonl";
   if (!fs::is_regular_file(train_in)) throw io_error(ErrorSite{train_in.string(), "", ""}, "no train fold to admit");
-  if (fs::exists(dst) && fs::equivalent(src, dst))
-    throw invalid_argument(ErrorSite{dst.string(), "", ""}, "destination must differ from the source");
+  // Fail closed on the output (records/output_guard.hpp): never the source, inside it or around
+  // it (nor its blobs/ or episodes/, symlinks resolved), and an existing destination or fold is
+  // replaced only if admit wrote it.
+  {
+    std::vector<fs::path> inputs{src};
+    for (const char* sub : {"blobs", "episodes"})
+      if (fs::exists(src / sub)) inputs.push_back(src / sub);
+    records::refuse_overlap("admit", dst, inputs);
+  }
   const fs::path out_dir = detail::fold_path(dst, fold);
-  records::detail::make_dirs(out_dir);
+  records::check_output_dir("admit", dst);
+  records::check_output_dir("admit", out_dir);
+  records::detail::make_dirs(dst);
+  records::write_marker(dst, "admit");
+  // The fold is built in a sibling work directory and published whole by one rename.
+  records::WorkDirGuard work{records::make_work_dir(out_dir)};
+  const fs::path& wdir = work.path;
 
   const bool release = cfg.thresholds.release_json_types;
   // Top-level derived/ files (schema_version.txt …) and the other folds' files, byte for byte
@@ -54,9 +71,10 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   for (const auto& e : fs::directory_iterator(src / "derived"))
     if (e.is_regular_file()) copy_file_atomic(e.path(), dst / "derived" / e.path().filename());
   for (const auto& e : fs::directory_iterator(in_dir)) {
-    if (!e.is_regular_file() || e.path().filename() == "train.jsonl") continue;
+    if (!e.is_regular_file() || e.path().filename() == "train.jsonl" || e.path().filename() == records::kWriterMarkerFile)
+      continue;
     if (release && e.path().extension() == ".jsonl") {
-      AtomicLineWriter w(out_dir / e.path().filename());
+      AtomicLineWriter w(wdir / e.path().filename());
       std::string spelled;
       for_each_line(e.path(), [&](std::string_view line, std::size_t n) {
         spelled.clear();
@@ -65,20 +83,57 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       });
       w.commit();
     } else {
-      copy_file_atomic(e.path(), out_dir / e.path().filename());
+      copy_file_atomic(e.path(), wdir / e.path().filename());
     }
   }
   link_store_data(src, dst);
 
+  // Sources of the admitted records: their blobs (hashed once each) and episodes must exist.
+  const records::BlobStore src_blobs(src / "blobs");
+  const bool check_blobs = cfg.verify_sources && fs::exists(src / "blobs");
+  const bool check_episodes = cfg.verify_sources && fs::exists(src / "episodes");
+  std::unordered_set<std::string> blobs_ok, episodes_ok;
+  auto verify_sources = [&](const records::DerivedRecord& d, std::size_t line_no) {
+    const ErrorSite site{train_in.string(), d.record_id, ""};
+    auto blob = [&](const records::BlobRef& r, const std::string& field) {
+      if (r.sha256.empty() && r.path.empty()) return;
+      if (blobs_ok.count(r.sha256)) return;
+      const std::string why = src_blobs.check(r);
+      if (!why.empty())
+        throw format_error(ErrorSite{train_in.string(), d.record_id, field},
+                           "line " + std::to_string(line_no) + ": " + why);
+      blobs_ok.insert(r.sha256);
+    };
+    if (check_blobs) {
+      for (const auto& [k, r] : d.observation_refs) blob(r, std::string(records::keys::observation_refs) + "." + k);
+      for (const auto& [k, r] : d.raw_observation_refs) blob(r, std::string(records::keys::raw_observation_refs) + "." + k);
+      if (d.nominal_action_chunk_ref) blob(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
+    }
+    const std::string key = d.bank_round.value_or("") + "/" + d.episode_id;
+    if (check_episodes && !episodes_ok.count(key)) {
+      const auto dir = records::source_episode_dir(src, d.episode_id, d.bank_round);
+      if (!dir) return;
+      const fs::path& ep = *dir;
+      std::error_code ec;
+      if (!fs::is_regular_file(ep / records::kCompleteFile, ec))
+        throw format_error(ErrorSite{ep.string(), d.record_id, records::keys::episode_id},
+                           "line " + std::to_string(line_no) + " of " + train_in.string() +
+                               ": the record's episode is gone from the source (no " +
+                               (fs::is_directory(ep, ec) ? "COMPLETE" : "episode directory") + ")");
+      episodes_ok.insert(key);
+    }
+  };
+
   AdmitStoreSummary out;
   AdmitStats& st = out.stats;
   {
-    AtomicLineWriter w(out_dir / "train.jsonl");
+    AtomicLineWriter w(wdir / "train.jsonl");
     const std::string file = train_in.string();
     records::DerivedRecord d;
     std::string spelled, target_text;
     for_each_line(train_in, [&](std::string_view line, std::size_t line_no) {
       parse_derived_line_into(line, train_in, line_no, d);
+      verify_sources(d, line_no);
       ++st.input;
       const AdmissionInput in = admission_input(d, file);
       if (!keep_record(in, cfg.thresholds)) {
@@ -110,7 +165,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     w.commit();
   }
   // The release's self-check reads the written round back (§4.5 step 6).
-  const fs::path written = out_dir / "train.jsonl";
+  const fs::path written = wdir / "train.jsonl";
   std::size_t n = 0;
   records::DerivedRecord back;  // reused: the parser keeps its strings and maps between lines
   for_each_line(written, [&](std::string_view line, std::size_t line_no) {
@@ -130,15 +185,15 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   if (n != st.kept)
     throw format_error(ErrorSite{written.string(), "", ""}, "self-check: read back " + std::to_string(n) +
                                                                  " records, wrote " + std::to_string(st.kept));
-  if (fs::is_regular_file(out_dir / "validation.jsonl"))
-    for_each_line(out_dir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
+  if (fs::is_regular_file(wdir / "validation.jsonl"))
+    for_each_line(wdir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
 
   if (auto w = eta_histogram_warning(st)) out.warnings.push_back(*w);
   nlohmann::json eta = nlohmann::json::object();
   for (std::size_t i = 0; i < kBucketNames.size(); ++i) eta[std::string(kBucketNames[i])] = st.eta_buckets[i];
   // The release writes no admission.json (build_round_records.py); the summary still carries it all.
   if (!release)
-    write_json_file(out_dir / "admission.json",
+    write_json_file(wdir / "admission.json",
                   nlohmann::json{{"mode", mode_name(cfg.mode)},
                                  {"source", fs::absolute(src).string()},
                                  {"fold", fold},
@@ -154,6 +209,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
                                  {"validation_records", out.validation_records},
                                  {"eta_buckets", eta},
                                  {"warnings", out.warnings}});
+  records::write_marker(wdir, "admit");
+  records::publish_dir(wdir, out_dir);
+  work.armed = false;
   return out;
 }
 

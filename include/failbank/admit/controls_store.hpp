@@ -13,6 +13,7 @@
 
 #include "failbank/admit/controls.hpp"
 #include "failbank/admit/derived_io.hpp"
+#include "failbank/records/output_guard.hpp"
 
 namespace failbank::admit {
 
@@ -22,6 +23,16 @@ struct ControlsSummary {
 
 inline ControlsSummary write_controls(const fs::path& src, const fs::path& dst, const std::string& fold,
                                       std::uint64_t seed, double quiet_weight, const Thresholds& th = {}) {
+  records::require_plain_name("fold", fold);
+  // Fail closed on the output (records/output_guard.hpp): not the source, not inside or around
+  // it, and an existing destination only if write_controls wrote it.
+  {
+    std::vector<fs::path> inputs{src};
+    for (const char* sub : {"blobs", "episodes"})
+      if (fs::exists(src / sub)) inputs.push_back(src / sub);
+    records::refuse_overlap("controls", dst, inputs);
+    records::check_output_dir("controls", dst);
+  }
   const fs::path in_dir = src / "derived" / "folds" / fold;
   const auto bank = read_derived(in_dir / "train.jsonl");
   Rng rng(seed);
@@ -30,6 +41,8 @@ inline ControlsSummary write_controls(const fs::path& src, const fs::path& dst, 
   out.banks.push_back(sham_bank(bank, rng, quiet_weight, th));
   out.banks.push_back(sftpos_bank(bank, quiet_weight));
   out.banks.push_back(correction_only_bank(bank));
+  records::detail::make_dirs(dst);
+  records::write_marker(dst, "controls");
   for (auto& b : out.banks) {
     const fs::path dir = dst / std::string(control_name(b.control)) / "derived" / "folds" / fold;
     write_derived(dir / "train.jsonl", b.records);

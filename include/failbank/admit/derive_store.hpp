@@ -34,6 +34,7 @@
 #include "failbank/admit/round.hpp"
 #include "failbank/admit/staging.hpp"
 #include "failbank/records/episode_store.hpp"
+#include "failbank/records/output_guard.hpp"
 
 namespace failbank::admit {
 
@@ -49,6 +50,15 @@ struct DeriveOptions {
   /// Worker threads over episodes (0 = std::thread::hardware_concurrency()). The output bytes
   /// and the summary do not depend on it.
   unsigned threads = 0;
+  /// Check every blob a step references (size and sha256, once per distinct blob;
+  /// records::ReaderOptions::verify_blobs): a missing or damaged blob refuses its episode. On by
+  /// default (fail closed); off only for speed on a store verified otherwise.
+  bool verify_blobs = true;
+  /// Throw (before anything is published) when any episode is refused, naming each refused
+  /// episode's path and reason, instead of deriving the rest and listing them in
+  /// DeriveSummary::refusals (the release's behaviour and the default here). `failbank derive`
+  /// sets it unless --allow-refused is given.
+  bool fail_on_refusal = false;
 };
 
 struct FoldSummary {
@@ -294,20 +304,67 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   if (!fs::is_directory(root / "episodes"))
     throw io_error(ErrorSite{(root / "episodes").string(), "", ""}, "not an episode store (no episodes/ directory)");
   if (admission) admission->config.thresholds.validate();
+  for (const auto& o : opt.heldout_offsets) records::require_plain_name("heldout_offsets", o);
+  // Fail closed on the outputs (records/output_guard.hpp): never inside (or containing) the
+  // store's data directories, and a fold directory that exists is replaced only if derive (or,
+  // for a round, admit) wrote it.
+  const records::StoreLayout store{root};
+  const std::vector<fs::path> store_inputs{store.episodes(), store.blobs(), store.partial(), root / "results"};
+  auto guard_root = [&](const fs::path& out, const char* command) {
+    records::refuse_overlap(command, out / "derived", store_inputs);
+    if (records::detail::resolved_path(out) != records::detail::resolved_path(root)) {
+      records::refuse_overlap(command, out, store_inputs);
+      if (records::detail::path_within(records::detail::resolved_path(root), records::detail::resolved_path(out)))
+        throw invalid_argument(ErrorSite{out.string(), "", ""},
+                               std::string("failbank ") + command + ": the output contains the store " + root.string());
+      records::check_output_dir(command, out);
+    }
+    for (const auto& o : opt.heldout_offsets) records::check_output_dir(command, fold_dir(out, o));
+  };
+  // A root other than the store is marked as soon as it is known to be ours, so a run killed
+  // later may be repeated.
+  auto mark_root = [&](const fs::path& out, const char* command) {
+    if (records::detail::resolved_path(out) == records::detail::resolved_path(root)) return;
+    records::detail::make_dirs(out);
+    records::write_marker(out, command);
+  };
+  guard_root(out_root, "derive");
+  if (admission) {
+    guard_root(admission->round_root, "admit");
+    if (records::detail::path_within(records::detail::resolved_path(admission->round_root / "derived"),
+                                     records::detail::resolved_path(out_root / "derived")) ||
+        records::detail::path_within(records::detail::resolved_path(out_root / "derived"),
+                                     records::detail::resolved_path(admission->round_root / "derived")))
+      throw invalid_argument(ErrorSite{admission->round_root.string(), "", ""},
+                             "the round root must not share derived/ with the derived root");
+  }
+  mark_root(out_root, "derive");
+  if (admission) mark_root(admission->round_root, "admit");
 
   PipelineSummary result;
   DeriveSummary& summary = result.derive;
   const std::size_t nf = opt.heldout_offsets.size();
   summary.folds.resize(nf);
   result.admit.resize(admission ? nf : 0);
+  // Each fold is built in a sibling work directory and published whole with one rename
+  // (records::publish_dir), so a kill leaves the old fold or the new one, never train.jsonl of
+  // one run beside manifest.json of another. The guards remove the work directories (ours) on
+  // any exception; `files` is declared after them, so its temp files go first.
+  std::vector<std::unique_ptr<records::WorkDirGuard>> work, round_work;
+  for (std::size_t f = 0; f < nf; ++f) {
+    work.push_back(std::make_unique<records::WorkDirGuard>(records::make_work_dir(fold_dir(out_root, opt.heldout_offsets[f]))));
+    if (admission)
+      round_work.push_back(std::make_unique<records::WorkDirGuard>(
+          records::make_work_dir(fold_dir(admission->round_root, opt.heldout_offsets[f]))));
+  }
   std::vector<detail::FoldFiles> files(nf);
   for (std::size_t f = 0; f < nf; ++f) {
     summary.folds[f].heldout_offset = opt.heldout_offsets[f];
-    const fs::path dir = fold_dir(out_root, opt.heldout_offsets[f]);
+    const fs::path& dir = work[f]->path;
     files[f].train = std::make_unique<BlockFile>(dir / "train.jsonl");
     files[f].validation = std::make_unique<BlockFile>(dir / "validation.jsonl");
     if (admission) {
-      const fs::path rdir = fold_dir(admission->round_root, opt.heldout_offsets[f]);
+      const fs::path& rdir = round_work[f]->path;
       files[f].round_train = std::make_unique<BlockFile>(rdir / "train.jsonl");
       files[f].round_validation = std::make_unique<BlockFile>(rdir / "validation.jsonl");
     }
@@ -339,7 +396,9 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   std::vector<std::pair<std::size_t, std::exception_ptr>> errors;
 
   auto worker = [&] {
-    records::StoreReader reader(root);
+    records::ReaderOptions ro;
+    ro.verify_blobs = opt.verify_blobs;
+    records::StoreReader reader(root, ro);
     records::ViewScratch scratch;
     for (;;) {
       std::size_t i = 0;
@@ -441,16 +500,32 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   for (const auto& r : read_refusals)
     if (r) summary.refusals.push_back(r->message());
 
+  if (opt.fail_on_refusal && !summary.refusals.empty()) {
+    std::string all;
+    for (const auto& r : summary.refusals) all += "\n  refused: " + r;
+    throw format_error(ErrorSite{root.string(), "", ""},
+                       std::to_string(summary.refusals.size()) + " episode(s) refused, nothing published" + all);
+  }
+
   for (std::size_t f = 0; f < nf; ++f) {
+    const std::string manifest = fold_manifest_text(summary.folds[f], opt.thresholds);
     files[f].train->commit();
     files[f].validation->commit();
-    const std::string manifest = fold_manifest_text(summary.folds[f], opt.thresholds);
-    records::detail::atomic_write_file(fold_dir(out_root, opt.heldout_offsets[f]) / "manifest.json", manifest, false);
+    records::detail::atomic_write_file(work[f]->path / "manifest.json", manifest, false);
+    records::write_marker(work[f]->path, "derive");
     if (admission) {
       files[f].round_train->commit();
       files[f].round_validation->commit();
-      records::detail::atomic_write_file(fold_dir(admission->round_root, opt.heldout_offsets[f]) / "manifest.json", manifest,
-                                         false);
+      records::detail::atomic_write_file(round_work[f]->path / "manifest.json", manifest, false);
+      records::write_marker(round_work[f]->path, "admit");
+    }
+  }
+  for (std::size_t f = 0; f < nf; ++f) {
+    records::publish_dir(work[f]->path, fold_dir(out_root, opt.heldout_offsets[f]));
+    work[f]->armed = false;
+    if (admission) {
+      records::publish_dir(round_work[f]->path, fold_dir(admission->round_root, opt.heldout_offsets[f]));
+      round_work[f]->armed = false;
     }
   }
   for (const fs::path& r : {out_root, admission ? admission->round_root : fs::path{}}) {
@@ -474,9 +549,10 @@ struct RawEpisode {
   EpisodeOutcome outcome;
 };
 
-inline std::vector<RawEpisode> load_raw_episodes(const fs::path& root, std::vector<std::string>* refusals = nullptr) {
+inline std::vector<RawEpisode> load_raw_episodes(const fs::path& root, std::vector<std::string>* refusals = nullptr,
+                                                 const records::ReaderOptions& reader_options = {}) {
   std::vector<RawEpisode> out;
-  records::StoreReader reader(root);
+  records::StoreReader reader(root, reader_options);
   const auto scan = reader.for_each([&](records::LoadedEpisode&& ep) {
     try {
       EpisodeOutcome o = resolve_outcome(ep);

@@ -20,6 +20,10 @@ namespace failbank::admit {
 struct AdmitConfig {
   AdmissionMode mode = AdmissionMode::s1s2;  ///< the paper's builder (App. E.1.3)
   Thresholds thresholds{};
+  /// admit_store: check every blob an admitted record references against the source's blobs/
+  /// (size and sha256, once per distinct blob) and that its episode is still in the source's
+  /// episodes/ (with COMPLETE); a missing or damaged one fails naming the path. On by default.
+  bool verify_sources = true;
 };
 
 /// The stage of a derived record; an unknown string is a format_error naming record and field.

@@ -88,7 +88,8 @@ struct Thresholds {
     if (!(margin_safe > 0.0) || !std::isfinite(margin_safe)) fail("margin_safe", "must be finite and > 0");
     if (!(margin_safe_unitless > 0.0) || !std::isfinite(margin_safe_unitless))
       fail("margin_safe_unitless", "must be finite and > 0");
-    if (!std::isfinite(risk_threshold)) fail("risk_threshold", "must be finite");
+    // A distance threshold: a negative one would never be crossed and silently label no step.
+    if (!std::isfinite(risk_threshold) || risk_threshold < 0.0) fail("risk_threshold", "must be finite and >= 0");
     if (!(bins.early >= bins.mid && bins.mid >= bins.emergency)) fail("bins", "need early >= mid >= emergency");
     if (settle_offset < 0) fail("settle_offset", "must be >= 0");
     if (!(eta.edges[0] <= eta.edges[1] && eta.edges[1] <= eta.edges[2])) fail("eta.edges", "must be non-decreasing");

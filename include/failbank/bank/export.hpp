@@ -39,6 +39,7 @@
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/content_order.hpp"
 #include "failbank/records/npy.hpp"
+#include "failbank/records/output_guard.hpp"
 #include "failbank/update/guard.hpp"
 #include "failbank/update/safetensors.hpp"
 #include "failbank/update/training_set.hpp"
@@ -125,6 +126,12 @@ inline ExportSummary export_training_set(const std::filesystem::path& bank_dir, 
                                          const ExportOptions& options = {}) {
   namespace fs = std::filesystem;
   if (fs::exists(out)) throw invalid_argument(ErrorSite{out.string(), "", ""}, "export directory already exists");
+  {
+    std::vector<fs::path> inputs{bank_dir};
+    for (const char* sub : {"blobs", "episodes"})
+      if (fs::exists(bank_dir / sub)) inputs.push_back(bank_dir / sub);
+    records::refuse_overlap("export", out, inputs);
+  }
   if (options.model_dim < kActionDim)
     throw invalid_argument(ErrorSite{"", "", "model_dim"}, "model_dim must be >= 7");
   const fs::path fdir = bank_fold_dir(bank_dir, options.fold);
@@ -270,12 +277,11 @@ inline ExportSummary export_training_set(const std::filesystem::path& bank_dir, 
   sum.heldout_records = heldout.rows.size();
   sum.model_dim = D;
 
-  // Write into a sibling temp dir, then rename.
-  const fs::path tmp = out.parent_path() / (out.filename().string() + ".tmp-" + std::to_string(::getpid()));
-  std::error_code ec;
-  fs::remove_all(tmp, ec);
+  // Write into a sibling work dir (ours: records::make_work_dir), then publish it by one rename.
+  records::WorkDirGuard work{records::make_work_dir(out)};
+  const fs::path& tmp = work.path;
   records::detail::make_dirs(tmp / "npy");
-  try {
+  {
     std::vector<update::Tensor> st;
     nlohmann::json table = nlohmann::json::array();
     for (const auto& t : tensors) {
@@ -340,10 +346,9 @@ inline ExportSummary export_training_set(const std::filesystem::path& bank_dir, 
                    {"command", "failbank guard <export> --candidate C --reference R"}}},
         {"tensors", table}};
     records::detail::atomic_write_file(tmp / "index.json", index.dump(2) + "\n", false);
-    fs::rename(tmp, out);
-  } catch (...) {
-    fs::remove_all(tmp, ec);
-    throw;
+    records::write_marker(tmp, "export");
+    records::publish_dir(tmp, out, false, /*replace=*/false);
+    work.armed = false;
   }
   return sum;
 }

@@ -20,7 +20,9 @@
 // source paths and the sha256/size of every fold file read, records in/added/duplicate per
 // split, counts per stage and triggered/quiet per split and per round, blob counts). It has no
 // timestamps, so merging the same rounds twice gives the same bank byte for byte. The bank is
-// built in a sibling temp directory and renamed into place, so a crash never leaves half a bank.
+// built in a sibling temp directory and published with one rename (records/output_guard.hpp), so
+// a crash never leaves half a bank; `out` may not overlap a round, and an existing `out` is
+// replaced only if merge wrote it (its `.failbank-writer` marker) or it is empty.
 //
 // Lines are written canonically (sorted keys, compact); the release rewrites them with Python's
 // default json.dumps (insertion order, spaces). Both parse to the same records. With
@@ -53,6 +55,8 @@
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
+#include "failbank/records/episode_path.hpp"
+#include "failbank/records/output_guard.hpp"
 #include "failbank/records/python_dumps.hpp"
 #include "failbank/records/schema.hpp"
 #include "failbank/records/sha256.hpp"
@@ -85,7 +89,10 @@ struct MergeOptions {
   /// Hash every blob while unioning (refuse a misnamed one) and refuse a bank record that
   /// references a blob no round provides (the error names the first such blob).
   bool verify_blobs = true;
-  bool replace_existing = true;        ///< the release wipes the output directory
+  /// Replace an existing bank. Only a directory this function wrote (its `.failbank-writer`
+  /// marker) or an empty one is ever replaced; any other existing `out` is refused (the release
+  /// wipes whatever is there).
+  bool replace_existing = true;
   bool release_json = false;           ///< lines spelled as the release's json.dumps(r) (see above)
   bool durable = false;                ///< fsync the written files before the final rename
   /// Threads that parse and re-serialise lines (0 = hardware concurrency); the bank's bytes do
@@ -330,6 +337,30 @@ inline void check_blob_refs(const records::DerivedRecord& d, const std::unordere
   if (d.nominal_action_chunk_ref) check(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
 }
 
+/// With verify_blobs: a record's episode must still be in its round's episodes/ (when the round
+/// has one) as a finished episode directory (episodes/<id[:2]>/<id>/COMPLETE, the store layout of
+/// records/episode_store.hpp), or the bank would name provenance that is gone.
+inline void check_episode(const records::DerivedRecord& d, const fs::path& round_root,
+                          std::unordered_set<std::string>& seen, const fs::path& src) {
+  std::string key = round_root.string();
+  key += '\n';
+  key += d.bank_round.value_or("");
+  key += '/';
+  key += d.episode_id;
+  if (seen.count(key)) return;
+  // A merged bank given as a round keeps episodes/<its tags>/; the record's old tag was replaced
+  // by this round's, so its episode is not located here (admit over that bank checks it).
+  std::error_code ec;
+  if (fs::is_regular_file(round_root / kBankManifestFile, ec)) return;
+  const auto dir = records::source_episode_dir(round_root, d.episode_id, d.bank_round);
+  if (!dir) return;
+  if (!fs::is_regular_file(*dir / "COMPLETE", ec))
+    throw format_error(ErrorSite{src.string(), d.record_id, std::string(records::keys::episode_id)},
+                       "the record's episode " + dir->string() + " is gone (no " +
+                           (fs::is_directory(*dir, ec) ? "COMPLETE" : "episode directory") + ")");
+  seen.insert(std::move(key));
+}
+
 }  // namespace detail
 
 inline fs::path bank_fold_dir(const fs::path& bank, const std::string& fold) { return bank / "derived" / "folds" / fold; }
@@ -351,31 +382,25 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
         throw io_error(ErrorSite{train.string(), "", ""}, "merge_bank: round '" + r.tag + "' has no " + opt.fold + "/train.jsonl");
     }
   }
-  for (const auto& r : rounds)
-    if (fs::exists(out) && fs::equivalent(r.root, out))
-      throw invalid_argument(ErrorSite{out.string(), "", ""}, "merge_bank: the bank cannot be one of its rounds");
-
-  const fs::path parent = out.parent_path().empty() ? fs::path(".") : out.parent_path();
-  records::detail::make_dirs(parent);
-  auto sibling = [&](const char* what) {  // appends, not operator+: GCC 12 -Wrestrict false positive
-    std::string name(1, '.');
-    name += out.filename().string();
-    name += what;
-    name += records::detail::unique_suffix();
-    return parent / name;
-  };
-  const fs::path work = sibling(".partial-");
-  struct Cleanup {
-    fs::path p;
-    bool armed = true;
-    ~Cleanup() {
-      if (armed) {
-        std::error_code ec;
-        fs::remove_all(p, ec);
-      }
+  // Fail closed on the output (records/output_guard.hpp): never one of the inputs, inside one or
+  // containing one (a round root, its blobs/ or episodes/, symlinks resolved), and never a
+  // directory that merge did not write itself (its marker), which it would otherwise replace.
+  {
+    std::vector<fs::path> inputs;
+    for (const auto& r : rounds) {
+      inputs.push_back(r.root);
+      for (const char* sub : {"blobs", "episodes"})
+        if (fs::exists(r.root / sub)) inputs.push_back(r.root / sub);
     }
-  } cleanup{work};
-  records::detail::make_dirs(work);
+    records::refuse_overlap("merge", out, inputs);
+    records::check_output_dir("merge", out);
+    std::error_code ec;
+    if (!opt.replace_existing && fs::exists(out, ec) && !fs::is_empty(out, ec))
+      throw invalid_argument(ErrorSite{out.string(), "", ""}, "merge_bank: the bank exists");
+  }
+
+  const fs::path work = records::make_work_dir(out);
+  records::WorkDirGuard cleanup{work};
 
   MergeReport rep;
   rep.bank = out;
@@ -409,6 +434,7 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
   // Records.
   const fs::path fold_out = bank_fold_dir(work, opt.fold);
   records::detail::make_dirs(fold_out);
+  std::unordered_set<std::string> episodes_seen;  // "<round>\n<episode_id>" already checked
   std::unordered_set<std::string> seen_shared;
   std::array<std::unordered_set<std::string>, 2> seen_split;
   for (std::size_t s = 0; s < kSplits.size(); ++s) {
@@ -431,7 +457,10 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
             ++split.duplicates;
             continue;
           }
-          if (opt.verify_blobs) detail::check_blob_refs(pl.record, blob_names, src);
+          if (opt.verify_blobs) {
+            detail::check_blob_refs(pl.record, blob_names, src);
+            detail::check_episode(pl.record, rounds[i].root, episodes_seen, src);
+          }
           split.added_counts.add(pl.record);
           rep.splits[s].add(pl.record);
           ++split.added;
@@ -495,22 +524,10 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
   records::detail::atomic_write_file(work / kBankManifestFile, records::canonical_json(manifest) + "\n", opt.durable);
   if (opt.durable) records::detail::fsync_dir(work);
 
-  // Publish: move an existing bank aside, rename the new one into place, then drop the old one.
-  std::error_code ec;
-  fs::path old;
-  if (fs::exists(fs::symlink_status(out, ec))) {
-    if (!opt.replace_existing) throw invalid_argument(ErrorSite{out.string(), "", ""}, "merge_bank: the bank exists");
-    old = sibling(".old-");
-    if (::rename(out.c_str(), old.c_str()) != 0) records::detail::throw_io(out, "cannot move the old bank aside", errno);
-  }
-  if (::rename(work.c_str(), out.c_str()) != 0) {
-    const int e = errno;
-    if (!old.empty()) ::rename(old.c_str(), out.c_str());
-    records::detail::throw_io(out, "cannot publish the bank (rename)", e);
-  }
+  // Publish: the complete bank replaces the old one (if any) in one rename (exchange).
+  records::write_marker(work, "merge", opt.durable);
+  records::publish_dir(work, out, opt.durable);
   cleanup.armed = false;
-  if (opt.durable) records::detail::fsync_dir(parent);
-  if (!old.empty()) fs::remove_all(old, ec);
   return rep;
 }
 

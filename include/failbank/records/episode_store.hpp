@@ -242,8 +242,10 @@ struct LoadedEpisode {
 struct ReaderOptions {
   /// Parse raw_steps.jsonl into RawStep values (off: only checksums and the line count).
   bool parse_steps = true;
-  /// Also check every blob a step references (size and sha256), once per distinct blob.
-  bool verify_blobs = false;
+  /// Also check every blob a step references (size and sha256), once per distinct blob: a missing
+  /// or damaged blob refuses the episode, naming the blob's path. On by default (fail closed);
+  /// turn it off only for speed on a store whose blobs are verified otherwise.
+  bool verify_blobs = true;
   /// Keep the verified raw lines (for tools that copy or re-hash).
   bool keep_lines = false;
   /// Threads that load and verify episodes in for_each / load_all: 0 and 1 = everything in the
@@ -328,6 +330,20 @@ inline bool blob_path_matches(std::string_view path, std::string_view sha) {
          path.compare(3, sha.size(), sha) == 0 && path.compare(3 + sha.size(), 4, ".npy") == 0;
 }
 
+}  // namespace detail
+
+namespace detail {
+/// Why `text` does not parse, as nlohmann's parser says it: "... parse error at line L, column
+/// C: ..." (1-based, the column counting bytes).
+inline std::string json_error_position(std::string_view text) {
+  try {
+    const Json j = Json::parse(text);
+    (void)j;
+  } catch (const std::exception& e) {
+    return e.what();
+  }
+  return "parses";
+}
 }  // namespace detail
 
 class StoreReader {
@@ -599,7 +615,11 @@ class StoreReader {
     }
     const std::string complete_text = detail::read_file(complete_path);
     Json complete = Json::parse(complete_text, nullptr, /*allow_exceptions=*/false);
-    if (complete.is_discarded() || !complete.is_object()) {
+    if (complete.is_discarded()) {
+      reason = "COMPLETE is not valid JSON: " + detail::json_error_position(complete_text);
+      return false;
+    }
+    if (!complete.is_object()) {
       reason = "COMPLETE is not a JSON object";
       return false;
     }

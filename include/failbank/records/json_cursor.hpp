@@ -44,8 +44,11 @@ inline const char* find_string_special(const char* p, const char* end) {
 
 class JsonCursor {
  public:
-  JsonCursor(std::string_view text, const ErrorSite& site) : p_(text.data()), end_(text.data() + text.size()), site_(site) {}
+  JsonCursor(std::string_view text, const ErrorSite& site)
+      : begin_(text.data()), p_(text.data()), end_(text.data() + text.size()), site_(site) {}
 
+  /// Throws format_error naming the site, the field path and the 1-based column (byte) of the
+  /// cursor in the line.
   [[noreturn]] void fail(std::string_view what) const {
     ErrorSite s = site_;
     std::string path = s.field;
@@ -54,7 +57,11 @@ class JsonCursor {
       path += f;
     }
     s.field = path;
-    throw format_error(s, std::string(what));
+    std::string msg(what);
+    msg += " (column ";
+    msg += std::to_string(static_cast<std::size_t>(p_ - begin_) + 1);
+    msg += ')';
+    throw format_error(s, msg);
   }
 
   /// Field path bookkeeping for error messages (push when descending into a key).
@@ -353,6 +360,7 @@ class JsonCursor {
     p_ += extra + 1;
   }
 
+  const char* begin_;
   const char* p_;
   const char* end_;
   ErrorSite site_;
