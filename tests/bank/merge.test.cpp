@@ -41,7 +41,8 @@ DerivedRecord rec(const std::string& episode, std::size_t row, bool triggered, c
   return d;
 }
 
-/// A round root with the given fold files, one blob per name in `blobs` and an episodes/ dir.
+/// A round root with the given fold files, one blob per name in `blobs` and an episodes/ dir
+/// holding each record's episode (a directory with COMPLETE: what merge checks of it).
 fs::path make_round(const fs::path& base, const std::string& name, const std::vector<DerivedRecord>& train,
                     const std::vector<DerivedRecord>& validation, const std::vector<std::string>& blobs) {
   const fs::path root = base / name;
@@ -54,6 +55,12 @@ fs::path make_round(const fs::path& base, const std::string& name, const std::ve
     store.put(records::make_npy<std::uint8_t>({static_cast<std::int64_t>(bytes.size())}, bytes));
   }
   fs::create_directories(root / "episodes" / "ab");
+  for (const auto* split : {&train, &validation})
+    for (const auto& d : *split) {
+      const fs::path ep = root / "episodes" / d.episode_id.substr(0, 2) / d.episode_id;
+      fs::create_directories(ep);
+      records::detail::atomic_write_file(ep / "COMPLETE", "{}\n", false);
+    }
   return root;
 }
 

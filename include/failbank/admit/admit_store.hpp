@@ -105,8 +105,15 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       blobs_ok.insert(r.sha256);
     };
     if (check_blobs) {
-      for (const auto& [k, r] : d.observation_refs) blob(r, std::string(records::keys::observation_refs) + "." + k);
-      for (const auto& [k, r] : d.raw_observation_refs) blob(r, std::string(records::keys::raw_observation_refs) + "." + k);
+      // The field name is appended in place (GCC 12 -O2 false -Warray-bounds on literal + "." + k).
+      auto member = [](std::string_view map, const std::string& key) {
+        std::string field(map);
+        field += '.';
+        field += key;
+        return field;
+      };
+      for (const auto& [k, r] : d.observation_refs) blob(r, member(records::keys::observation_refs, k));
+      for (const auto& [k, r] : d.raw_observation_refs) blob(r, member(records::keys::raw_observation_refs, k));
       if (d.nominal_action_chunk_ref) blob(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
     }
     const std::string key = d.bank_round.value_or("") + "/" + d.episode_id;

@@ -370,6 +370,7 @@ inline fs::path bank_fold_dir(const fs::path& bank, const std::string& fold) { r
 /// the file and line of bad input. On any error the existing `out` is left as it was.
 inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::path& out, const MergeOptions& opt = {}) {
   if (rounds.empty()) throw invalid_argument(ErrorSite{out.string(), "", "rounds"}, "merge_bank: no rounds given");
+  records::require_plain_name("fold", opt.fold);
   {
     std::set<std::string> tags;
     for (const auto& r : rounds) {

@@ -214,7 +214,7 @@ inline void publish_dir(const fs::path& work, const fs::path& dest, bool durable
   }
   const int e = errno;
   if ((e != ENOTEMPTY && e != EEXIST) || !replace) detail::throw_io(dest, "cannot publish (rename)", e);
-  if (::syscall(SYS_renameat2, AT_FDCWD, work.c_str(), AT_FDCWD, dest.c_str(), 1u /* RENAME_EXCHANGE */) != 0) {
+  if (::syscall(SYS_renameat2, AT_FDCWD, work.c_str(), AT_FDCWD, dest.c_str(), 2u /* RENAME_EXCHANGE */) != 0) {
     const int e2 = errno;
     if (e2 != EINVAL && e2 != ENOSYS) detail::throw_io(dest, "cannot publish (exchange)", e2);
     // A filesystem without RENAME_EXCHANGE: move the old tree aside first. A kill between the two
