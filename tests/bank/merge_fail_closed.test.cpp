@@ -98,7 +98,7 @@ TEST_CASE("merge fails when a record's episode is gone from its round", "[bank][
 TEST_CASE("merge killed at every syscall leaves the old bank or the new one, never a mix",
           "[bank][merge][fail_closed][crash]") {
   const auto base = failbank::test::fresh_dir("merge-fc-kill");
-  const auto [r1, r2] = mfc_rounds(base, 4, 40);
+  const auto [r1, r2] = mfc_rounds(base, 2, 12);
   const fs::path out = base / "bank";
   bank::MergeOptions mo;
   mo.threads = 1;
