@@ -117,11 +117,15 @@ TEST_CASE("The declared scale goes through the store and admission reports the e
     w.commit(nlohmann::json{{"episodes", nlohmann::json::array({{{"success", true}, {"init_state_offset", k + 1}}})}});
   }
   // The manifest round-trips the declaration.
-  records::StoreReader reader(root);
+  records::ReaderOptions unverified;
+  unverified.verify_blobs = false;  // hand-built episodes: their blob references name no files
+  records::StoreReader reader(root, unverified);
   std::size_t declared = 0;
   reader.for_each([&](records::LoadedEpisode&& ep) { declared += ep.manifest.metadata.barrier_scale == "unitless"; });
   CHECK(declared == 3);
-  const auto d = derive_store(root);
+  DeriveOptions unverified_derive;
+  unverified_derive.verify_blobs = false;
+  const auto d = derive_store(root, unverified_derive);
   REQUIRE(d.episodes == 3);
   const auto a = admit_store(root, root.parent_path() / (root.filename().string() + "-round"));
   std::size_t gated = 0, nz = 0;
@@ -137,6 +141,6 @@ TEST_CASE("The declared scale goes through the store and admission reports the e
   CHECK(j["eta_buckets"]["high"].get<std::size_t>() == a.stats.eta_buckets[3]);
   // The fused pass counts the same histogram.
   FusedAdmission fused{{}, root.parent_path() / (root.filename().string() + "-fused")};
-  const auto p = run_pipeline(root, {}, root.parent_path() / (root.filename().string() + "-derived"), &fused);
+  const auto p = run_pipeline(root, unverified_derive, root.parent_path() / (root.filename().string() + "-derived"), &fused);
   CHECK(p.admit[0].eta_buckets == a.stats.eta_buckets);
 }

@@ -36,12 +36,17 @@ fs::path write_store(const std::string& tag, double unit) {
   }
   return root;
 }
+/// These hand-built episodes reference no real blob files: calibrate them without the blob check.
+CalibrateOptions no_blobs(CalibrateOptions o = {}) {
+  o.verify_blobs = false;
+  return o;
+}
 }  // namespace
 
 TEST_CASE("calibrate proposes a threshold that half the episodes cross and bins from their crossing rows",
           "[admit][calibrate]") {
   const fs::path root = write_store("calibrate-m", 1.0);
-  const Calibration c = calibrate(root);
+  const Calibration c = calibrate(root, no_blobs());
   REQUIRE(c.episodes == 10);
   REQUIRE(c.risk_episodes == 10);
   // Per-episode minima 0.1 … 1.0: the cut lies between the 5th and 6th.
@@ -55,7 +60,9 @@ TEST_CASE("calibrate proposes a threshold that half the episodes cross and bins 
   // gets below it), which is what sent the user's merge into "no train record".
   Thresholds arena;
   std::size_t crossing = 0;
-  records::StoreReader(root).for_each([&](records::LoadedEpisode&& ep) {
+  records::ReaderOptions unverified;
+  unverified.verify_blobs = false;  // hand-built episodes: no blob files
+  records::StoreReader(root, unverified).for_each([&](records::LoadedEpisode&& ep) {
     crossing += first_risk_row(signals_of(ep.steps), arena).has_value();
   });
   CHECK(crossing == 1);
@@ -69,13 +76,14 @@ TEST_CASE("calibrate proposes a threshold that half the episodes cross and bins 
   DeriveOptions o;
   o.thresholds = back;
   o.heldout_offsets = {"9"};
+  o.verify_blobs = false;
   const auto d = derive_store(root, o);
   CHECK(d.folds[0].stage_counts_train[static_cast<std::size_t>(Stage::S1_early)] > 0);
 }
 
 TEST_CASE("calibrate's proposal is in the env's units", "[admit][calibrate]") {
-  const Calibration m = calibrate(write_store("calibrate-unit1", 1.0));
-  const Calibration cm = calibrate(write_store("calibrate-unit100", 100.0));
+  const Calibration m = calibrate(write_store("calibrate-unit1", 1.0), no_blobs());
+  const Calibration cm = calibrate(write_store("calibrate-unit100", 100.0), no_blobs());
   CHECK(cm.thresholds.risk_threshold == Approx(100.0 * m.thresholds.risk_threshold));
   CHECK(cm.thresholds.bins.early == m.thresholds.bins.early);
   CHECK(cm.thresholds.bins.mid == m.thresholds.bins.mid);

@@ -155,7 +155,7 @@ TEST_CASE("admit refuses a destination overlapping its source and fails on a van
   const auto d0 = read_derived(derived / "derived" / "folds" / "offset_0" / "train.jsonl").front();
   const fs::path ep = records::StoreLayout{root}.episode_dir(d0.episode_id);
   fs::remove_all(ep);
-  REQUIRE_THROWS_WITH(admit_store(derived, fc_fresh("admit-gone")), Catch::Contains(ep.string()) && Catch::Contains("gone"));
+  REQUIRE_THROWS_WITH(admit_store(derived, fc_fresh("admit-gone")), Catch::Contains(d0.episode_id) && Catch::Contains("gone"));
   AdmitConfig unchecked;
   unchecked.verify_sources = false;
   REQUIRE_NOTHROW(admit_store(derived, fc_fresh("admit-gone2"), "offset_0", unchecked));

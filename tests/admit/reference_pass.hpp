@@ -25,9 +25,9 @@ struct Expected {
 };
 
 inline Expected reference_pass(const std::filesystem::path& root, const std::vector<std::string>& folds,
-                               const admit::AdmitConfig& cfg) {
+                               const admit::AdmitConfig& cfg, const records::ReaderOptions& reader_options = {}) {
   Expected e;
-  records::StoreReader reader(root);
+  records::StoreReader reader(root, reader_options);
   auto [eps, scan] = reader.load_all();
   std::map<std::string, std::vector<records::DerivedRecord>> train;
   for (const auto& ep : eps) {

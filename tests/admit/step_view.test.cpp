@@ -319,9 +319,13 @@ TEST_CASE("The pipeline on a store with adversarial lines writes the bytes of th
     dirs.push_back(w.commit(result));
   }
 
-  // The reader's views: exactly the edited rows fall back to a full parse.
+  // The reader's views: exactly the edited rows fall back to a full parse. The "-0" nbytes edit
+  // makes a blob reference's size wrong, which the blob check (on by default) refuses; this test
+  // is about the parse, so it reads without it.
+  records::ReaderOptions unverified;
+  unverified.verify_blobs = false;
   {
-    records::StoreReader reader(root);
+    records::StoreReader reader(root, unverified);
     records::ViewScratch vs;
     for (std::size_t e = 0; e < dirs.size(); ++e) {
       REQUIRE_FALSE(reader.load_view(dirs[e], vs).has_value());
@@ -336,7 +340,7 @@ TEST_CASE("The pipeline on a store with adversarial lines writes the bytes of th
   const std::vector<std::string> folds{"0", "1"};
   AdmitConfig cfg;
   cfg.mode = AdmissionMode::s1;
-  const Expected want = reference_pass(root, folds, cfg);
+  const Expected want = reference_pass(root, folds, cfg, unverified);
   REQUIRE(want.refusals.empty());
   for (unsigned threads : {1u, 2u}) {
     INFO("threads " << threads);
@@ -345,6 +349,7 @@ TEST_CASE("The pipeline on a store with adversarial lines writes the bytes of th
     DeriveOptions opt;
     opt.heldout_offsets = folds;
     opt.threads = threads;
+    opt.verify_blobs = false;
     const FusedAdmission fused{cfg, round};
     const PipelineSummary p = run_pipeline(root, opt, out, &fused);
     REQUIRE(p.derive.refusals.empty());

@@ -42,6 +42,7 @@ struct CalibrateOptions {
   double crossing_fraction = 0.5;  ///< share of risk-signal episodes that should cross (0, 1]
   double early_fraction = 0.5;     ///< early bin = this share of the median pre-crossing trigger lead
   Thresholds base{};               ///< every other threshold (settle offset, missing-pair reading …)
+  bool verify_blobs = true;        ///< check every referenced blob (records::ReaderOptions::verify_blobs)
 };
 
 /// Quantiles of a sample (nearest rank on the sorted values; empty sample: all NaN).
@@ -160,7 +161,9 @@ inline Calibration calibrate(const std::filesystem::path& root, const CalibrateO
   Calibration c;
   c.thresholds = opt.base;
   std::vector<std::vector<StepSignals>> episodes;
-  records::StoreReader reader(root);
+  records::ReaderOptions ro;
+  ro.verify_blobs = opt.verify_blobs;
+  records::StoreReader reader(root, ro);
   const auto scan = reader.for_each([&](records::LoadedEpisode&& ep) { episodes.push_back(signals_of(ep.steps)); });
   for (const auto& r : scan.refusals) c.refusals.push_back(r.message());
   c.episodes = episodes.size();
