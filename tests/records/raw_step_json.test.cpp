@@ -164,7 +164,9 @@ TEST_CASE("a refused NaN step leaves no partial line in the episode", "[records]
   CHECK_THROWS_AS(w.append(nan), failbank::invalid_argument);
   w.append(good);
   w.commit();
-  StoreReader reader(root);
+  ReaderOptions unverified;
+  unverified.verify_blobs = false;  // varied_steps reference blobs that were never written
+  StoreReader reader(root, unverified);
   auto [eps, scan] = reader.load_all();
   REQUIRE(scan.refusals.empty());
   REQUIRE(eps.size() == 1);
