@@ -18,4 +18,11 @@ if(FAILBANK_BUILD_TESTS)
              -DMAKE_STORE=$<TARGET_FILE:failbank_make_synthetic_store>
              -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_smoke
              -P ${CMAKE_CURRENT_SOURCE_DIR}/cli_smoke.cmake)
+  # Issue 14: no command destroys an input, accepts a damaged bank or takes a bad argument.
+  add_test(NAME tools.cli_fail_closed
+           COMMAND ${CMAKE_COMMAND}
+             -DFAILBANK=$<TARGET_FILE:failbank_cli>
+             -DMAKE_STORE=$<TARGET_FILE:failbank_make_synthetic_store>
+             -DWORK=${CMAKE_CURRENT_BINARY_DIR}/cli_fail_closed
+             -P ${CMAKE_CURRENT_SOURCE_DIR}/cli_fail_closed.cmake)
 endif()

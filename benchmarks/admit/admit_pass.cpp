@@ -8,7 +8,10 @@
 // so every row reads the store from the page cache). CPU seconds are the
 // load-independent figure on a shared machine; wall seconds are printed too.
 //
-//   bench_admit_pass [--episodes N] [--threads T] [--dir D] [--keep]
+//   bench_admit_pass [--episodes N] [--threads T] [--dir D] [--keep] [--blob-check]
+// --blob-check: instead, the cost of the blob check (on by default since issue 14): read and the
+// whole pass each with records::ReaderOptions::verify_blobs / DeriveOptions::verify_blobs on and
+// off (`failbank derive --no-verify-blobs`), alternating, twice.
 // builds <D>/store_<N>x300 once (D defaults to $FAILBANK_BENCH_DIR or /tmp/failbank-bench-admit;
 // N = 3334 gives the issue's 1,000,200 records) and removes the pass outputs unless --keep.
 #include <sys/resource.h>
@@ -90,13 +93,15 @@ void print(const Phase& p) {
 }
 
 /// Load (and optionally derive / admit) every episode on `threads` workers, output discarded.
-std::size_t partial_pass(const fs::path& store, unsigned threads, bool derive, bool admit_too) {
+std::size_t partial_pass(const fs::path& store, unsigned threads, bool derive, bool admit_too, bool verify_blobs = true) {
   const auto dirs = records::StoreReader(store).episode_dirs();
   std::atomic<std::size_t> next{0}, total{0};
   const admit::Thresholds th{};
   const admit::FusedAdmission fused{{}, {}};
   auto work = [&] {
-    records::StoreReader reader(store);
+    records::ReaderOptions ro;
+    ro.verify_blobs = verify_blobs;
+    records::StoreReader reader(store, ro);
     records::ViewScratch scratch;
     admit::detail::EpisodeBlocks blk;
     for (std::size_t i; (i = next.fetch_add(1)) < dirs.size();) {
@@ -126,7 +131,7 @@ std::size_t partial_pass(const fs::path& store, unsigned threads, bool derive, b
 int main(int argc, char** argv) {
   std::size_t episodes = 3334;
   unsigned threads = 2;
-  bool keep = false;
+  bool keep = false, blob_check = false;
   const char* env_dir = std::getenv("FAILBANK_BENCH_DIR");
   fs::path dir = env_dir ? fs::path(env_dir) : fs::path("/tmp/failbank-bench-admit");
   for (int i = 1; i < argc; ++i) {
@@ -135,8 +140,9 @@ int main(int argc, char** argv) {
     else if (a == "--threads" && i + 1 < argc) threads = static_cast<unsigned>(std::strtoul(argv[++i], nullptr, 10));
     else if (a == "--dir" && i + 1 < argc) dir = argv[++i];
     else if (a == "--keep") keep = true;
+    else if (a == "--blob-check") blob_check = true;
     else {
-      std::fprintf(stderr, "usage: %s [--episodes N] [--threads T] [--dir D] [--keep]\n", argv[0]);
+      std::fprintf(stderr, "usage: %s [--episodes N] [--threads T] [--dir D] [--keep] [--blob-check]\n", argv[0]);
       return 2;
     }
   }
@@ -165,6 +171,28 @@ int main(int argc, char** argv) {
   std::printf("| phase              | ok   |   records | wall s  | CPU s (user, sys)                  | records/CPU-s | peak RSS MiB |\n");
   std::printf("|---|---|---|---|---|---|---|\n");
   std::vector<Phase> ph;
+  if (blob_check) {
+    print(run_phase("read (cache warm-up)", [&] { return partial_pass(store, threads, false, false); }));
+    for (int rep = 0; rep < 2; ++rep)
+      for (bool verify : {true, false}) {
+        print(run_phase(verify ? "read, blobs checked" : "read, unchecked",
+                        [&] { return partial_pass(store, threads, false, false, verify); }));
+        print(run_phase(verify ? "whole pass, checked" : "whole pass, unchecked", [&] {
+          fs::remove_all(derived);
+          fs::remove_all(round);
+          admit::DeriveOptions opt;
+          opt.threads = threads;
+          opt.verify_blobs = verify;
+          const admit::FusedAdmission fused{{}, round};
+          return admit::run_pipeline(store, opt, derived, &fused).derive.records;
+        }));
+      }
+    if (!keep) {
+      fs::remove_all(derived);
+      fs::remove_all(round);
+    }
+    return 0;
+  }
   // The first read pulls the store into the page cache; the differences below need warm reads.
   print(run_phase("read (cache warm-up)", [&] { return partial_pass(store, threads, false, false); }));
   ph.push_back(run_phase("read", [&] { return partial_pass(store, threads, false, false); }));

@@ -76,10 +76,18 @@ inline long pid_of_suffix(std::string_view s) {
 }
 
 /// True iff a process with this pid runs on this host (EPERM: it exists, owned by another user).
+/// A zombie (exited, not yet reaped: common in containers whose init does not reap) is not.
 inline bool pid_alive(long pid) {
   if (pid <= 0) return false;
-  if (::kill(static_cast<pid_t>(pid), 0) == 0) return true;
-  return errno == EPERM;
+  if (::kill(static_cast<pid_t>(pid), 0) != 0 && errno != EPERM) return false;
+  std::string stat;
+  try {
+    stat = read_file("/proc/" + std::to_string(pid) + "/stat");
+  } catch (const failbank::error&) {
+    return true;  // no /proc: trust kill()
+  }
+  const std::size_t close = stat.rfind(')');
+  return !(close != std::string::npos && close + 2 < stat.size() && stat[close + 2] == 'Z');
 }
 
 }  // namespace detail
