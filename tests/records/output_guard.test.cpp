@@ -157,3 +157,43 @@ TEST_CASE("a damaged COMPLETE is refused with its line and column", "[records][s
   REQUIRE(load.refusal);
   CHECK_THAT(load.refusal->message(), Catch::Contains(dir.string()) && Catch::Contains("line 3, column"));
 }
+
+TEST_CASE("the view reader's blob check refuses as the full reader does", "[records][store][blobs]") {
+  const fs::path root = failbank::test::fresh_dir("og-viewblobs");
+  synthetic::StoreSpec spec;
+  spec.episodes = 4;
+  spec.steps_per_episode = 6;
+  spec.distinct_blobs_per_episode = 2;
+  synthetic::write_store(root, spec);
+  std::vector<fs::path> blobs;
+  for (const auto& f : fs::recursive_directory_iterator(root / "blobs"))
+    if (f.is_regular_file()) blobs.push_back(f.path());
+  std::sort(blobs.begin(), blobs.end());
+  REQUIRE(blobs.size() >= 4);
+  fs::resize_file(blobs[0], fs::file_size(blobs[0]) - 1);  // size
+  {
+    std::string b = detail::read_file(blobs[1]);
+    b.back() = static_cast<char>(b.back() ^ 1);
+    std::ofstream(blobs[1], std::ios::binary | std::ios::trunc) << b;  // sha256
+  }
+  fs::remove(blobs[2]);  // missing
+  std::size_t refused = 0;
+  for (const auto& dir : StoreReader(root).episode_dirs()) {
+    StoreReader full(root), view(root);
+    ViewScratch vs;
+    const auto a = full.load(dir);
+    const auto b = view.load_view(dir, vs);
+    REQUIRE(a.refusal.has_value() == b.has_value());
+    if (b) {
+      ++refused;
+      CHECK(a.refusal->reason == b->reason);
+    }
+  }
+  CHECK(refused >= 1);
+  ReaderOptions off;
+  off.verify_blobs = false;
+  for (const auto& dir : StoreReader(root).episode_dirs()) {
+    ViewScratch vs;
+    CHECK_FALSE(StoreReader(root, off).load_view(dir, vs).has_value());
+  }
+}

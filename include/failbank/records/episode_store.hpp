@@ -583,13 +583,17 @@ class StoreReader {
         return;
       }
       if (options_.verify_blobs) {
-        const RawStep* s = v.full;
-        if (!s) {
-          if (!try_parse_canonical_raw_step(line, scratch.step))
-            scratch.step = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
-          s = &scratch.step;
+        // A fast-path view's reference members are canonical spans: read the few fields the
+        // check needs from them instead of parsing the whole line again (which doubled the
+        // read's CPU time).
+        std::string why;
+        if (v.full) {
+          why = verify_step_blobs(*v.full, seen);
+        } else {
+          why = verify_span_blobs(v.text.raw_observation_refs, keys::raw_observation_refs, true, seen);
+          if (why.empty()) why = verify_span_blobs(v.text.model_input_refs, keys::model_input_refs, true, seen);
+          if (why.empty()) why = verify_span_blobs(v.text.nominal_action_chunk_ref, keys::nominal_action_chunk_ref, false, seen);
         }
-        std::string why = verify_step_blobs(*s, seen);
         if (!why.empty()) {
           reason = "row " + std::to_string(row) + ": " + why;
           return;
@@ -755,27 +759,75 @@ class StoreReader {
   /// (sha, nbytes) pairs already checked in this episode; a step reuses its episode's few blobs.
   using BlobsSeen = std::unordered_map<std::string, std::int64_t, ShaPrefixHash>;
 
-  std::string verify_step_blobs(const RawStep& s, BlobsSeen& seen) {
-    auto check = [&](const BlobRef& r) -> std::string {
-      if (auto it = seen.find(r.sha256); it != seen.end() && it->second == r.nbytes && detail::blob_path_matches(r.path, r.sha256))
-        return {};
-      // The reference's own form first (as BlobStore::check), then the store-wide cache of
-      // hashed blobs, then the file itself.
-      if (!is_lower_hex(r.sha256, 64)) return "blob reference has a malformed sha256 '" + r.sha256 + "'";
-      if (!detail::blob_path_matches(r.path, r.sha256)) return "blob path '" + r.path + "' does not match its sha256";
-      if (const auto sizes = verified_.find(r.sha256)) {
-        if (!sizes->fits(r.nbytes))
-          return "blob " + (blobs_.dir() / r.path).string() + " has " + std::to_string(sizes->data) + " data bytes (" +
-                 std::to_string(sizes->file) + " file bytes), reference nbytes says " + std::to_string(r.nbytes);
-      } else {
-        detail::VerifiedBlobs::Sizes got;
-        std::string why = blobs_.check(r, &got.file, &got.data);
-        if (!why.empty()) return why;
-        verified_.insert(r.sha256, got);
+  /// The blob references in one canonical span of a fast-path view (a blob map {"key":{ref},…},
+  /// one ref object, or null), checked as verify_step_blobs checks them. The view parser proved
+  /// the span canonical (sorted keys, no whitespace, strings without '"'), so each ref object
+  /// reads …"nbytes":N,"path":"…","shape":[…],"sha256":"…"} in this order.
+  std::string verify_span_blobs(std::string_view span, std::string_view field, bool is_map, BlobsSeen& seen) {
+    constexpr std::string_view kNbytes = "\"nbytes\":", kPath = "\"path\":\"", kSha = "\"sha256\":\"";
+    std::size_t pos = 0;
+    BlobRef r;
+    for (;;) {
+      const std::size_t nb = span.find(kNbytes, pos);
+      if (nb == std::string_view::npos) return {};
+      std::size_t p = nb + kNbytes.size();
+      if (p >= span.size() || !(span[p] == '-' || (span[p] >= '0' && span[p] <= '9'))) {  // a map key "nbytes"
+        pos = p;
+        continue;
       }
-      seen.insert_or_assign(r.sha256, r.nbytes);
+      const bool neg = span[p] == '-';
+      if (neg) ++p;
+      std::int64_t n = 0;
+      for (; p < span.size() && span[p] >= '0' && span[p] <= '9'; ++p) n = n * 10 + (span[p] - '0');
+      const std::size_t pa = span.find(kPath, p);
+      const std::size_t pe = pa == std::string_view::npos ? pa : span.find('"', pa + kPath.size());
+      const std::size_t sh = pe == std::string_view::npos ? pe : span.find(kSha, pe);
+      const std::size_t se = sh == std::string_view::npos ? sh : span.find('"', sh + kSha.size());
+      if (se == std::string_view::npos) return std::string(field) + ": malformed blob reference";
+      r.nbytes = neg ? -n : n;
+      r.path.assign(span.substr(pa + kPath.size(), pe - pa - kPath.size()));
+      r.sha256.assign(span.substr(sh + kSha.size(), se - sh - kSha.size()));
+      if (std::string why = check_ref(r, seen); !why.empty()) {
+        std::string where(field);
+        const std::size_t obj = span.rfind('{', nb);
+        if (is_map && obj != std::string_view::npos && obj >= 3 && span[obj - 1] == ':' && span[obj - 2] == '"') {
+          const std::size_t kq = span.rfind('"', obj - 3);
+          if (kq != std::string_view::npos) {
+            where += '.';
+            where += span.substr(kq + 1, obj - 3 - kq);
+          }
+        }
+        where += ": ";
+        where += why;
+        return where;
+      }
+      pos = se + 1;
+    }
+  }
+
+  std::string check_ref(const BlobRef& r, BlobsSeen& seen) {
+    if (auto it = seen.find(r.sha256); it != seen.end() && it->second == r.nbytes && detail::blob_path_matches(r.path, r.sha256))
       return {};
-    };
+    // The reference's own form first (as BlobStore::check), then the store-wide cache of
+    // hashed blobs, then the file itself.
+    if (!is_lower_hex(r.sha256, 64)) return "blob reference has a malformed sha256 '" + r.sha256 + "'";
+    if (!detail::blob_path_matches(r.path, r.sha256)) return "blob path '" + r.path + "' does not match its sha256";
+    if (const auto sizes = verified_.find(r.sha256)) {
+      if (!sizes->fits(r.nbytes))
+        return "blob " + (blobs_.dir() / r.path).string() + " has " + std::to_string(sizes->data) + " data bytes (" +
+               std::to_string(sizes->file) + " file bytes), reference nbytes says " + std::to_string(r.nbytes);
+    } else {
+      detail::VerifiedBlobs::Sizes got;
+      std::string why = blobs_.check(r, &got.file, &got.data);
+      if (!why.empty()) return why;
+      verified_.insert(r.sha256, got);
+    }
+    seen.insert_or_assign(r.sha256, r.nbytes);
+    return {};
+  }
+
+  std::string verify_step_blobs(const RawStep& s, BlobsSeen& seen) {
+    auto check = [&](const BlobRef& r) { return check_ref(r, seen); };
     for (const auto& [k, r] : s.raw_observation_refs)
       if (auto w = check(r); !w.empty()) return "raw_observation_refs." + k + ": " + w;
     for (const auto& [k, r] : s.model_input_refs)
