@@ -46,6 +46,7 @@ run(setup TRUE ${MAKE_STORE} ${WORK}/s1 --episodes 12 --steps 150 --seed 1 --lab
 run(setup TRUE ${MAKE_STORE} ${WORK}/s2 --episodes 12 --steps 150 --seed 2 --label round2)
 run(setup TRUE ${FAILBANK} derive ${WORK}/s1 --out ${WORK}/r1)
 run(setup TRUE ${FAILBANK} derive ${WORK}/s2 --out ${WORK}/r2)
+copy_store(${WORK}/r1 ${WORK}/r1_pristine)  # for the line checks, whatever the checks below do to r1
 
 # ---- finding 1: merge must not destroy an input or a foreign folder ----
 file(MAKE_DIRECTORY ${WORK}/P)
@@ -133,7 +134,7 @@ contains(inspect_store_episodes "${OUT}" "episodes (COMPLETE, verified)  12")
 contains(inspect_store_steps "${OUT}" "steps                          1800")
 # A damaged derived line: its line and column.
 file(MAKE_DIRECTORY ${WORK}/badline)
-file(READ ${WORK}/r1/derived/folds/offset_0/validation.jsonl vtext)
+file(READ ${WORK}/r1_pristine/derived/folds/offset_0/validation.jsonl vtext)
 string(FIND "${vtext}" "\n" nl)
 string(SUBSTRING "${vtext}" 0 ${nl} first)
 string(REPLACE "\"triggered\":" "\"triggered\":x" first "${first}")

@@ -766,7 +766,7 @@ class StoreReader {
   std::string verify_span_blobs(std::string_view span, std::string_view field, bool is_map, BlobsSeen& seen) {
     constexpr std::string_view kNbytes = "\"nbytes\":", kPath = "\"path\":\"", kSha = "\"sha256\":\"";
     std::size_t pos = 0;
-    BlobRef r;
+    thread_local BlobRef r;  // keeps its strings' capacity: no allocation per reference
     for (;;) {
       const std::size_t nb = span.find(kNbytes, pos);
       if (nb == std::string_view::npos) return {};
