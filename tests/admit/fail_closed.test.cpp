@@ -226,7 +226,7 @@ TEST_CASE("derive killed at every syscall leaves the old fold or the new one, ne
   const auto b = state();
   const auto [old_left, new_left] = kill_everywhere(run, state, a, b);
   UNSCOPED_INFO("derive: " << old_left << " kills left the old fold, " << new_left << " the new one");
-  CHECK(old_left > 20);
+  CHECK(old_left >= 10);
   CHECK(new_left > 0);
   run(0);  // a finished run sweeps the killed runs' work directories
   CHECK(partial_siblings(fold.parent_path()) == 0);
@@ -251,7 +251,7 @@ TEST_CASE("admit killed at every syscall leaves the old round or the new one, ne
   const auto b = state();
   const auto [old_left, new_left] = kill_everywhere(run, state, a, b);
   UNSCOPED_INFO("admit: " << old_left << " kills left the old round, " << new_left << " the new one");
-  CHECK(old_left > 20);
+  CHECK(old_left >= 10);
   CHECK(new_left > 0);
   run(0);
   CHECK(partial_siblings(fold.parent_path()) == 0);

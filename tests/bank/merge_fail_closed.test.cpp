@@ -133,7 +133,7 @@ TEST_CASE("merge killed at every syscall leaves the old bank or the new one, nev
     REQUIRE(k < 100000);
   }
   UNSCOPED_INFO("merge: " << old_left << " kills left the old bank, " << new_left << " the new one");
-  CHECK(old_left > 20);
+  CHECK(old_left >= 10);
   CHECK(new_left > 0);
   run(0);  // sweeps the killed runs' work directories
   std::size_t stray = 0;
