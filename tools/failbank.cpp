@@ -401,8 +401,13 @@ int main(int argc, char** argv) {
       require_fold("--fold", inspect_fold);
       fs::path p = inspect_path;
       if (!fs::exists(p)) throw failbank::io_error(failbank::ErrorSite{p.string(), "", ""}, "no such file or directory");
-      if (fs::is_directory(p / "episodes") && !fs::is_directory(p / "derived" / "folds" / inspect_fold)) {
-        if (!inspect_store(p)) return 1;
+      // An episode store (a real episodes/ directory, not a derived root's symlink to one): its
+      // counts, then its derived fold if it has one.
+      const bool store = fs::is_directory(p / "episodes") && !fs::is_symlink(p / "episodes");
+      bool store_ok = true;
+      if (store) store_ok = inspect_store(p);
+      if (store && !fs::is_directory(p / "derived" / "folds" / inspect_fold)) {
+        if (!store_ok) return 1;
       } else if (fs::is_regular_file(p)) {
         print_counts(p.string(), count_file(p, inspect_quiet), inspect_quiet);
       } else {
@@ -414,6 +419,7 @@ int main(int argc, char** argv) {
             any = true;
           }
         if (!any) throw failbank::io_error(failbank::ErrorSite{p.string(), "", ""}, "no train.jsonl or validation.jsonl here");
+        if (!store_ok) return 1;
       }
     } else if (*sens) {
       command = "sensitivity";
