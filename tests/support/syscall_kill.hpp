@@ -89,7 +89,7 @@ inline TracedRun run_traced(const std::function<void()>& body, std::size_t kill_
   int st = 0;
   ::waitpid(pid, &st, 0);  // the SIGSTOP above
   ::ptrace(PTRACE_SETOPTIONS, pid, nullptr,
-           reinterpret_cast<void*>(static_cast<long>(PTRACE_O_TRACESECCOMP | PTRACE_O_TRACECLONE | PTRACE_O_EXITKILL)));
+           reinterpret_cast<void*>(static_cast<long>(PTRACE_O_TRACESECCOMP | PTRACE_O_TRACECLONE | PTRACE_O_TRACEEXEC | PTRACE_O_EXITKILL)));
   ::ptrace(PTRACE_CONT, pid, nullptr, nullptr);
   std::map<pid_t, bool> seen;  // threads whose first stop has been handled
   bool killing = false;
@@ -118,7 +118,7 @@ inline TracedRun run_traced(const std::function<void()>& body, std::size_t kill_
         }
       }
     } else if (sig == SIGTRAP && event != 0) {
-      // PTRACE_EVENT_CLONE etc.: resume without a signal.
+      // PTRACE_EVENT_CLONE / _EXEC (a body may exec a program): resume without a signal.
     } else if (sig == SIGSTOP && !seen.count(w)) {
       // A new thread's first stop (auto-attached by PTRACE_O_TRACECLONE).
     } else {
