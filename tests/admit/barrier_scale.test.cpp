@@ -145,10 +145,11 @@ TEST_CASE("The declared scale goes through the store and admission reports the e
   CHECK(p.admit[0].eta_buckets == a.stats.eta_buckets);
   CHECK(p.warnings.empty());
   // …and warns like admit_store when the histogram collapses (the old metric reading of h).
-  DeriveOptions forced;
+  DeriveOptions forced = unverified_derive;  // the same blob-less fixture
   forced.thresholds.barrier_scale = Thresholds::BarrierScaleSource::metric;
   FusedAdmission fused_metric{{}, root.parent_path() / (root.filename().string() + "-fused-metric")};
   const auto pm = run_pipeline(root, forced, root.parent_path() / (root.filename().string() + "-derived-metric"), &fused_metric);
+  REQUIRE(pm.derive.records == p.derive.records);
   REQUIRE(pm.warnings.size() == 1);
   CHECK(pm.warnings[0].find("high") != std::string::npos);
 }
