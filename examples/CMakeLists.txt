@@ -1,6 +1,6 @@
 # Numbered examples, one idea each: examples/NN_topic.cpp. Those whose name contains "arena",
 # "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl; "mpi"
-# needs failbank::mpi (Open MPI).
+# needs failbank::mpi (Open MPI); "openpi" needs failbank::openpi (Boost.Beast, msgpack-cxx).
 find_package(CLI11 CONFIG REQUIRED)
 file(GLOB _examples RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/[0-9][0-9]_*.cpp")
 list(SORT _examples)
@@ -24,6 +24,12 @@ foreach(_src IN LISTS _examples)
       continue()
     endif()
     list(APPEND _libs failbank::fcl)
+  endif()
+  if(_name MATCHES "openpi")
+    if(NOT TARGET failbank::openpi)
+      continue()
+    endif()
+    list(APPEND _libs failbank::openpi)
   endif()
   add_executable(${_name} ${_src})
   target_link_libraries(${_name} PRIVATE ${_libs} CLI11::CLI11)

@@ -214,6 +214,32 @@ TEST_CASE("openpi source replans every k actions and names server and step in ev
   }
 }
 
+// websockets' keepalive (openpi's server keeps the default: a ping every 20 s, closed with 1011
+// when no pong comes within 20 s) also runs while the policy computes. Here the server pings every
+// 100 ms, wants the pong within 300 ms and spends 1.5 s on request 2: the client, waiting in
+// infer(), must answer every ping and get the reply on the same connection.
+TEST_CASE("openpi client answers the server's pings while one step takes longer than the ping interval") {
+  ServerProcess server({"--delay-ms", "1500", "--delay-at", "2", "--ping-interval", "0.1", "--ping-timeout", "0.3"});
+  OpenpiClient client(at(server));
+  const std::vector<float> s{0.1f, -0.2f, 0.3f, 0.05f, -0.4f, 0.25f, 0.0f, 1.0f};
+  const ObsDict obs{{"observation/state", NdArray::from(s, {8})}};
+  for (int i = 1; i <= 3; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    const Decoded r = client.infer(obs, "request " + std::to_string(i));
+    const auto ms = std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::steady_clock::now() - t0).count();
+    INFO("request " << i << ": " << ms << " ms");
+    CHECK(r.arrays.at("actions").shape == std::vector<std::int64_t>{10, 7});
+    const int pongs = r.values.at("server_timing").at("pongs").get<int>();
+    if (i == 2) {
+      CHECK(ms >= 1500);
+      CHECK(pongs >= 10);  // 1.5 s at one ping per 100 ms (+ the round trip), every one answered
+    } else {
+      CHECK(pongs == 0);
+    }
+  }
+  CHECK(client.is_open());
+}
+
 TEST_CASE("openpi client: connect timeout, refused connection and per-request timeout") {
   // A socket that listens but never accepts: TCP connects, the upgrade never answers.
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);

@@ -8,13 +8,18 @@ metadata frame after the upgrade; binary msgpack obs -> binary msgpack result wi
 200 "OK\\n"; ndarrays as {__ndarray__, data, dtype, shape} maps with bin keys).
 
 The policy is deterministic: actions[h, j] = sum_i W[h, j, i] * state[i] + B[h, j] in float64 with
-W, B fixed by formula (see linear_policy), returned as --actions-dtype. With `echo` in the
+W, B fixed by formula (see linear_policy; W times --scale), summed over i in index order so a C++
+mirror gives the same bits, returned as --actions-dtype. With `echo` in the
 observation the reply also carries every received ndarray re-encoded (`echo/<key>`), the
 sha256 of its dtype/shape/bytes (`digest/<key>`), and fixed server-made arrays (`made/<dtype>`).
 
 Faults (for the client's tests): --die-after N exits the process on request N (1-based) before
 replying; --fault KIND on request --fault-at N sends a malformed frame, a wrong-shape or
-wrong-dtype chunk, or raises (error frame + 1011); --delay-ms sleeps before each reply.
+wrong-dtype chunk, or raises (error frame + 1011); --delay-ms sleeps before each reply (only
+request --delay-at N when given). --ping-interval/--ping-timeout set the websockets keepalive; during
+a delay the handler also pings the client every --ping-interval itself and fails the request (error
+frame + 1011) when a pong does not come within --ping-timeout; the reply's server_timing.pongs
+counts the pongs it got.
 Prints "PORT <n>" on stdout once listening (--port 0 lets the OS pick a free one).
 """
 import argparse
@@ -58,14 +63,17 @@ def unpack(b):
     return msgpack.unpackb(b, object_hook=decode_hook, raw=False)
 
 
-def linear_policy(state, horizon, dim=7):
-    """W[h, j, i] = ((h + 1) * (j + 2) + 3 * i) % 11 - 5) / 50, B[h, j] = (h - j) / 100."""
+def linear_policy(state, horizon, dim=7, scale=1.0):
+    """W[h, j, i] = scale * (((h + 1) * (j + 2) + 3 * i) % 11 - 5) / 50, B[h, j] = (h - j) / 100."""
     state = np.asarray(state, dtype=np.float64).reshape(-1)
     n = state.shape[0]
     h, j, i = np.meshgrid(np.arange(horizon), np.arange(dim), np.arange(n), indexing="ij")
-    w = ((((h + 1) * (j + 2) + 3 * i) % 11) - 5) / 50.0
+    w = scale * (((((h + 1) * (j + 2) + 3 * i) % 11) - 5) / 50.0)
     b = (np.arange(horizon)[:, None] - np.arange(dim)[None, :]) / 100.0
-    return np.einsum("hji,i->hj", w, state) + b
+    acc = np.zeros((horizon, dim))
+    for k in range(n):  # index order, no pairwise summation: reproducible elsewhere
+        acc = acc + w[:, :, k] * state[k]
+    return acc + b
 
 
 MADE_DTYPES = ["|u1", "|i1", "<i2", "<u2", "<i4", "<i8", "<f4", "<f8", ">f4", ">i4", "|b1"]
@@ -99,6 +107,10 @@ def main():
     p.add_argument("--fault", choices=["malformed", "wrong-shape", "wrong-dtype", "error", "bad-bytes"], default=None)
     p.add_argument("--fault-at", type=int, default=1)
     p.add_argument("--delay-ms", type=float, default=0.0)
+    p.add_argument("--delay-at", type=int, default=0, help="delay only this request (1-based); 0: every one")
+    p.add_argument("--scale", type=float, default=1.0)
+    p.add_argument("--ping-interval", type=float, default=20.0, help="websockets keepalive (its default 20 s)")
+    p.add_argument("--ping-timeout", type=float, default=20.0)
     p.add_argument("--require-api-key", default=None)
     args = p.parse_args()
 
@@ -131,8 +143,17 @@ def main():
                     os._exit(3)
                 obs = unpack(msg)
                 t1 = time.monotonic()
-                if args.delay_ms > 0:
-                    await asyncio.sleep(args.delay_ms / 1000.0)
+                pongs = 0
+                if args.delay_ms > 0 and (args.delay_at == 0 or n == args.delay_at):
+                    end = time.monotonic() + args.delay_ms / 1000.0
+                    while time.monotonic() < end:  # a long step: the client must keep answering pings
+                        waiter = await ws.ping()
+                        try:
+                            await asyncio.wait_for(waiter, args.ping_timeout)
+                        except asyncio.TimeoutError:
+                            raise RuntimeError(f"no pong within {args.ping_timeout} s during the delay of request {n}")
+                        pongs += 1
+                        await asyncio.sleep(max(0.0, min(args.ping_interval, end - time.monotonic())))
                 fault = args.fault if n == args.fault_at else None
                 if fault == "error":
                     raise RuntimeError(f"policy failed on request {n}")
@@ -144,7 +165,7 @@ def main():
                                                     b"shape": [args.horizon, 7]}}))
                     continue
                 state = obs.get(args.state_key, np.zeros(8))
-                actions = linear_policy(state, args.horizon)
+                actions = linear_policy(state, args.horizon, scale=args.scale)
                 if fault == "wrong-shape":
                     actions = actions[:, :6]
                 out = {"actions": actions.astype(np.complex64 if fault == "wrong-dtype" else np.dtype(args.actions_dtype))}
@@ -156,7 +177,7 @@ def main():
                         else:
                             out["echo/" + k] = v
                     out["made"] = made_arrays()
-                out["server_timing"] = {"infer_ms": (time.monotonic() - t1) * 1000.0}
+                out["server_timing"] = {"infer_ms": (time.monotonic() - t1) * 1000.0, "pongs": pongs}
                 if prev_total is not None:
                     out["server_timing"]["prev_total_ms"] = prev_total * 1000.0
                 await ws.send(pack(out))
@@ -168,7 +189,8 @@ def main():
 
     async def run():
         async with websockets.serve(handler, args.host, args.port, process_request=process_request,
-                                    compression=None, max_size=None) as server:
+                                    compression=None, max_size=None, ping_interval=args.ping_interval,
+                                    ping_timeout=args.ping_timeout) as server:
             port = server.sockets[0].getsockname()[1]
             print(f"PORT {port}", flush=True)
             await asyncio.Future()

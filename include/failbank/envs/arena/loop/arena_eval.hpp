@@ -15,6 +15,7 @@
 #include <atomic>
 #include <cmath>
 #include <chrono>
+#include <concepts>
 #include <cstdint>
 #include <cstdio>
 #include <functional>
@@ -143,11 +144,15 @@ inline std::uint64_t eval_seed(const EvalPlan& p, int task, int level, int offse
   return p.seed * 1000003ULL + static_cast<std::uint64_t>(level * 1000000 + task * 100000 + condition * 1000 + offset);
 }
 
-/// Run one evaluation episode of `pi` under `arm` and return its outcome and trajectory.
-template <class Pi>
-EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const ArenaBase& base) {
+/// Run one evaluation episode under `key.arm` with the nominal actions from `source`, any
+/// collect::NominalSource on the arena's observation: an in-process flow policy
+/// (collect::FlowPolicySource), a served openpi policy (serve::OpenpiSource), a planner. The
+/// source is reset at the episode's start when it has `reset(rng)`; its Rng is seeded with
+/// key.seed, so the arms of one (offset, condition) are paired.
+template <class Source>
+  requires collect::NominalSource<Source, arena::Arena::Observation>
+EvalEpisode run_eval_episode(const EvalEpisodeKey& key, Source& source) {
   arena::Arena env(key.task, key.level);
-  auto source = collect::FlowPolicySource(pi, base.horizon(), base.model_dim(), base.normaliser);
   Rng rng(key.seed);
   // Pre-step predicates of row 0: what the state shows when the settle steps end (contacts already
   // present and fallen obstacles), so the release's decomposition (§7) can attribute a persistent
@@ -201,6 +206,15 @@ EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const Aren
   out.outcome = eval::make_outcome(rows.rows(), stats.success, static_cast<std::size_t>(stats.triggers), meta);
   out.trajectory.obstacles_end = footprints(env);
   return out;
+}
+
+/// Run one evaluation episode of the in-process policy `pi` (its chunks sampled from noise drawn
+/// from the episode's Rng, observations normalised by base.normaliser).
+template <class Pi>
+  requires Policy<Pi>
+EvalEpisode run_eval_episode(const EvalEpisodeKey& key, const Pi& pi, const ArenaBase& base) {
+  auto source = collect::FlowPolicySource(pi, base.horizon(), base.model_dim(), base.normaliser);
+  return run_eval_episode(key, source);
 }
 
 inline nlohmann::json footprints_json(const std::vector<Footprint>& v) {
@@ -279,23 +293,52 @@ inline std::vector<EvalEpisodeKey> eval_keys(const EvalPlan& plan) {
   return keys;
 }
 
+/// What the cells' provenance records about the two policies of a paired evaluation.
+struct EvalPolicies {
+  std::string base_checkpoint_sha256;       ///< identifies π₀ (a served policy: the hash its user pins)
+  std::string base = kBasePolicyRef;        ///< the policy of the base, shield and teacher arms
+  std::string candidate = kBasePolicyRef;   ///< the policy of the FailBank arms (adapter path, served checkpoint)
+  /// Only with EvalPlan::runner: the job description serving ranks rebuild the work from.
+  nlohmann::json job = nullptr;
+};
+
+/// The work a rank does for an evaluation: episode k of eval_keys(plan) as eval_episode_json text
+/// ({"error": …} when it throws). `make_source(const EvalEpisodeKey&)` returns that episode's
+/// nominal source (see run_evaluation).
+template <class MakeSource>
+  requires std::invocable<const MakeSource&, const EvalEpisodeKey&>
+std::function<std::string(std::size_t)> eval_task_function(const EvalPlan& plan, MakeSource make_source) {
+  auto keys = std::make_shared<const std::vector<EvalEpisodeKey>>(eval_keys(plan));
+  auto make = std::make_shared<const MakeSource>(std::move(make_source));
+  return [keys, make](std::size_t k) {
+    try {
+      const auto& key = (*keys)[k];
+      auto source = (*make)(key);
+      return eval_episode_json(run_eval_episode(key, source)).dump();
+    } catch (const std::exception& e) {
+      return nlohmann::json{{"error", e.what()}}.dump();
+    }
+  };
+}
+
+/// The in-process policies' sources: π₀ for the base, shield and teacher arms, `candidate` for
+/// the FailBank arms; each episode samples from its own copy (FlowPolicySource keeps one).
+inline auto flow_policy_sources(std::shared_ptr<const policy::MlpFlowPolicy> pi0, std::shared_ptr<const policy::MlpFlowPolicy> candidate,
+                                const ArenaBase& base) {
+  return [pi0, candidate, b = &base](const EvalEpisodeKey& key) {
+    return collect::FlowPolicySource(uses_adapter(key.arm) ? *candidate : *pi0, b->horizon(), b->model_dim(), b->normaliser);
+  };
+}
+
 /// The evaluation's job for serving ranks, and the work a rank does for it: episode k of
 /// eval_keys(plan) as eval_episode_json text ({"error": …} when it throws).
 inline nlohmann::json eval_job(const std::string& adapter) { return {{"stage", "eval"}, {"adapter", adapter}}; }
 inline std::function<std::string(std::size_t)> eval_task_function(const EvalPlan& plan, const ArenaBase& base,
                                                                   const nlohmann::json& job) {
-  auto keys = std::make_shared<const std::vector<EvalEpisodeKey>>(eval_keys(plan));
-  auto pi0 = std::make_shared<const policy::MlpFlowPolicy>(base.policy);
-  auto pik = std::make_shared<const policy::MlpFlowPolicy>(base.resolve(job.at("adapter").get<std::string>()));
-  const ArenaBase* b = &base;
-  return [keys, pi0, pik, b](std::size_t k) {
-    try {
-      const auto& key = (*keys)[k];
-      return eval_episode_json(run_eval_episode(key, uses_adapter(key.arm) ? *pik : *pi0, *b)).dump();
-    } catch (const std::exception& e) {
-      return nlohmann::json{{"error", e.what()}}.dump();
-    }
-  };
+  return eval_task_function(plan, flow_policy_sources(std::make_shared<const policy::MlpFlowPolicy>(base.policy),
+                                                      std::make_shared<const policy::MlpFlowPolicy>(
+                                                          base.resolve(job.at("adapter").get<std::string>())),
+                                                      base));
 }
 
 struct EvalRun {
@@ -305,13 +348,18 @@ struct EvalRun {
   long steps = 0;
 };
 
-/// Every (level, task, arm, condition, offset) of the plan, `threads` episodes at a time.
-/// `adapter` is the accepted adapter's path ("base" if none was accepted: then the FailBank arms
-/// run π₀, and the report's provenance says so).
-inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const std::string& adapter) {
+/// The paired evaluation with any nominal source: every (level, task, arm, condition, offset) of
+/// the plan, `threads` episodes at a time (or on plan.runner). `make_source(key)` returns the
+/// episode's collect::NominalSource — π₀'s for the base, shield and teacher arms and the
+/// candidate's where uses_adapter(key.arm) — and is called once per episode on the thread that
+/// runs it (so it must be safe to call concurrently; a source is never shared by two episodes).
+/// For a served policy: one serve::OpenpiSource per episode, each with its own connection, the
+/// candidate arms pointed at the server of the fine-tuned checkpoint (loop/arena_openpi_eval.hpp).
+/// An episode that throws (a dead server, a malformed reply) fails the run with its message.
+template <class MakeSource>
+  requires std::invocable<const MakeSource&, const EvalEpisodeKey&>
+EvalRun run_evaluation(const EvalPlan& plan, const MakeSource& make_source, const EvalPolicies& policies) {
   const std::vector<EvalEpisodeKey> keys = eval_keys(plan);
-  const policy::MlpFlowPolicy pi0 = base.policy;
-  const policy::MlpFlowPolicy pik = base.resolve(adapter);
   EvalRun run;
   run.episodes.resize(keys.size());
   std::atomic<std::size_t> next{0}, done{0};
@@ -323,7 +371,8 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
   auto worker = [&] {
     for (std::size_t i = next++; i < keys.size(); i = next++) {
       try {
-        run.episodes[i] = run_eval_episode(keys[i], uses_adapter(keys[i].arm) ? pik : pi0, base);
+        auto source = make_source(keys[i]);
+        run.episodes[i] = run_eval_episode(keys[i], source);
       } catch (const std::exception& e) {
         std::lock_guard<std::mutex> lock(io);
         if (first_error.empty()) first_error = e.what();
@@ -348,9 +397,9 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
     }
   };
   if (plan.runner) {  // elsewhere (MPI ranks): the same episodes, the same JSON-exact outcomes
-    const auto texts = plan.runner(eval_job(adapter), keys.size(), eval_task_function(plan, base, eval_job(adapter)));
+    const std::vector<std::string> texts = plan.runner(policies.job, keys.size(), eval_task_function(plan, make_source));
     for (std::size_t i = 0; i < keys.size(); ++i) {
-      const auto j = nlohmann::json::parse(texts.at(i));
+      const nlohmann::json j = nlohmann::json::parse(texts.at(i));
       if (j.contains("error")) {
         if (first_error.empty()) first_error = j.at("error").get<std::string>();
         run.episodes[i].key = keys[i];
@@ -380,8 +429,8 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
       c.task = e.outcome.task;
       c.level = e.key.level;
       c.arm = e.outcome.arm;
-      c.provenance = {{"base_checkpoint_sha256", base.checkpoint_sha256},
-                      {"policy", uses_adapter(e.key.arm) ? adapter : std::string(kBasePolicyRef)},
+      c.provenance = {{"base_checkpoint_sha256", policies.base_checkpoint_sha256},
+                      {"policy", uses_adapter(e.key.arm) ? policies.candidate : policies.base},
                       {"failbank_version", failbank::version_string}};
       it = index.emplace(k, run.cells.size()).first;
       run.cells.push_back(std::move(c));
@@ -389,6 +438,15 @@ inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const
     run.cells[it->second].episodes.push_back(e.outcome);
   }
   return run;
+}
+
+/// The evaluation of the in-process arena policies. `adapter` is the accepted adapter's path
+/// ("base" if none was accepted: then the FailBank arms run π₀, and the report's provenance says so).
+inline EvalRun run_evaluation(const EvalPlan& plan, const ArenaBase& base, const std::string& adapter) {
+  return run_evaluation(plan,
+                        flow_policy_sources(std::make_shared<const policy::MlpFlowPolicy>(base.policy),
+                                            std::make_shared<const policy::MlpFlowPolicy>(base.resolve(adapter)), base),
+                        EvalPolicies{base.checkpoint_sha256, std::string(kBasePolicyRef), adapter, eval_job(adapter)});
 }
 
 /// One shield-collapse episode for the figure: the (task, offset, condition) where the shield
