@@ -83,7 +83,7 @@ int main(int argc, char** argv) {
   ev->add_option("--base-port", base_port, "π₀'s server")->check(CLI::Range(1, 65535));
   ev->add_option("--candidate-port", candidate_port, "the candidate's server (the same port: the FailBank arms run π₀)")
       ->check(CLI::Range(1, 65535));
-  ev->add_option("--out", out, "report directory (results.md, cells)")->required();
+  ev->add_option("--out", out, "report directory (report.md, summary.json, cells/)")->required();
   ev->add_option("--offsets", eval_offsets, "offsets per (task, level, condition)")->check(CLI::Range(1, arena::kOffsetsPerTask));
   ev->add_option("--levels", levels, "arena levels")->check(CLI::Range(0, 2));
   ev->add_option("--base-name", base_name, "π₀'s name in the provenance");
@@ -160,7 +160,7 @@ int main(int argc, char** argv) {
       ro.title = "Served policies on the arena: " + base_name + " vs " + candidate_name;
       eval::write_report(out, run.cells, ro);
       std::printf("eval: %zu episodes, %ld steps in %.1f s; report in %s\n", run.episodes.size(), run.steps, run.wall_seconds,
-                  (out / "results.md").c_str());
+                  (out / "report.md").c_str());
       return 0;
     }
     // init-policy

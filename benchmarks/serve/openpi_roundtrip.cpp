@@ -37,10 +37,12 @@ int main(int argc, char** argv) {
   for (int i = 0; i < warmup + n; ++i) {
     // The observation is built per request, as a collection loop would (mapping included).
     const auto t0 = std::chrono::steady_clock::now();
-    ObsDict obs{{"observation/image", NdArray::from(img, {224, 224, 3})},
-                {"observation/wrist_image", NdArray::from(img, {224, 224, 3})},
-                {"observation/state", NdArray::from(state, {8})},
-                {"prompt", std::string("put the mango in the bowl")}};
+    // (emplace moves each array in; an initializer list would copy every image once more)
+    ObsDict obs;
+    obs.emplace("observation/image", NdArray::from(img, {224, 224, 3}));
+    obs.emplace("observation/wrist_image", NdArray::from(img, {224, 224, 3}));
+    obs.emplace("observation/state", NdArray::from(state, {8}));
+    obs.emplace("prompt", std::string("put the mango in the bowl"));
     const Decoded r = client.infer(obs);
     const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     if (r.arrays.at("actions").shape.size() != 2) return 1;

@@ -137,9 +137,10 @@ inline nlohmann::json unpack_value(const msgpack::object& o, const std::string& 
 }
 }  // namespace detail
 
-/// msgpack(obs) with openpi's ndarray encoding.
-inline std::string pack_obs(const ObsDict& obs) {
-  msgpack::sbuffer buf;
+/// msgpack(obs) with openpi's ndarray encoding, into `buf` (cleared first; its capacity is kept,
+/// so a caller that reuses it allocates nothing per request once it has grown).
+inline void pack_obs_into(const ObsDict& obs, msgpack::sbuffer& buf) {
+  buf.clear();
   msgpack::packer<msgpack::sbuffer> pk(&buf);
   pk.pack_map(static_cast<std::uint32_t>(obs.size()));
   for (const auto& [k, v] : obs) {
@@ -155,6 +156,12 @@ inline std::string pack_obs(const ObsDict& obs) {
         },
         v);
   }
+}
+
+/// msgpack(obs) with openpi's ndarray encoding.
+inline std::string pack_obs(const ObsDict& obs) {
+  msgpack::sbuffer buf;
+  pack_obs_into(obs, buf);
   return std::string(buf.data(), buf.size());
 }
 

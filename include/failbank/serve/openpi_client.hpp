@@ -17,6 +17,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <utility>
 
 #include <boost/asio/connect.hpp>
@@ -172,21 +173,24 @@ class OpenpiClient {
   Decoded infer(const ObsDict& obs, const std::string& context = "") {
     namespace websocket = detail::beast::websocket;
     if (broken_ || !ws_) fail<openpi_connection_error>(context, "the connection was closed by an earlier error");
-    const std::string payload = pack_obs(obs);
+    // The request and reply buffers live as long as the client: a fresh ~300 KB buffer per call
+    // (two 224×224×3 images) made glibc trim and regrow the heap on every request, ~150 page
+    // faults each (benchmarks/serve/RESULTS.md).
+    pack_obs_into(obs, send_buf_);
     ws_->binary(true);
     bool timed_out = false;
     auto ec = detail::run_with_deadline(
-        *ioc_, [&](auto h) { ws_->async_write(detail::asio::buffer(payload), h); }, [&] { abort_socket(); }, options_.request_timeout,
-        timed_out);
+        *ioc_, [&](auto h) { ws_->async_write(detail::asio::buffer(send_buf_.data(), send_buf_.size()), h); }, [&] { abort_socket(); },
+        options_.request_timeout, timed_out);
     if (timed_out) fail<openpi_timeout>(context, "sending the observation timed out after " + ms(options_.request_timeout));
     if (ec) fail_io(context, "sending the observation failed", ec);
-    detail::beast::flat_buffer buffer;
+    read_buf_.consume(read_buf_.size());
     ec = detail::run_with_deadline(
-        *ioc_, [&](auto h) { ws_->async_read(buffer, h); }, [&] { abort_socket(); }, options_.request_timeout, timed_out);
+        *ioc_, [&](auto h) { ws_->async_read(read_buf_, h); }, [&] { abort_socket(); }, options_.request_timeout, timed_out);
     if (timed_out) fail<openpi_timeout>(context, "no reply within the request timeout of " + ms(options_.request_timeout));
     if (ec) fail_io(context, "waiting for the reply failed", ec);
-    std::string reply = detail::beast::buffers_to_string(buffer.data());
-    if (ws_->got_text()) server_error(context, std::move(reply));
+    const std::string_view reply(static_cast<const char*>(read_buf_.data().data()), read_buf_.size());
+    if (ws_->got_text()) server_error(context, std::string(reply));
     try {
       return unpack_dict(reply);
     } catch (const format_error& e) {
@@ -326,6 +330,8 @@ class OpenpiClient {
   std::unique_ptr<detail::asio::io_context> ioc_;
   std::unique_ptr<Ws> ws_;
   Decoded metadata_;
+  msgpack::sbuffer send_buf_;
+  detail::beast::flat_buffer read_buf_;
   bool broken_ = false;
 };
 
