@@ -117,7 +117,7 @@ TEST_CASE("torch trainer: loss and gradient norm equal the C++ weighted loss, an
 
 // The torch trainer's batches are the library's positive-anchored sampler's (bank/batch_sampler.hpp)
 // on the same stream update::update uses (Rng(seed).fork(2)), with and without the release's
-// epoch replay, on an export whose training rows include weight-0 quiet anchors.
+// epoch replay (the export keeps only w > 0 rows, so this pins the permutation order and the anchor slot).
 TEST_CASE("torch trainer draws the library's positive-anchored batches bit for bit", "[bank][export][torch]") {
   const auto base = failbank::test::fresh_dir("torch_sampler");
   const fs::path bank_dir = failbank::test::make_export_bank(base);
