@@ -2,6 +2,10 @@
 # "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl; "mpi"
 # needs failbank::mpi (Open MPI).
 find_package(CLI11 CONFIG REQUIRED)
+option(FAILBANK_BUILD_ALL_EXAMPLES
+       "Build every example with the default target (otherwise only those the tests run)" OFF)
+# The examples ctest runs (below): always built with the tests.
+set(_failbank_tested_examples 06_arena_collect 11_point_mass 14_mpi_loop)
 file(GLOB _examples RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/[0-9][0-9]_*.cpp")
 list(SORT _examples)
 foreach(_src IN LISTS _examples)
@@ -25,9 +29,23 @@ foreach(_src IN LISTS _examples)
     endif()
     list(APPEND _libs failbank::fcl)
   endif()
-  add_executable(${_name} ${_src})
+  # Only the examples the test suite runs are part of `all` by default (issue 15: the README's test
+  # command builds what its tests need); the rest build on request (`--target 00_demo`, as the
+  # README's demo command does) or all at once with FAILBANK_BUILD_ALL_EXAMPLES=ON, as .ci/run does.
+  if(FAILBANK_BUILD_ALL_EXAMPLES OR (FAILBANK_BUILD_TESTS AND _name IN_LIST _failbank_tested_examples))
+    add_executable(${_name} ${_src})
+  else()
+    add_executable(${_name} EXCLUDE_FROM_ALL ${_src})
+  endif()
   target_link_libraries(${_name} PRIVATE ${_libs} CLI11::CLI11)
   failbank_own_target(${_name} program)
+  # Every example takes --help and exits 0 (checked where every example is built).
+  if(FAILBANK_BUILD_ALL_EXAMPLES AND FAILBANK_BUILD_TESTS)
+    # Exit 0 and a usage text: an example that ignored --help would run its whole job instead.
+    add_test(NAME examples.${_name}.help
+             COMMAND bash -c "out=$(\"$1\" --help) && grep -qi usage <<< \"$out\"" _ $<TARGET_FILE:${_name}>)
+    set_tests_properties(examples.${_name}.help PROPERTIES LABELS example_help TIMEOUT 30)
+  endif()
 endforeach()
 
 # Issue 12: the second env (a point-mass reacher, no MuJoCo) through all four stages and the

@@ -20,7 +20,9 @@ fi
 launcher=()
 command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 cmake -S tests/fuzz -B build-fuzz -DCMAKE_CXX_COMPILER="$CXX_FUZZ" -DCMAKE_BUILD_TYPE=RelWithDebInfo "${launcher[@]}" >/dev/null
-for t in "${targets[@]}"; do cmake --build build-fuzz -j"${FUZZ_JOBS:-1}" --target "fuzz_$t"; done
+build_targets=()
+for t in "${targets[@]}"; do build_targets+=("fuzz_$t"); done
+cmake --build build-fuzz -j"${FUZZ_JOBS:-$(nproc 2>/dev/null || echo 1)}" --target "${build_targets[@]}"
 
 export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:allocator_may_return_null=0}
 export UBSAN_OPTIONS=${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1}
@@ -28,15 +30,29 @@ export UBSAN_OPTIONS=${UBSAN_OPTIONS:-print_stacktrace=1:halt_on_error=1}
 fuzz_tmp=${FUZZ_TMPDIR:-/dev/shm}
 [ -d "$fuzz_tmp" ] && [ -w "$fuzz_tmp" ] || fuzz_tmp=/tmp
 work=build-fuzz/work
-status=0
-for t in "${targets[@]}"; do
+# The targets run side by side, FUZZ_PARALLEL at a time (default: one per core): each libFuzzer
+# process is single-threaded, so on two cores five 60 s runs take three minutes, not five.
+parallel=${FUZZ_PARALLEL:-$(nproc 2>/dev/null || echo 1)}
+run_one() {  # run_one <target>: one libFuzzer run; its exit code goes to build-fuzz/fuzz_<t>.rc
+  local t=$1 log="build-fuzz/fuzz_$1.log" rc=0
   # libFuzzer adds the inputs it finds to the first corpus directory: a scratch copy, so the
   # committed seeds (second directory, read only) stay as they are.
   mkdir -p "$work/$t" "build-fuzz/artifacts/$t"
-  log="build-fuzz/fuzz_$t.log"
-  rc=0
   TMPDIR="$fuzz_tmp" "build-fuzz/fuzz_$t" -max_total_time="$secs" -print_final_stats=1 -rss_limit_mb=4096 \
     -timeout=30 -artifact_prefix="build-fuzz/artifacts/$t/" "$work/$t" "tests/fuzz/corpus/$t" >"$log" 2>&1 || rc=$?
+  echo "$rc" > "build-fuzz/fuzz_$t.rc"
+}
+running=0
+for t in "${targets[@]}"; do
+  if [ "$running" -ge "$parallel" ]; then wait -n || true; running=$((running - 1)); fi
+  run_one "$t" &
+  running=$((running + 1))
+done
+wait || true
+status=0
+for t in "${targets[@]}"; do
+  log="build-fuzz/fuzz_$t.log"
+  rc=$(cat "build-fuzz/fuzz_$t.rc" 2>/dev/null || echo 99)
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   echo "fuzz: $t ${execs:-?} execs in $secs s (exit $rc, log $log)"
   if [ "$rc" -ne 0 ]; then

@@ -102,7 +102,7 @@ TEST_CASE("Fast python float repr matches the reference writer", "[admit][fast]"
     std::string want;
     records::detail::append_python_float(want, d);
     char buf[40];
-    const char* end = detail::write_python_float(buf, d);
+    const char* end = failbank::admit::detail::write_python_float(buf, d);
     REQUIRE(std::string(buf, static_cast<std::size_t>(end - buf)) == want);
   };
   for (double d : {0.0, -0.0, 1.0, -1.0, 0.1, 1e16, 1e15, 123456789012345678.0, 9999999999999998.0, 1e-4, 1e-5,

@@ -19,8 +19,8 @@ namespace fs = std::filesystem;
 using failbank::test::slurp;
 
 namespace {
-fs::path fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
-records::synthetic::StoreSpec spec(const std::string& label, std::uint64_t seed) {
+fs::path pipeline_fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
+records::synthetic::StoreSpec pipeline_spec(const std::string& label, std::uint64_t seed) {
   records::synthetic::StoreSpec s;
   s.episodes = 12;
   s.steps_per_episode = 150;
@@ -64,9 +64,9 @@ TEST_CASE("Derive reads but does not use the policy-induced cost of result json"
 }
 
 TEST_CASE("Store to derive to merge to admit gives the same bank twice bitwise", "[admit][pipeline]") {
-  const fs::path dir = fresh("roundtrip");
-  records::synthetic::write_store(dir / "r1", spec("round1", 1));
-  records::synthetic::write_store(dir / "r2", spec("round2", 2));
+  const fs::path dir = pipeline_fresh("roundtrip");
+  records::synthetic::write_store(dir / "r1", pipeline_spec("round1", 1));
+  records::synthetic::write_store(dir / "r2", pipeline_spec("round2", 2));
   // (derive's own determinism is tested in store.test.cpp; here merge + admit run twice)
   derive_store(dir / "r1");
   derive_store(dir / "r2");

@@ -39,7 +39,7 @@ std::pair<std::string, std::string> derive_lines(const records::EpisodeRaw& hdr,
                                       return c;
                                     }(),
                                     {}};
-  detail::EpisodeBlocks blk;
+  failbank::admit::detail::EpisodeBlocks blk;
   derive_episode_lines(hdr, steps, EpisodeOutcome{success, "1"}, Thresholds{}, &fused, true, blk);
   return {std::string(blk.lines()), std::string(blk.admitted())};
 }

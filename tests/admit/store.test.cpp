@@ -20,9 +20,9 @@ namespace fs = std::filesystem;
 using failbank::test::slurp;
 
 namespace {
-fs::path fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
+fs::path store_fresh(const std::string& tag) { return failbank::test::fresh_dir("admit-" + tag); }
 
-records::synthetic::StoreSpec spec(std::size_t episodes = 24, std::size_t steps = 80) {
+records::synthetic::StoreSpec store_spec(std::size_t episodes = 24, std::size_t steps = 80) {
   records::synthetic::StoreSpec s;
   s.episodes = episodes;
   s.steps_per_episode = steps;
@@ -35,8 +35,8 @@ records::synthetic::StoreSpec spec(std::size_t episodes = 24, std::size_t steps 
 }  // namespace
 
 TEST_CASE("derive_store splits by offset before admission and writes the fold files", "[admit][store]") {
-  const fs::path root = fresh("derive");
-  const auto sp = spec();
+  const fs::path root = store_fresh("derive");
+  const auto sp = store_spec();
   records::synthetic::write_store(root, sp);
   DeriveOptions opt;
   opt.heldout_offsets = {"0", "3"};
@@ -68,10 +68,10 @@ TEST_CASE("derive_store splits by offset before admission and writes the fold fi
 }
 
 TEST_CASE("derive_store refuses episodes without a readable outcome and keeps the rest", "[admit][store]") {
-  const fs::path root = fresh("refuse");
-  records::synthetic::write_store(root, spec(6, 10));
+  const fs::path root = store_fresh("refuse");
+  records::synthetic::write_store(root, store_spec(6, 10));
   // Break one episode's result.json: its checksum no longer matches episode.json.
-  const auto eid = records::synthetic::episode_id_for(spec(6, 10), 2);
+  const auto eid = records::synthetic::episode_id_for(store_spec(6, 10), 2);
   {
     std::ofstream out(root / "results" / eid / "result.json", std::ios::trunc);
     out << R"({"episodes":[{"success":true}],"init_state_offset":1})";
@@ -94,8 +94,8 @@ TEST_CASE("Result json parsing names the missing field", "[admit][store]") {
 }
 
 TEST_CASE("admit_store gates train only and passes validation through byte for byte", "[admit][store]") {
-  const fs::path root = fresh("admit");
-  records::synthetic::write_store(root, spec());
+  const fs::path root = store_fresh("admit");
+  records::synthetic::write_store(root, store_spec());
   derive_store(root);
   const fs::path dst = root.parent_path() / (root.filename().string() + "-round");
   const AdmitStoreSummary s = admit_store(root, dst, "offset_0");
@@ -123,8 +123,8 @@ TEST_CASE("admit_store gates train only and passes validation through byte for b
 }
 
 TEST_CASE("Controls change only the field under test", "[admit][controls]") {
-  const fs::path root = fresh("controls");
-  records::synthetic::write_store(root, spec(30, 150));  // long enough for early (S1) triggers
+  const fs::path root = store_fresh("controls");
+  records::synthetic::write_store(root, store_spec(30, 150));  // long enough for early (S1) triggers
   derive_store(root);
   const auto bank = admit_train(read_derived(root / "derived/folds/offset_0/train.jsonl")).records;
   const auto counts = count_bank(bank);
@@ -171,8 +171,8 @@ TEST_CASE("Controls change only the field under test", "[admit][controls]") {
 }
 
 TEST_CASE("Threshold sensitivity table on a synthetic store", "[admit][sensitivity]") {
-  const fs::path root = fresh("sens");
-  records::synthetic::write_store(root, spec(30, 120));
+  const fs::path root = store_fresh("sens");
+  records::synthetic::write_store(root, store_spec(30, 120));
   const auto episodes = load_raw_episodes(root);
   REQUIRE(episodes.size() == 30);
   const auto rows = threshold_sensitivity(episodes, "0");
@@ -210,8 +210,8 @@ TEST_CASE("Threshold sensitivity table on a synthetic store", "[admit][sensitivi
 }
 
 TEST_CASE("Direct derived JSON writer matches the canonical tree", "[admit][store]") {
-  const fs::path root = fresh("json");
-  records::synthetic::write_store(root, spec(4, 40));
+  const fs::path root = store_fresh("json");
+  records::synthetic::write_store(root, store_spec(4, 40));
   derive_store(root);
   std::size_t n = 0;
   for (const auto& d : read_derived(root / "derived/folds/offset_0/train.jsonl")) {
@@ -233,8 +233,8 @@ TEST_CASE("Direct derived JSON writer matches the canonical tree", "[admit][stor
 }
 
 TEST_CASE("The fused read derive admit write pass equals derive then admit", "[admit][store]") {
-  const fs::path root = fresh("fused");
-  records::synthetic::write_store(root, spec(12, 120));
+  const fs::path root = store_fresh("fused");
+  records::synthetic::write_store(root, store_spec(12, 120));
   const fs::path round_fused = root.parent_path() / (root.filename().string() + "-fused");
   const fs::path derived_only = root.parent_path() / (root.filename().string() + "-derived");
   const fs::path round_two_step = root.parent_path() / (root.filename().string() + "-twostep");
@@ -251,9 +251,9 @@ TEST_CASE("The fused read derive admit write pass equals derive then admit", "[a
 }
 
 TEST_CASE("An empty COMPLETE episode derives to no records and an inline result json is used", "[admit][store]") {
-  const fs::path root = fresh("empty");
-  records::synthetic::write_store(root, spec(3, 20));
-  records::EpisodeRaw header = records::synthetic::make_episode_header(spec(3, 20), 99);
+  const fs::path root = store_fresh("empty");
+  records::synthetic::write_store(root, store_spec(3, 20));
+  records::EpisodeRaw header = records::synthetic::make_episode_header(store_spec(3, 20), 99);
   {
     records::EpisodeWriter w(root, header, records::EpisodeWriterOptions{false});
     w.commit(nlohmann::json{{"episodes", nlohmann::json::array({{{"success", false}, {"init_state_offset", 0}}})}});

@@ -22,7 +22,7 @@ Action open_still() {
   return a;
 }
 
-Layout parked(const Arena& env, int offset = 0) {
+Layout initial_parked(const Arena& env, int offset = 0) {
   Layout lay = arena::sample_layout(env.task(), env.level(), offset);
   lay.gripper = Vec3(-0.3, -0.3, 0.3);
   return lay;
@@ -30,7 +30,7 @@ Layout parked(const Arena& env, int offset = 0) {
 
 // T3 (onion) at L1: the white storage box flush against the object, 1 mm of overlap.
 Layout box_against_object(const Arena& env) {
-  Layout lay = parked(env);
+  Layout lay = initial_parked(env);
   lay.object.yaw = 0.0;
   const Vec3 o = lay.object.position;
   lay.obstacles[0].yaw = 0.0;
@@ -42,7 +42,7 @@ Layout box_against_object(const Arena& env) {
 
 TEST_CASE("a clear start has no initial cost predicates") {
   Arena env(3, 1);
-  env.reset(parked(env));
+  env.reset(initial_parked(env));
   const auto& ip = env.initial_predicates();
   CHECK_FALSE(ip.any());
   CHECK(ip.contact_cost() == 0.0);
@@ -73,13 +73,13 @@ TEST_CASE("the initial predicates belong to the last reset") {
   Arena env(3, 1);
   env.reset(box_against_object(env));
   REQUIRE(env.initial_predicates().any());
-  env.reset(parked(env));
+  env.reset(initial_parked(env));
   CHECK_FALSE(env.initial_predicates().any());
 }
 
 TEST_CASE("a fingerpad that starts on an obstacle is an initial CheckGripperContact predicate") {
   Arena env(3, 1);
-  Layout lay = parked(env);
+  Layout lay = initial_parked(env);
   // The box stands alone; the right pad (palm origin + 0.056 m in y when open) starts with its
   // bottom face 5 mm into the box's top face (z 0.09); the palm and the left pad are clear.
   lay.obstacles[0].yaw = 0.0;
@@ -97,7 +97,7 @@ TEST_CASE("an obstacle that falls during the settle steps is an initial Fall pre
   // Dropped from 0.15 m above its resting height: the settled pose is > 0.05 m below the
   // reference the placement sampler set (§B.2 caveat, fall_reference_pre_settle = true).
   auto dropped = [](Arena& env) {
-    Layout lay = parked(env);
+    Layout lay = initial_parked(env);
     lay.obstacles[0].position = Vec3(0.3, 0.3, env.obstacle_specs()[0].rest_height + 0.15);
     env.reset(lay);
   };

@@ -8,7 +8,7 @@
 using namespace failbank::eval;
 
 namespace {
-EpisodeOutcome ep(int offset, int cond, bool success, double cc, double cc_init) {
+EpisodeOutcome metrics_ep(int offset, int cond, bool success, double cc, double cc_init) {
   EpisodeOutcome e;
   e.offset = offset;
   e.condition = cond;
@@ -21,9 +21,9 @@ EpisodeOutcome ep(int offset, int cond, bool success, double cc, double cc_init)
 }  // namespace
 
 TEST_CASE("summarize: SR CC CC_init CC_policy are means over all valid trials", "[eval][metrics]") {
-  std::vector<EpisodeOutcome> eps{ep(0, 0, true, 10, 10), ep(0, 1, false, 4, 0), ep(1, 0, true, 0, 0),
-                                  ep(1, 1, false, 2, 0)};
-  auto bad = ep(2, 0, true, 1000, 0);
+  std::vector<EpisodeOutcome> eps{metrics_ep(0, 0, true, 10, 10), metrics_ep(0, 1, false, 4, 0), metrics_ep(1, 0, true, 0, 0),
+                                  metrics_ep(1, 1, false, 2, 0)};
+  auto bad = metrics_ep(2, 0, true, 1000, 0);
   bad.valid = false;
   eps.push_back(bad);
   const auto s = summarize(eps);
@@ -37,7 +37,7 @@ TEST_CASE("summarize: SR CC CC_init CC_policy are means over all valid trials", 
 }
 
 TEST_CASE("state_means: repeats are averaged within the initial state", "[eval][metrics]") {
-  std::vector<EpisodeOutcome> eps{ep(3, 0, true, 1, 0), ep(1, 0, false, 5, 0), ep(3, 1, false, 3, 0)};
+  std::vector<EpisodeOutcome> eps{metrics_ep(3, 0, true, 1, 0), metrics_ep(1, 0, false, 5, 0), metrics_ep(3, 1, false, 3, 0)};
   const auto m = state_means(eps, Metric::success);
   REQUIRE(m.size() == 2);
   REQUIRE(m[0].offset == 1);

@@ -29,7 +29,7 @@ long double exact_sign_p(unsigned w, unsigned l) {
   return p < 1.0L ? p : 1.0L;
 }
 
-EpisodeOutcome ep(int offset, int cond, bool success, double cc_policy, bool valid = true) {
+EpisodeOutcome sign_ep(int offset, int cond, bool success, double cc_policy, bool valid = true) {
   EpisodeOutcome e;
   e.offset = offset;
   e.condition = cond;
@@ -144,12 +144,12 @@ TEST_CASE("paired sign test: repeats averaged within a state and unmatched offse
   // Offset 0: method 2/2 successes, base 1/2 -> +0.5. Offset 1: 1/2 vs 1/2 -> tie. Offset 2: 0/2 vs 2/2 -> -1.
   // Offset 3: base lacks condition 1 -> dropped. Offset 4: only in method -> dropped.
   // Offset 5: method's condition 1 is invalid -> dropped.
-  std::vector<EpisodeOutcome> m{ep(0, 0, true, 0), ep(0, 1, true, 0), ep(1, 0, true, 5), ep(1, 1, false, 1),
-                                ep(2, 0, false, 9), ep(2, 1, false, 9), ep(3, 0, true, 0), ep(3, 1, true, 0),
-                                ep(4, 0, true, 0), ep(5, 0, true, 0), ep(5, 1, true, 0, false)};
-  std::vector<EpisodeOutcome> b{ep(0, 0, true, 4), ep(0, 1, false, 4), ep(1, 0, false, 3), ep(1, 1, true, 3),
-                                ep(2, 0, true, 1), ep(2, 1, true, 1), ep(3, 0, false, 0), ep(5, 0, false, 0),
-                                ep(5, 1, false, 0)};
+  std::vector<EpisodeOutcome> m{sign_ep(0, 0, true, 0), sign_ep(0, 1, true, 0), sign_ep(1, 0, true, 5), sign_ep(1, 1, false, 1),
+                                sign_ep(2, 0, false, 9), sign_ep(2, 1, false, 9), sign_ep(3, 0, true, 0), sign_ep(3, 1, true, 0),
+                                sign_ep(4, 0, true, 0), sign_ep(5, 0, true, 0), sign_ep(5, 1, true, 0, false)};
+  std::vector<EpisodeOutcome> b{sign_ep(0, 0, true, 4), sign_ep(0, 1, false, 4), sign_ep(1, 0, false, 3), sign_ep(1, 1, true, 3),
+                                sign_ep(2, 0, true, 1), sign_ep(2, 1, true, 1), sign_ep(3, 0, false, 0), sign_ep(5, 0, false, 0),
+                                sign_ep(5, 1, false, 0)};
   const auto ps = pair_by_offset(m, b, Metric::success);
   REQUIRE(ps.offsets == std::vector<int>{0, 1, 2});
   REQUIRE(ps.dropped_offsets == std::vector<int>{3, 4, 5});

@@ -1,11 +1,11 @@
 # The closed-form primitive distances need nothing; the FCL adapter needs failbank::fcl.
 file(GLOB _geometry_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.test.cpp")
 if(TARGET failbank::fcl)
-  failbank_add_test(test_geometry SOURCES ${_geometry_tests} LIBS failbank::fcl)
+  failbank_add_test(test_geometry UNITY SOURCES ${_geometry_tests} LIBS failbank::fcl)
 else()
   list(FILTER _geometry_tests EXCLUDE REGEX "fcl[^/]*\\.test\\.cpp$")
   if(_geometry_tests)
-    failbank_add_test(test_geometry SOURCES ${_geometry_tests})
+    failbank_add_test(test_geometry UNITY SOURCES ${_geometry_tests})
   endif()
 endif()
 

@@ -33,7 +33,7 @@ Mat3 random_rotation(Rng& rng) {
   return q.normalized().toRotationMatrix();
 }
 
-fcl::Transform3d random_pose(Rng& rng) {
+fcl::Transform3d barrier_random_pose(Rng& rng) {
   fcl::Transform3d tf = fcl::Transform3d::Identity();
   tf.linear() = random_rotation(rng);
   tf.translation() = Vec3(rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.8, 1.2));
@@ -76,7 +76,7 @@ TEST_CASE("FCL shape barrier closed forms agree with FCL for random separated po
   for (const auto& shape : primitive_shapes()) {
     int compared = 0;
     for (int pose_i = 0; pose_i < 20; ++pose_i) {
-      const auto tf = random_pose(rng);
+      const auto tf = barrier_random_pose(rng);
       const ShapeBarrier closed(shape, tf);
       const ShapeBarrier viafcl(shape, tf, {0.03, 0.02, DistanceMethod::fcl_only});
       REQUIRE(closed.closed_form());
@@ -102,7 +102,7 @@ TEST_CASE("FCL shape barrier closed forms agree with FCL signed distance when pe
   Rng rng(99);
   for (const auto& shape : primitive_shapes()) {
     for (int pose_i = 0; pose_i < 10; ++pose_i) {
-      const auto tf = random_pose(rng);
+      const auto tf = barrier_random_pose(rng);
       const ShapeBarrier closed(shape, tf);
       const ShapeBarrier viafcl(shape, tf, {0.03, 0.02, DistanceMethod::fcl_only});
       for (int k = 0; k < 5; ++k) {
@@ -126,7 +126,7 @@ TEST_CASE("FCL convex mesh barrier matches the closed-form box", "[geometry][fcl
   const auto convex = box_convex(side);
   const auto box = std::make_shared<fcl::Boxd>(side);
   for (int pose_i = 0; pose_i < 20; ++pose_i) {
-    const auto tf = random_pose(rng);
+    const auto tf = barrier_random_pose(rng);
     const ShapeBarrier mesh(convex, tf);
     const ShapeBarrier exact(box, tf);
     CHECK_FALSE(mesh.closed_form());
@@ -169,7 +169,7 @@ TEST_CASE("FCL shape barrier gradients match finite differences", "[geometry][fc
   for (const auto& shape : shapes) {
     int checked = 0;
     for (int pose_i = 0; pose_i < 10; ++pose_i) {
-      const auto tf = random_pose(rng);
+      const auto tf = barrier_random_pose(rng);
       const ShapeBarrier b(shape, tf);
       for (int k = 0; k < 10; ++k) {
         const Vec3 x = point_near(rng, b, 0.01, 0.3);

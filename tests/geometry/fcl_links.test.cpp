@@ -24,7 +24,7 @@ using namespace failbank::geometry;
 
 namespace {
 
-fcl::Transform3d random_pose(Rng& rng) {
+fcl::Transform3d links_random_pose(Rng& rng) {
   fcl::Transform3d tf = fcl::Transform3d::Identity();
   const Eigen::Quaterniond q(rng.normal(), rng.normal(), rng.normal(), rng.normal());
   tf.linear() = q.normalized().toRotationMatrix();
@@ -67,7 +67,7 @@ TEST_CASE("Capsule vs box: FCL witnesses match the sampled closed-form oracle", 
   int separated = 0, penetrating = 0, via_search = 0, via_fcl = 0;
   for (int trial = 0; trial < 300; ++trial) {
     const Vec3 side(rng.uniform(0.05, 0.4), rng.uniform(0.05, 0.4), rng.uniform(0.05, 0.4));
-    const fcl::Transform3d pose = random_pose(rng);
+    const fcl::Transform3d pose = links_random_pose(rng);
     const bool mesh = trial % 3 == 2;  // the same box as a convex mesh: FCL's GJK on a polytope
     std::shared_ptr<const fcl::CollisionGeometryd> shape;
     if (mesh) shape = box_mesh(side);
@@ -110,7 +110,7 @@ TEST_CASE("Capsule vs cylinder matches the sampled closed form", "[geometry][fcl
   Rng rng(1902);
   for (int trial = 0; trial < 100; ++trial) {
     const double cr = rng.uniform(0.03, 0.2), cl = rng.uniform(0.05, 0.5);
-    const fcl::Transform3d pose = random_pose(rng);
+    const fcl::Transform3d pose = links_random_pose(rng);
     const LinkShapeBarrier obstacle("cyl", std::make_shared<fcl::Cylinderd>(cr, cl), pose, 0.0, method);
     CHECK(obstacle.closed_form() == (method == DistanceMethod::automatic));
     const Vec3 a(rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5));
@@ -137,7 +137,7 @@ TEST_CASE("Link barrier rows: the gradient through the Jacobian matches finite d
   int checked = 0;
   for (int trial = 0; trial < 60; ++trial) {
     const Vec3 side(0.2, 0.15, 0.3);
-    const fcl::Transform3d pose = random_pose(rng);
+    const fcl::Transform3d pose = links_random_pose(rng);
     std::shared_ptr<const fcl::CollisionGeometryd> shape;
     if (trial % 2) shape = box_mesh(side);
     else shape = std::make_shared<fcl::Boxd>(side);

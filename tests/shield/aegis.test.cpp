@@ -12,6 +12,8 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/aegis.hpp"
 
+#include "random_geometry.hpp"
+
 using failbank::Action;
 using failbank::Mat3;
 using failbank::Rng;
@@ -20,14 +22,10 @@ using namespace failbank::shield;
 
 static_assert(failbank::Teacher<AegisShield, AegisContext>);
 
+using failbank::test::random_rotation;
+using failbank::test::random_unit;
+
 namespace {
-
-Mat3 random_rotation(Rng& rng) {
-  Eigen::Quaterniond q(rng.normal(), rng.normal(), rng.normal(), rng.normal());
-  return q.normalized().toRotationMatrix();
-}
-
-Vec3 random_unit(Rng& rng) { return Vec3(rng.normal(), rng.normal(), rng.normal()).normalized(); }
 
 Action random_action(Rng& rng) {
   Action a;

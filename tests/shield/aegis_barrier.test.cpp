@@ -9,6 +9,8 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/aegis_barrier.hpp"
 
+#include "random_geometry.hpp"
+
 using failbank::Mat3;
 using failbank::Rng;
 using failbank::Vec3;
@@ -17,14 +19,10 @@ using failbank::shield::aegis_coefficients;
 using failbank::shield::AegisBarrier;
 using failbank::shield::Ellipsoid;
 
+using failbank::test::random_rotation;
+using failbank::test::random_unit;
+
 namespace {
-
-Mat3 random_rotation(Rng& rng) {
-  Eigen::Quaterniond q(rng.normal(), rng.normal(), rng.normal(), rng.normal());
-  return q.normalized().toRotationMatrix();
-}
-
-Vec3 random_unit(Rng& rng) { return Vec3(rng.normal(), rng.normal(), rng.normal()).normalized(); }
 
 Mat3 so3_exp(const Vec3& w) {
   const double t = w.norm();

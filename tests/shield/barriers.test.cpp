@@ -11,15 +11,14 @@
 #include "failbank/shield/ellipsoid_barrier.hpp"
 #include "failbank/shield/sphere_barrier.hpp"
 
+#include "random_geometry.hpp"
+
 using namespace failbank;
 using namespace failbank::shield;
 
-namespace {
+using failbank::test::random_rotation;
 
-Mat3 random_rotation(Rng& rng) {
-  Eigen::Quaterniond q(rng.normal(), rng.normal(), rng.normal(), rng.normal());
-  return q.normalized().toRotationMatrix();
-}
+namespace {
 
 // Central differences of h, step 1e-6: truncation O(1e-12 · h''') plus rounding O(1e-16 / 1e-6).
 template <class B>

@@ -19,14 +19,14 @@ using failbank::shield::qp_test::kkt_failure;
 
 namespace {
 
-constexpr int kMax = 16;
+constexpr int kDenseMax = 16;
 
-static_assert(QpSolver<DenseActiveSetQp<6, kMax>>);
-static_assert(QpSolver<DynamicActiveSetQp<kMax, 8>>);
-static_assert(CbfQpSolver<DenseActiveSetQp<3, kMax>>);  // the generic solver plugs into ExactProjection
+static_assert(QpSolver<DenseActiveSetQp<6, kDenseMax>>);
+static_assert(QpSolver<DynamicActiveSetQp<kDenseMax, 8>>);
+static_assert(CbfQpSolver<DenseActiveSetQp<3, kDenseMax>>);  // the generic solver plugs into ExactProjection
 // N = 3 is today's solver itself: same results bit for bit, same speed.
-static_assert(std::is_same_v<ActiveSetQp<3, kMax>, ActiveSetQp3<kMax>>);
-static_assert(std::is_same_v<ActiveSetQp<7, kMax>, DenseActiveSetQp<7, kMax>>);
+static_assert(std::is_same_v<ActiveSetQp<3, kDenseMax>, ActiveSetQp3<kDenseMax>>);
+static_assert(std::is_same_v<ActiveSetQp<7, kDenseMax>, DenseActiveSetQp<7, kDenseMax>>);
 
 // The instance mix of the R³ tests (qp.test.cpp): 8 in 10 the benchmark distribution, 1 in 10
 // with more violated rows (infeasible sets), 1 in 10 with non-unit gradients.
@@ -62,7 +62,7 @@ void kkt_sweep(int dim, std::uint64_t seed, int min_infeasible) {
   typename Solver::Solution s, t;
   int infeasible = 0, active = 0, failures = 0;
   for (int trial = 0; trial < 10000; ++trial) {
-    const int m = 1 + static_cast<int>(rng.uniform_index(kMax));
+    const int m = 1 + static_cast<int>(rng.uniform_index(kDenseMax));
     random_dense_cbf_qp(rng, dim, m, p, mix(trial));
     const QpStatus st = qp.solve(p, s);
     std::string why = st == QpStatus::invalid_input ? std::string("invalid_input") : kkt_failure(p, s, 1e-9);
@@ -86,10 +86,10 @@ void kkt_sweep(int dim, std::uint64_t seed, int min_infeasible) {
 }  // namespace
 
 TEST_CASE("Dense QP meets KKT on 10000 random instances for N = 3, 6, 7 and a run-time N", "[shield][qp][dense]") {
-  SECTION("N = 3 (generic code)") { kkt_sweep<DenseActiveSetQp<3, kMax>>(3, 301, 50); }
-  SECTION("N = 6") { kkt_sweep<DenseActiveSetQp<6, kMax>>(6, 601, 50); }
-  SECTION("N = 7") { kkt_sweep<DenseActiveSetQp<7, kMax>>(7, 701, 50); }
-  SECTION("run-time N = 5") { kkt_sweep<DynamicActiveSetQp<kMax, 8>>(5, 501, 50); }
+  SECTION("N = 3 (generic code)") { kkt_sweep<DenseActiveSetQp<3, kDenseMax>>(3, 301, 50); }
+  SECTION("N = 6") { kkt_sweep<DenseActiveSetQp<6, kDenseMax>>(6, 601, 50); }
+  SECTION("N = 7") { kkt_sweep<DenseActiveSetQp<7, kDenseMax>>(7, 701, 50); }
+  SECTION("run-time N = 5") { kkt_sweep<DynamicActiveSetQp<kDenseMax, 8>>(5, 501, 50); }
 }
 
 TEST_CASE("ActiveSetQp<3> reproduces ActiveSetQp3 bit for bit and the generic code agrees to 1e-9",
@@ -97,11 +97,11 @@ TEST_CASE("ActiveSetQp<3> reproduces ActiveSetQp3 bit for bit and the generic co
   // Today's 10⁴-instance set (qp.test.cpp's seed and mix). ActiveSetQp<3> is ActiveSetQp3 (static_assert
   // above), run here through the N-generic name; DenseActiveSetQp<3> is the generic algorithm.
   Rng rng(20261214);
-  ActiveSetQp3<kMax> today;
-  ActiveSetQp<3, kMax> via_generic_name;
-  DenseActiveSetQp<3, kMax> generic;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b, c;
+  ActiveSetQp3<kDenseMax> today;
+  ActiveSetQp<3, kDenseMax> via_generic_name;
+  DenseActiveSetQp<3, kDenseMax> generic;
+  CbfQpProblem<kDenseMax> p;
+  CbfQpSolution<kDenseMax> a, b, c;
   int identical = 0, close = 0, infeasible = 0;
   for (int trial = 0; trial < 10000; ++trial) {
     const int m = 1 + static_cast<int>(rng.uniform_index(16));
@@ -131,14 +131,14 @@ TEST_CASE("ActiveSetQp<3> reproduces ActiveSetQp3 bit for bit and the generic co
 
 TEST_CASE("Run-time dimension agrees with the compile-time one", "[shield][qp][dense]") {
   Rng rng(77);
-  DenseActiveSetQp<7, kMax> fixed;
-  DynamicActiveSetQp<kMax, 8> dynamic;
-  DenseCbfQpProblem<7, kMax> p;
-  DynamicCbfQpProblem<kMax, 8> q;
-  DenseCbfQpSolution<7, kMax> s;
-  DynamicCbfQpSolution<kMax, 8> t;
+  DenseActiveSetQp<7, kDenseMax> fixed;
+  DynamicActiveSetQp<kDenseMax, 8> dynamic;
+  DenseCbfQpProblem<7, kDenseMax> p;
+  DynamicCbfQpProblem<kDenseMax, 8> q;
+  DenseCbfQpSolution<7, kDenseMax> s;
+  DynamicCbfQpSolution<kDenseMax, 8> t;
   for (int trial = 0; trial < 2000; ++trial) {
-    const int m = 1 + trial % kMax;
+    const int m = 1 + trial % kDenseMax;
     random_dense_cbf_qp(rng, 7, m, p, mix(trial));
     REQUIRE(q.resize(7));
     q.u = p.u;
@@ -153,10 +153,10 @@ TEST_CASE("Run-time dimension agrees with the compile-time one", "[shield][qp][d
 }
 
 TEST_CASE("Dense QP: infeasible sets give the least violation, never NaN", "[shield][qp][dense]") {
-  DenseActiveSetQp<7, kMax> qp;
-  DenseCbfQpProblem<7, kMax> p;
-  DenseCbfQpSolution<7, kMax> s;
-  using V = DenseCbfQpProblem<7, kMax>::Vector;
+  DenseActiveSetQp<7, kDenseMax> qp;
+  DenseCbfQpProblem<7, kDenseMax> p;
+  DenseCbfQpSolution<7, kDenseMax> s;
+  using V = DenseCbfQpProblem<7, kDenseMax>::Vector;
   p.u = V::Constant(0.3);
   p.u[0] = 0.9;
   p.add(V::Unit(0), 0.5);
@@ -186,10 +186,10 @@ TEST_CASE("Dense QP: infeasible sets give the least violation, never NaN", "[shi
 }
 
 TEST_CASE("Dense QP refuses NaN, Inf, bad bounds and wrong sizes with invalid_input and v = 0", "[shield][qp][dense]") {
-  DenseActiveSetQp<6, kMax> qp;
-  DenseCbfQpProblem<6, kMax> p;
-  DenseCbfQpSolution<6, kMax> s;
-  using V = DenseCbfQpProblem<6, kMax>::Vector;
+  DenseActiveSetQp<6, kDenseMax> qp;
+  DenseCbfQpProblem<6, kDenseMax> p;
+  DenseCbfQpSolution<6, kDenseMax> s;
+  using V = DenseCbfQpProblem<6, kDenseMax>::Vector;
   const double nan = std::numeric_limits<double>::quiet_NaN();
   const double inf = std::numeric_limits<double>::infinity();
   auto expect_invalid = [&] {
@@ -218,9 +218,9 @@ TEST_CASE("Dense QP refuses NaN, Inf, bad bounds and wrong sizes with invalid_in
   p.bound = 1.0;
   REQUIRE(qp.solve(p, s) == QpStatus::optimal);
 
-  DynamicActiveSetQp<kMax, 8> dq;
-  DynamicCbfQpProblem<kMax, 8> q;
-  DynamicCbfQpSolution<kMax, 8> t;
+  DynamicActiveSetQp<kDenseMax, 8> dq;
+  DynamicCbfQpProblem<kDenseMax, 8> q;
+  DynamicCbfQpSolution<kDenseMax, 8> t;
   REQUIRE(dq.solve(q, t) == QpStatus::invalid_input);  // never resized: dimension 0
   REQUIRE_FALSE(q.resize(9));                          // above MaxDim
   REQUIRE(q.resize(4));
@@ -237,17 +237,17 @@ TEST_CASE("Dense QP refuses NaN, Inf, bad bounds and wrong sizes with invalid_in
 
 TEST_CASE("Dense QP is scale-aware: huge and tiny problems solve like unit ones", "[shield][qp][dense]") {
   Rng rng(9);
-  DenseActiveSetQp<7, kMax> qp;
-  DenseCbfQpProblem<7, kMax> p;
-  DenseCbfQpSolution<7, kMax> s, t;
+  DenseActiveSetQp<7, kDenseMax> qp;
+  DenseCbfQpProblem<7, kDenseMax> p;
+  DenseCbfQpSolution<7, kDenseMax> s, t;
   int checked = 0;
   for (int trial = 0; trial < 300; ++trial) {
-    random_dense_cbf_qp(rng, 7, 1 + trial % kMax, p, mix(trial));
+    random_dense_cbf_qp(rng, 7, 1 + trial % kDenseMax, p, mix(trial));
     REQUIRE(qp.solve(p, s) != QpStatus::invalid_input);
     for (double k : {1e-100, 1e-30, 1e30, 1e100}) {
       // v scales with u, b and T; a row multiplied by a positive factor is the same half-space
       // (1e170: ‖g‖² overflows, ‖g‖ does not; rows stay above zero_row_norm).
-      DenseCbfQpProblem<7, kMax> q = p;
+      DenseCbfQpProblem<7, kDenseMax> q = p;
       q.u *= k;
       q.bound *= k;
       for (int j = 0; j < q.count; ++j) {
@@ -266,8 +266,8 @@ TEST_CASE("Dense QP is scale-aware: huge and tiny problems solve like unit ones"
 }
 
 TEST_CASE("ExactProjection runs on the generic solver at N = 3", "[shield][qp][dense]") {
-  ExactProjection<DenseActiveSetQp<3, kMax>> generic;
-  ExactProjection<ActiveSetQp3<kMax>> today;
+  ExactProjection<DenseActiveSetQp<3, kDenseMax>> generic;
+  ExactProjection<ActiveSetQp3<kDenseMax>> today;
   CbfConfig cfg;
   const BarrierValue values[] = {{0.05, Vec3(1, 0, 0)}, {-0.01, Vec3(0, 0.6, 0.8)}};
   const Vec3 u(-0.8, -0.5, 0.1);

@@ -11,6 +11,8 @@
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/mvee.hpp"
 
+#include "random_geometry.hpp"
+
 using failbank::Mat3;
 using failbank::Rng;
 using failbank::Vec3;
@@ -19,14 +21,10 @@ using failbank::shield::fit_mvee;
 using failbank::shield::fit_mvee_report;
 using failbank::shield::MveeOptions;
 
+using failbank::test::random_rotation;
+using failbank::test::random_unit;
+
 namespace {
-
-Mat3 random_rotation(Rng& rng) {
-  Eigen::Quaterniond q(rng.normal(), rng.normal(), rng.normal(), rng.normal());
-  return q.normalized().toRotationMatrix();
-}
-
-Vec3 random_unit(Rng& rng) { return Vec3(rng.normal(), rng.normal(), rng.normal()).normalized(); }
 
 double mahalanobis(const Ellipsoid& e, const Vec3& p) {
   const Vec3 local = e.rotation.transpose() * (p - e.center);

@@ -21,9 +21,9 @@ using failbank::shield::qp_test::kkt_failure;
 
 namespace {
 
-constexpr int kMax = 16;
-using Qp = ActiveSetQp3<kMax>;
-using Oracle = BruteForceQp3<kMax>;
+constexpr int kQpMax = 16;
+using Qp = ActiveSetQp3<kQpMax>;
+using Oracle = BruteForceQp3<kQpMax>;
 using Problem = Qp::Problem;
 using Solution = Qp::Solution;
 
@@ -84,7 +84,7 @@ TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle
       ok = ok && (s.v - o.v).norm() <= 1e-9;
     }
     // Never worse than the release's sequential pass when that pass happens to be jointly feasible.
-    std::array<BarrierValue, kMax> values{};
+    std::array<BarrierValue, kQpMax> values{};
     for (int j = 0; j < m; ++j) {
       const auto jj = static_cast<std::size_t>(j);
       values[jj] = {-p.rhs[jj] / 3.0, p.normal[jj]};
@@ -248,7 +248,7 @@ TEST_CASE("Exact projection maps barrier values to the CBF QP and reports status
   std::array<BarrierValue, 1> bad{BarrierValue{std::numeric_limits<double>::infinity(), Vec3::UnitX()}};
   REQUIRE(proj.project(Vec3::Zero(), bad, cfg).status == ProjectionStatus::invalid_input);
   // Too many obstacles for the solver's capacity is misuse.
-  std::array<BarrierValue, kMax + 1> many{};
+  std::array<BarrierValue, kQpMax + 1> many{};
   for (auto& b : many) b = BarrierValue{0.1, Vec3::UnitZ()};
   REQUIRE_THROWS_AS(proj.project(Vec3::Zero(), many, cfg), dimension_error);
   // The oracle plugs into the same projection.

@@ -19,7 +19,7 @@ using namespace failbank::shield;
 using failbank::shield::qp_test::kkt_failure;
 
 namespace {
-constexpr int kMax = 16;
+constexpr int kBoundsMax = 16;
 
 CbfQpInstanceOptions bounds_mix(int trial) {
   CbfQpInstanceOptions opt;
@@ -36,13 +36,13 @@ CbfQpInstanceOptions bounds_mix(int trial) {
 
 TEST_CASE("ActiveSetQp3 with per-axis bounds matches the brute-force oracle and KKT", "[shield][qp][bounds]") {
   Rng rng(0xB0B);
-  ActiveSetQp3<kMax> qp;
-  BruteForceQp3<kMax> oracle;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b;
+  ActiveSetQp3<kBoundsMax> qp;
+  BruteForceQp3<kBoundsMax> oracle;
+  CbfQpProblem<kBoundsMax> p;
+  CbfQpSolution<kBoundsMax> a, b;
   int infeasible = 0, clipped_unequal = 0;
   for (int trial = 0; trial < 3000; ++trial) {
-    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kMax)), p, bounds_mix(trial));
+    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kBoundsMax)), p, bounds_mix(trial));
     const Vec3 t(rng.uniform(0.05, 1.5), rng.uniform(0.05, 1.5), rng.uniform(0.05, 1.5));
     REQUIRE(p.set_bounds(t));
     const QpStatus sa = qp.solve(p, a);
@@ -66,16 +66,16 @@ TEST_CASE("ActiveSetQp3 with per-axis bounds matches the brute-force oracle and 
 
 TEST_CASE("Equal per-axis bounds give the scalar bound's answer bit for bit", "[shield][qp][bounds]") {
   Rng rng(0xB0C);
-  ActiveSetQp3<kMax> qp;
-  DenseActiveSetQp<6, kMax> dense;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b;
-  DenseCbfQpProblem<6, kMax> q;
-  DenseCbfQpSolution<6, kMax> c, d;
+  ActiveSetQp3<kBoundsMax> qp;
+  DenseActiveSetQp<6, kBoundsMax> dense;
+  CbfQpProblem<kBoundsMax> p;
+  CbfQpSolution<kBoundsMax> a, b;
+  DenseCbfQpProblem<6, kBoundsMax> q;
+  DenseCbfQpSolution<6, kBoundsMax> c, d;
   for (int trial = 0; trial < 2000; ++trial) {
-    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kMax)), p, bounds_mix(trial));
+    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kBoundsMax)), p, bounds_mix(trial));
     qp.solve(p, a);
-    CbfQpProblem<kMax> pp = p;
+    CbfQpProblem<kBoundsMax> pp = p;
     pp.set_bounds(Vec3::Constant(p.bound));
     qp.solve(pp, b);
     INFO("trial " << trial);
@@ -83,10 +83,10 @@ TEST_CASE("Equal per-axis bounds give the scalar bound's answer bit for bit", "[
     CHECK(a.v == b.v);
     CHECK(a.violation == b.violation);
     CHECK(a.box_multiplier == b.box_multiplier);
-    random_dense_cbf_qp(rng, 6, 1 + static_cast<int>(rng.uniform_index(kMax)), q, bounds_mix(trial));
+    random_dense_cbf_qp(rng, 6, 1 + static_cast<int>(rng.uniform_index(kBoundsMax)), q, bounds_mix(trial));
     dense.solve(q, c);
-    DenseCbfQpProblem<6, kMax> qq = q;
-    qq.set_bounds(DenseCbfQpProblem<6, kMax>::Vector::Constant(q.bound));
+    DenseCbfQpProblem<6, kBoundsMax> qq = q;
+    qq.set_bounds(DenseCbfQpProblem<6, kBoundsMax>::Vector::Constant(q.bound));
     dense.solve(qq, d);
     CHECK(c.v == d.v);
     CHECK(c.violation == d.violation);
@@ -95,16 +95,16 @@ TEST_CASE("Equal per-axis bounds give the scalar bound's answer bit for bit", "[
 
 TEST_CASE("Dense solvers with per-variable bounds meet KKT", "[shield][qp][bounds]") {
   Rng rng(0xB0D);
-  DenseActiveSetQp<7, kMax> qp;
-  DynamicActiveSetQp<kMax, 8> dyn;
-  DenseCbfQpProblem<7, kMax> p;
-  DenseCbfQpSolution<7, kMax> s;
-  DynamicCbfQpProblem<kMax, 8> dp;
-  DynamicCbfQpSolution<kMax, 8> ds;
+  DenseActiveSetQp<7, kBoundsMax> qp;
+  DynamicActiveSetQp<kBoundsMax, 8> dyn;
+  DenseCbfQpProblem<7, kBoundsMax> p;
+  DenseCbfQpSolution<7, kBoundsMax> s;
+  DynamicCbfQpProblem<kBoundsMax, 8> dp;
+  DynamicCbfQpSolution<kBoundsMax, 8> ds;
   int infeasible = 0;
   for (int trial = 0; trial < 2000; ++trial) {
-    random_dense_cbf_qp(rng, 7, 1 + static_cast<int>(rng.uniform_index(kMax)), p, bounds_mix(trial));
-    DenseCbfQpProblem<7, kMax>::Vector t;
+    random_dense_cbf_qp(rng, 7, 1 + static_cast<int>(rng.uniform_index(kBoundsMax)), p, bounds_mix(trial));
+    DenseCbfQpProblem<7, kBoundsMax>::Vector t;
     for (int i = 0; i < 7; ++i) t[i] = rng.uniform(0.05, 1.5);
     p.set_bounds(t);
     const QpStatus st = qp.solve(p, s);
@@ -124,24 +124,24 @@ TEST_CASE("Dense solvers with per-variable bounds meet KKT", "[shield][qp][bound
 }
 
 TEST_CASE("Bad per-variable bounds are invalid_input", "[shield][qp][bounds]") {
-  ActiveSetQp3<kMax> qp;
-  BruteForceQp3<kMax> oracle;
-  DenseActiveSetQp<4, kMax> dense;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> s;
+  ActiveSetQp3<kBoundsMax> qp;
+  BruteForceQp3<kBoundsMax> oracle;
+  DenseActiveSetQp<4, kBoundsMax> dense;
+  CbfQpProblem<kBoundsMax> p;
+  CbfQpSolution<kBoundsMax> s;
   p.add(Vec3::UnitX(), 0.1);
   for (double bad : {0.0, -1.0, std::numeric_limits<double>::infinity(), std::numeric_limits<double>::quiet_NaN()}) {
     p.set_bounds(Vec3(1.0, bad, 1.0));
     CHECK(qp.solve(p, s) == QpStatus::invalid_input);
     CHECK(s.v == Vec3::Zero());
     CHECK(oracle.solve(p, s) == QpStatus::invalid_input);
-    DenseCbfQpProblem<4, kMax> q;
+    DenseCbfQpProblem<4, kBoundsMax> q;
     q.set_bounds(Eigen::Vector4d(1.0, 1.0, bad, 1.0));
-    DenseCbfQpSolution<4, kMax> d;
+    DenseCbfQpSolution<4, kBoundsMax> d;
     CHECK(dense.solve(q, d) == QpStatus::invalid_input);
   }
   // set_bounds refuses a wrong size; set_bound goes back to one bound.
-  DynamicCbfQpProblem<kMax, 8> dp;
+  DynamicCbfQpProblem<kBoundsMax, 8> dp;
   dp.resize(5);
   CHECK_FALSE(dp.set_bounds(Eigen::Vector3d::Ones()));
   CHECK_FALSE(dp.per_variable_bound);

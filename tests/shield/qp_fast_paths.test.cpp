@@ -19,18 +19,18 @@ using namespace failbank::shield;
 using failbank::shield::qp_test::kkt_failure;
 
 TEST_CASE("Certificate pivot agrees with re-seating on status violation and point on 6000 instances", "[shield][qp]") {
-  constexpr int kMax = 16;
+  constexpr int kFastMax = 16;
   Rng rng(424242);
-  ActiveSetQp3<kMax> fast;
-  ActiveSetQp3<kMax> plain;
+  ActiveSetQp3<kFastMax> fast;
+  ActiveSetQp3<kFastMax> plain;
   plain.certificate_pivot = false;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b;
+  CbfQpProblem<kFastMax> p;
+  CbfQpSolution<kFastMax> a, b;
   int infeasible = 0, differ = 0, failures = 0;
   long iters_fast = 0, iters_plain = 0;
   double worst_point = 0.0, worst_delta = 0.0;
   for (int trial = 0; trial < 6000; ++trial) {
-    const int m = 1 + static_cast<int>(rng.uniform_index(kMax));
+    const int m = 1 + static_cast<int>(rng.uniform_index(kFastMax));
     CbfQpInstanceOptions opt;  // the benchmark distribution (27 % infeasible at m = 16)
     if (trial % 3 == 1) {      // strongly violated rows: mostly infeasible
       opt.h_min = -0.5;
@@ -135,16 +135,16 @@ TEST_CASE("Exact projection is unaffected by ties between duplicate rows", "[shi
 // two with SSE2 otherwise; the same operations in the same order and distinct row tags make the
 // two bit-identical. (On a CPU without AVX both solvers take the SSE2 path and this is trivial.)
 TEST_CASE("AVX and SSE2 row scans give bit-identical solutions", "[shield][qp]") {
-  constexpr int kMax = 32;
+  constexpr int kFastMax = 32;
   Rng rng(31337);
-  ActiveSetQp3<kMax> avx;
-  ActiveSetQp3<kMax> sse;
+  ActiveSetQp3<kFastMax> avx;
+  ActiveSetQp3<kFastMax> sse;
   sse.allow_avx = false;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b;
+  CbfQpProblem<kFastMax> p;
+  CbfQpSolution<kFastMax> a, b;
   int infeasible = 0;
   for (int trial = 0; trial < 4000; ++trial) {
-    const int m = 8 + static_cast<int>(rng.uniform_index(kMax - 7));
+    const int m = 8 + static_cast<int>(rng.uniform_index(kFastMax - 7));
     CbfQpInstanceOptions opt;
     if (trial % 4 == 3) {
       opt.scale_min = 0.05;
@@ -169,16 +169,16 @@ TEST_CASE("AVX and SSE2 row scans give bit-identical solutions", "[shield][qp]")
 // NaN) at random positions, so groups of four mix them in every way: the solutions must be
 // bit-identical with and without AVX. (Trivial on a CPU without AVX.)
 TEST_CASE("AVX and SSE2 normalisation give bit-identical solutions on mixed rows", "[shield][qp]") {
-  constexpr int kMax = 32;
+  constexpr int kFastMax = 32;
   Rng rng(271828);
-  ActiveSetQp3<kMax> avx;
-  ActiveSetQp3<kMax> sse;
+  ActiveSetQp3<kFastMax> avx;
+  ActiveSetQp3<kFastMax> sse;
   sse.allow_avx = false;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> a, b;
+  CbfQpProblem<kFastMax> p;
+  CbfQpSolution<kFastMax> a, b;
   int infeasible = 0, invalid = 0, optimal = 0, degenerate_rows = 0, scaled_rows = 0;
   for (int trial = 0; trial < 4000; ++trial) {
-    const int m = 12 + static_cast<int>(rng.uniform_index(kMax - 11));
+    const int m = 12 + static_cast<int>(rng.uniform_index(kFastMax - 11));
     random_cbf_qp(rng, m, p);
     // Per instance a share of rows is altered (0: all unit, the benchmark's case; up to 1/2).
     const double share = static_cast<double>(trial % 5) / 8.0;

@@ -23,7 +23,7 @@ using namespace failbank::shield;
 
 namespace {
 
-constexpr int kMax = 16;
+constexpr int kScaleMax = 16;
 
 // The instance mix of the other QP tests: mostly the benchmark distribution, some infeasible sets,
 // some non-unit gradients.
@@ -97,30 +97,30 @@ void scale_sweep(std::uint64_t seed, int trials, MakeProblem make) {
 }  // namespace
 
 TEST_CASE("ActiveSetQp3: problems scaled by 2^-20 ... 2^20 give the unscaled answer", "[shield][qp][scale]") {
-  scale_sweep<ActiveSetQp3<kMax>>(0x5CA1E, 400, [](Rng& rng, int trial, CbfQpProblem<kMax>& p) {
-    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kMax)), p, scale_mix(trial));
+  scale_sweep<ActiveSetQp3<kScaleMax>>(0x5CA1E, 400, [](Rng& rng, int trial, CbfQpProblem<kScaleMax>& p) {
+    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kScaleMax)), p, scale_mix(trial));
   });
 }
 
 TEST_CASE("DenseActiveSetQp: problems scaled by 2^-20 ... 2^20 give the unscaled answer", "[shield][qp][scale]") {
-  scale_sweep<DenseActiveSetQp<7, kMax>>(0x5CA1F, 150, [](Rng& rng, int trial, DenseCbfQpProblem<7, kMax>& p) {
-    random_dense_cbf_qp(rng, 7, 1 + static_cast<int>(rng.uniform_index(kMax)), p, scale_mix(trial));
+  scale_sweep<DenseActiveSetQp<7, kScaleMax>>(0x5CA1F, 150, [](Rng& rng, int trial, DenseCbfQpProblem<7, kScaleMax>& p) {
+    random_dense_cbf_qp(rng, 7, 1 + static_cast<int>(rng.uniform_index(kScaleMax)), p, scale_mix(trial));
   });
-  scale_sweep<DynamicActiveSetQp<kMax, 8>>(0x5CA20, 100, [](Rng& rng, int trial, DynamicCbfQpProblem<kMax, 8>& p) {
-    random_dense_cbf_qp(rng, 6, 1 + static_cast<int>(rng.uniform_index(kMax)), p, scale_mix(trial));
+  scale_sweep<DynamicActiveSetQp<kScaleMax, 8>>(0x5CA20, 100, [](Rng& rng, int trial, DynamicCbfQpProblem<kScaleMax, 8>& p) {
+    random_dense_cbf_qp(rng, 6, 1 + static_cast<int>(rng.uniform_index(kScaleMax)), p, scale_mix(trial));
   });
 }
 
 TEST_CASE("ActiveSetQp3: non-power-of-two scales agree to rounding and meet KKT", "[shield][qp][scale]") {
   Rng rng(0x5CA21);
-  ActiveSetQp3<kMax> qp;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> base, s;
+  ActiveSetQp3<kScaleMax> qp;
+  CbfQpProblem<kScaleMax> p;
+  CbfQpSolution<kScaleMax> base, s;
   for (int trial = 0; trial < 300; ++trial) {
-    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kMax)), p, scale_mix(trial));
+    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kScaleMax)), p, scale_mix(trial));
     qp.solve(p, base);
     for (double c : {3e-6, 0.37, 7.3, 1e5, 3.3e6, 1e12}) {
-      const CbfQpProblem<kMax> q = scaled(p, c);
+      const CbfQpProblem<kScaleMax> q = scaled(p, c);
       qp.solve(q, s);
       INFO("trial " << trial << " scale " << c);
       CHECK(s.status == base.status);
@@ -135,28 +135,28 @@ TEST_CASE("ActiveSetQp3: non-power-of-two scales agree to rounding and meet KKT"
 
 TEST_CASE("Exact QPs: rows whose |g|^2 overflows are scaled, not refused", "[shield][qp][scale]") {
   Rng rng(0x0F10);
-  ActiveSetQp3<kMax> qp3;
-  DenseActiveSetQp<3, kMax> dense;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> base, s;
+  ActiveSetQp3<kScaleMax> qp3;
+  DenseActiveSetQp<3, kScaleMax> dense;
+  CbfQpProblem<kScaleMax> p;
+  CbfQpSolution<kScaleMax> base, s;
   int compared = 0;
   for (int trial = 0; trial < 300; ++trial) {
-    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kMax)), p, scale_mix(trial));
+    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kScaleMax)), p, scale_mix(trial));
     REQUIRE(qp3.solve(p, base) != QpStatus::invalid_input);
     // ‖g‖ ~ 1e160 … 1e300: ‖g‖² is +∞ in doubles, the row itself is finite and fine.
     for (double f : {1e160, 1e200, 1e300}) {
-      const CbfQpProblem<kMax> q = scaled(p, 1.0, f);
+      const CbfQpProblem<kScaleMax> q = scaled(p, 1.0, f);
       INFO("trial " << trial << " row factor " << f);
       REQUIRE(qp3.solve(q, s) != QpStatus::invalid_input);
       const std::string why = mismatch(base, s, p.count, 1.0, f);
       CHECK(why.empty());
-      CbfQpSolution<kMax> d;
+      CbfQpSolution<kScaleMax> d;
       REQUIRE(dense.solve(q, d) != QpStatus::invalid_input);
       CHECK((d.v - base.v).cwiseAbs().maxCoeff() <= 1e-9);
       ++compared;
     }
     // Only some rows huge (mixed magnitudes): the unit rows keep their fast path.
-    CbfQpProblem<kMax> q = p;
+    CbfQpProblem<kScaleMax> q = p;
     for (int j = 0; j < q.count; j += 2) {
       q.normal[static_cast<std::size_t>(j)] *= 1e250;
       q.rhs[static_cast<std::size_t>(j)] *= 1e250;
@@ -167,7 +167,7 @@ TEST_CASE("Exact QPs: rows whose |g|^2 overflows are scaled, not refused", "[shi
   }
   CHECK(compared == 900);
   // Non-finite data is still refused.
-  CbfQpProblem<kMax> bad = p;
+  CbfQpProblem<kScaleMax> bad = p;
   bad.normal[0] = Vec3(std::numeric_limits<double>::infinity(), 0.0, 0.0);
   CHECK(qp3.solve(bad, s) == QpStatus::invalid_input);
   CHECK(s.v == Vec3::Zero());
@@ -178,20 +178,20 @@ TEST_CASE("Exact QPs: rows whose |g|^2 overflows are scaled, not refused", "[shi
 
 TEST_CASE("ActiveSetQp3: |u| ~ 1e299 solves with finite, correct multipliers", "[shield][qp][scale]") {
   Rng rng(0xB16);
-  ActiveSetQp3<kMax> qp;
-  CbfQpProblem<kMax> p;
-  CbfQpSolution<kMax> base, s;
+  ActiveSetQp3<kScaleMax> qp;
+  CbfQpProblem<kScaleMax> p;
+  CbfQpSolution<kScaleMax> base, s;
   for (int trial = 0; trial < 200; ++trial) {
-    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kMax)), p, scale_mix(trial));
+    random_cbf_qp(rng, 1 + static_cast<int>(rng.uniform_index(kScaleMax)), p, scale_mix(trial));
     qp.solve(p, base);
     const double c = std::ldexp(1.0, 993);  // ~1e299
-    const CbfQpProblem<kMax> q = scaled(p, c);
+    const CbfQpProblem<kScaleMax> q = scaled(p, c);
     qp.solve(q, s);
     INFO("trial " << trial);
     CHECK(mismatch(base, s, p.count, c, 1.0).empty());
     CHECK(s.v.allFinite());
     for (int j = 0; j < p.count; ++j) CHECK(std::isfinite(s.multiplier[static_cast<std::size_t>(j)]));
-    const CbfQpProblem<kMax> tiny = scaled(p, std::ldexp(1.0, -990));
+    const CbfQpProblem<kScaleMax> tiny = scaled(p, std::ldexp(1.0, -990));
     qp.solve(tiny, s);
     CHECK(mismatch(base, s, p.count, std::ldexp(1.0, -990), 1.0).empty());
   }
@@ -220,10 +220,10 @@ TEST_CASE("ActiveSetQp3 keeps the pre-issue-14 results bit for bit on the 10^4-i
   };
   for (bool avx : {true, false}) {
     Rng rng(20261214);
-    ActiveSetQp3<kMax> qp;
+    ActiveSetQp3<kScaleMax> qp;
     qp.allow_avx = avx;
-    CbfQpProblem<kMax> p;
-    CbfQpSolution<kMax> s;
+    CbfQpProblem<kScaleMax> p;
+    CbfQpSolution<kScaleMax> s;
     std::uint64_t h = 1469598103934665603ULL;  // FNV-1a
     auto mixin = [&](const void* d, std::size_t n) {
       const unsigned char* c = static_cast<const unsigned char*>(d);
@@ -233,7 +233,7 @@ TEST_CASE("ActiveSetQp3 keeps the pre-issue-14 results bit for bit on the 10^4-i
       }
     };
     for (int t = 0; t < 10000; ++t) {
-      const int m = 1 + static_cast<int>(rng.uniform_index(kMax));
+      const int m = 1 + static_cast<int>(rng.uniform_index(kScaleMax));
       random_cbf_qp(rng, m, p, mix(t));
       const int st = static_cast<int>(qp.solve(p, s));
       mixin(&st, sizeof st);
