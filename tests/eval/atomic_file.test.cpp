@@ -16,7 +16,7 @@ using failbank::eval::read_file;
 using failbank::eval::write_file_atomic;
 
 namespace {
-fs::path test_dir(const std::string& name) { return failbank::test::eval_test_dir(name); }
+fs::path atomic_test_dir(const std::string& name) { return failbank::test::eval_test_dir(name); }
 
 std::set<std::string> names_in(const fs::path& dir) {
   std::set<std::string> out;
@@ -36,7 +36,7 @@ std::string what_of(const std::function<void()>& fn) {
 }  // namespace
 
 TEST_CASE("write_file_atomic writes the bytes as given and creates parent directories", "[eval][atomic_file]") {
-  const fs::path dir = test_dir("atomic-write");
+  const fs::path dir = atomic_test_dir("atomic-write");
   const fs::path p = dir / "round_1" / "eval" / "cell.json";
   std::string bytes = "line one\r\nline two\n";
   bytes.push_back('\0');
@@ -47,7 +47,7 @@ TEST_CASE("write_file_atomic writes the bytes as given and creates parent direct
 }
 
 TEST_CASE("write_file_atomic overwrites with shorter content and leaves no temp file", "[eval][atomic_file]") {
-  const fs::path dir = test_dir("atomic-overwrite");
+  const fs::path dir = atomic_test_dir("atomic-overwrite");
   const fs::path p = dir / "summary.json";
   write_file_atomic(p, std::string(10000, 'a'));
   write_file_atomic(p, "{}\n");
@@ -60,7 +60,7 @@ TEST_CASE("write_file_atomic overwrites with shorter content and leaves no temp 
 
 TEST_CASE("write_file_atomic on an unwritable destination throws naming it and leaves no temp file",
           "[eval][atomic_file]") {
-  const fs::path dir = test_dir("atomic-unwritable");
+  const fs::path dir = atomic_test_dir("atomic-unwritable");
   // A non-empty directory where the file should go: rename(2) refuses, also as root.
   const fs::path blocked = dir / "report.md";
   fs::create_directories(blocked / "inside");
@@ -80,7 +80,7 @@ TEST_CASE("write_file_atomic on an unwritable destination throws naming it and l
 }
 
 TEST_CASE("read_file on a missing file throws io_error naming it", "[eval][atomic_file]") {
-  const fs::path p = test_dir("atomic-read") / "absent.json";
+  const fs::path p = atomic_test_dir("atomic-read") / "absent.json";
   const std::string msg = what_of([&] { (void)read_file(p); });
   CHECK(msg.find(p.string()) != std::string::npos);
 }

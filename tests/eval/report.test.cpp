@@ -14,7 +14,7 @@ using namespace failbank::eval;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path test_dir(const std::string& name) { return failbank::test::eval_test_dir(name, false); }
+fs::path report_test_dir(const std::string& name) { return failbank::test::eval_test_dir(name, false); }
 
 // Synthetic cells: 2 tasks × {base, shield, failbank (2 replicates)}, 12 offsets × 2 conditions.
 std::vector<CellResult> synthetic_cells() {
@@ -81,7 +81,7 @@ TEST_CASE("make_outcome: decomposes the rows and counts activation", "[eval][rep
 }
 
 TEST_CASE("report: results directory with cells summary and all tables, deterministic by seed", "[eval][report]") {
-  const auto dir = test_dir("report");
+  const auto dir = report_test_dir("report");
   const auto cells = synthetic_cells();
   const std::string md = write_report(dir, cells, options());
   REQUIRE(fs::exists(dir / "cells" / "T2_Mango__failbank.json"));

@@ -13,7 +13,7 @@ using namespace failbank::eval;
 namespace fs = std::filesystem;
 
 namespace {
-fs::path test_dir(const std::string& name) { return failbank::test::eval_test_dir(name); }
+fs::path results_test_dir(const std::string& name) { return failbank::test::eval_test_dir(name); }
 
 CellResult sample_cell() {
   CellResult c;
@@ -61,7 +61,7 @@ TaskSummary ts(double sr, double cc, double ccp) {
 }  // namespace
 
 TEST_CASE("results: a cell round-trips through its JSON file with provenance", "[eval][results]") {
-  const auto dir = test_dir("roundtrip");
+  const auto dir = results_test_dir("roundtrip");
   const CellResult c = sample_cell();
   const fs::path p = write_cell(dir, c);
   REQUIRE(p.filename() == "L1-T2_Mango__failbank.json");
@@ -82,7 +82,7 @@ TEST_CASE("results: a cell round-trips through its JSON file with provenance", "
 }
 
 TEST_CASE("results: a malformed cell names the file record and field", "[eval][results]") {
-  const auto dir = test_dir("malformed");
+  const auto dir = results_test_dir("malformed");
   auto j = cell_to_json(sample_cell());
   j["episodes"][2].erase("cc_policy");
   write_file_atomic(dir / "bad.json", j.dump());

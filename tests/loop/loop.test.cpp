@@ -18,7 +18,7 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
-fs::path test_dir(const std::string& name) {
+fs::path loop_test_dir(const std::string& name) {
   const char* env = std::getenv("FAILBANK_TEST_TMP");
   fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop" / name;
   fs::remove_all(d);
@@ -134,7 +134,7 @@ std::map<std::string, json> snapshot(const fs::path& dir) {
 }  // namespace
 
 TEST_CASE("loop: two rounds with accept then reject", "[loop]") {
-  const auto dir = test_dir("two_rounds");
+  const auto dir = loop_test_dir("two_rounds");
   Journal j;
   FakeStages s{&j, {true, false}};
   const LoopResult r = run_loop(s, config(dir, 2));
@@ -161,7 +161,7 @@ TEST_CASE("loop: two rounds with accept then reject", "[loop]") {
 }
 
 TEST_CASE("loop: after a rejection the previous policy keeps collecting and the bank is kept", "[loop]") {
-  const auto dir = test_dir("three_rounds");
+  const auto dir = loop_test_dir("three_rounds");
   Journal j;
   FakeStages s{&j, {true, false, true}};
   const LoopResult r = run_loop(s, config(dir, 3));
@@ -173,7 +173,7 @@ TEST_CASE("loop: after a rejection the previous policy keeps collecting and the 
 }
 
 TEST_CASE("loop: resume after an interruption at any stage runs no stage twice and equals an uninterrupted run", "[loop]") {
-  const auto ref_dir = test_dir("reference");
+  const auto ref_dir = loop_test_dir("reference");
   Journal ref_journal;
   FakeStages ref{&ref_journal, {true, false}};
   const LoopResult want = run_loop(ref, config(ref_dir, 2));
@@ -183,7 +183,7 @@ TEST_CASE("loop: resume after an interruption at any stage runs no stage twice a
     for (Stage st : kStageOrder) {
       const std::string point = std::to_string(k) + ":" + stage_name(st);
       INFO("interrupted at " << point);
-      const auto dir = test_dir("resume_" + std::to_string(k) + "_" + stage_name(st));
+      const auto dir = loop_test_dir("resume_" + std::to_string(k) + "_" + stage_name(st));
       Journal j;
       j.fail_once.insert(point);
       {
@@ -212,7 +212,7 @@ TEST_CASE("loop: resume after an interruption at any stage runs no stage twice a
 }
 
 TEST_CASE("loop: a finished run resumes to nothing and a lost manifest is rebuilt from markers", "[loop]") {
-  const auto dir = test_dir("finished");
+  const auto dir = loop_test_dir("finished");
   Journal j;
   FakeStages s{&j, {true, false}};
   const LoopResult first = run_loop(s, config(dir, 2));
@@ -232,11 +232,11 @@ TEST_CASE("loop: a finished run resumes to nothing and a lost manifest is rebuil
 }
 
 TEST_CASE("loop: raising the round count continues a finished run", "[loop]") {
-  const auto ref_dir = test_dir("extend_ref");
+  const auto ref_dir = loop_test_dir("extend_ref");
   Journal jr;
   FakeStages ref{&jr, {true, false, false}};
   const LoopResult want = run_loop(ref, config(ref_dir, 3));
-  const auto dir = test_dir("extend");
+  const auto dir = loop_test_dir("extend");
   Journal j;
   FakeStages s{&j, {true, false, false}};
   run_loop(s, config(dir, 1));
@@ -248,7 +248,7 @@ TEST_CASE("loop: raising the round count continues a finished run", "[loop]") {
 }
 
 TEST_CASE("loop: a run directory of another run or a corrupt marker is refused with its file and field", "[loop]") {
-  const auto dir = test_dir("mismatch");
+  const auto dir = loop_test_dir("mismatch");
   Journal j;
   j.fail_once.insert("1:admit");
   FakeStages s{&j, {true}};
@@ -268,7 +268,7 @@ TEST_CASE("loop: a run directory of another run or a corrupt marker is refused w
 }
 
 TEST_CASE("loop: stages from plain lambdas", "[loop]") {
-  const auto dir = test_dir("lambdas");
+  const auto dir = loop_test_dir("lambdas");
   int calls = 0;
   auto stages = make_stages([&](const StageContext&) { ++calls; return json{{"episodes", 2}}; },
                             [&](const StageContext&) { ++calls; return json{{"records", 4}}; },
@@ -290,7 +290,7 @@ TEST_CASE("loop: stages from plain lambdas", "[loop]") {
 }
 
 TEST_CASE("loop: progress lines name the round and stage", "[loop]") {
-  const auto dir = test_dir("progress");
+  const auto dir = loop_test_dir("progress");
   Journal j;
   FakeStages s{&j, {true}};
   std::ostringstream out;

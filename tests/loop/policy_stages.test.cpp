@@ -23,7 +23,7 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
-fs::path test_dir(const std::string& name) {
+fs::path policy_stages_test_dir(const std::string& name) {
   const char* env = std::getenv("FAILBANK_TEST_TMP");
   fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop" / name;
   fs::remove_all(d);
@@ -169,7 +169,7 @@ json manifest(const fs::path& run, int k) {
 }  // namespace
 
 TEST_CASE("policy stages: two rounds on a user's own env and policy through run_loop, no arena code", "[loop][generic]") {
-  const auto run = test_dir("policy_stages");
+  const auto run = policy_stages_test_dir("policy_stages");
   const policy::MlpFlowPolicy base = lane_base();
   auto stages = lane_stages(base);
   static_assert(Stages<decltype(stages)>);
@@ -214,7 +214,7 @@ TEST_CASE("policy stages: two rounds on a user's own env and policy through run_
   CHECK(res.rounds[1].bank.records >= res.rounds[0].bank.records);
 
   SECTION("a run resumed after round 1 equals an uninterrupted one") {
-    const auto run2 = test_dir("policy_stages_resumed");
+    const auto run2 = policy_stages_test_dir("policy_stages_resumed");
     auto s2 = lane_stages(base);
     LoopConfig c1 = cfg;
     c1.run_dir = run2;
@@ -234,7 +234,7 @@ TEST_CASE("policy stages: two rounds on a user's own env and policy through run_
 }
 
 TEST_CASE("policy stages: a damaged candidate is rejected by the guard, not a crash", "[loop][generic]") {
-  const auto run = test_dir("policy_stages_damaged");
+  const auto run = policy_stages_test_dir("policy_stages_damaged");
   const policy::MlpFlowPolicy base = lane_base();
   auto stages = lane_stages(base);
   LoopConfig cfg;

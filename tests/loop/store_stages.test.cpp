@@ -18,7 +18,7 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 namespace {
-fs::path test_dir(const std::string& name) {
+fs::path store_stages_test_dir(const std::string& name) {
   const char* env = std::getenv("FAILBANK_TEST_TMP");
   fs::path d = fs::path(env ? env : "/tmp/failbank_test_tmp") / "loop" / name;
   fs::remove_all(d);
@@ -56,7 +56,7 @@ auto real_stages() {
 }  // namespace
 
 TEST_CASE("store stages: the loop runs the real derive admit and merge stages on episode stores", "[loop][store]") {
-  const auto dir = test_dir("store_stages");
+  const auto dir = store_stages_test_dir("store_stages");
   auto stages = real_stages();
   static_assert(Stages<decltype(stages)>);
   LoopConfig cfg{dir, 2, "base", json{{"test", "store"}}};
@@ -89,11 +89,11 @@ TEST_CASE("store stages: the loop runs the real derive admit and merge stages on
 }
 
 TEST_CASE("store stages: an interrupted admit resumes to the same manifests", "[loop][store]") {
-  const auto ref_dir = test_dir("store_ref");
+  const auto ref_dir = store_stages_test_dir("store_ref");
   auto ref = real_stages();
   const LoopResult want = run_loop(ref, LoopConfig{ref_dir, 2, "base", json::object()});
 
-  const auto dir = test_dir("store_interrupted");
+  const auto dir = store_stages_test_dir("store_interrupted");
   int admits = 0;
   auto base = real_stages();
   // Wrap admit so that round 2's first attempt dies after writing its output but before the marker.

@@ -2,7 +2,12 @@
 
 #include "failbank/update/training_set.hpp"
 
-using namespace failbank;
+// Using-declarations, not a using-directive for failbank: in the unity build of tests/update the
+// directive would make `update` (namespace and function) ambiguous in the files after this one.
+using failbank::Action;
+using failbank::ActionChunk;
+using failbank::kActionDim;
+using failbank::PaddedChunk;
 using namespace failbank::update;
 
 TEST_CASE("make_training_chunk replaces only the first action of a triggered record", "[update][training_set]") {
