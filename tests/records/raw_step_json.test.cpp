@@ -173,3 +173,29 @@ TEST_CASE("a refused NaN step leaves no partial line in the episode", "[records]
   CHECK(eps[0].steps.size() == 2);
   CHECK(eps[0].steps[1] == good);
 }
+
+// Issue 13: the release's rollout may write a runtime_info without cost_pair_min_name beside a
+// distance, or a null name without a distance; both readers and both writers keep the key's
+// presence, so a rewritten line is the line read.
+TEST_CASE("a rewrite keeps cost_pair_min_name absent or null as read", "[records][rawjson][interop]") {
+  const std::string line = failbank::records::raw_step_json(varied_steps(1).front());
+  const std::string open = "\"runtime_info\":{";
+  const auto at = line.find(open);
+  REQUIRE(at != std::string::npos);
+  const auto close = line.find('}', at);
+  for (const std::string runtime : {
+           std::string("{\"cost\":0.0,\"cost_pair_min_distance\":0.25}"),         // a distance, no name key
+           std::string("{\"cost\":0.0,\"cost_pair_min_name\":null}"),              // a null name, no distance
+           std::string("{\"cost\":0.0,\"cost_pair_min_distance\":0.25,\"cost_pair_min_name\":null}"),
+           std::string("{\"cost\":0.0}"),
+           std::string("{\"cost\":0.0,\"cost_pair_min_name\":\"mango_1:box_1\"}")}) {
+    INFO(runtime);
+    const std::string edited = line.substr(0, at + open.size() - 1) + runtime + line.substr(close + 1);
+    const failbank::ErrorSite site{"raw_steps.jsonl", "row 0", ""};
+    const failbank::records::RawStep direct = failbank::records::parse_raw_step_line(edited, site);
+    const failbank::records::RawStep tree = failbank::records::parse_raw_step(failbank::records::Json::parse(edited), site);
+    CHECK(direct == tree);
+    CHECK(failbank::records::raw_step_json(direct) == edited);
+    CHECK(failbank::records::canonical_json(failbank::records::to_json_value(tree)) == edited);
+  }
+}

@@ -425,7 +425,8 @@ class CanonicalStepParser {
     if (!flat_object(out)) {
       p_ = start;
       try {
-        JsonCursor c(std::string_view(p_, static_cast<std::size_t>(end_ - p_)), ErrorSite{});
+        const ErrorSite no_site{};
+        JsonCursor c(std::string_view(p_, static_cast<std::size_t>(end_ - p_)), no_site);
         if (c.peek() != '{') miss();
         const std::string_view raw = c.raw_value();
         out = Json::parse(raw);
@@ -526,6 +527,7 @@ class CanonicalStepParser {
     next_key(keys::cost_pair_min_name);
     if (null()) r.cost_pair_min_name.reset();
     else string_into(r.cost_pair_min_name.emplace());
+    r.cost_pair_min_name_key.reset();  // every key is there: the writer's rule
     next_key(keys::shield_observe_only); r.shield_observe_only = boolean();
     ch('}');
   }

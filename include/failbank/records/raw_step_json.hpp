@@ -194,7 +194,7 @@ inline void append_raw_step_json(std::string& out, const RawStep& s) {
     if (r.cost_pair_contacts) { w.key(keys::cost_pair_contacts); w.integer(*r.cost_pair_contacts); }
     if (r.cost_pair_count) { w.key(keys::cost_pair_count); w.integer(*r.cost_pair_count); }
     if (r.cost_pair_min_distance) { w.key(keys::cost_pair_min_distance); w.number(*r.cost_pair_min_distance, keys::cost_pair_min_distance); }
-    if (r.cost_pair_min_distance || r.cost_pair_min_name) { w.key(keys::cost_pair_min_name); w.opt_str(r.cost_pair_min_name); }
+    if (writes_cost_pair_min_name(r)) { w.key(keys::cost_pair_min_name); w.opt_str(r.cost_pair_min_name); }
     if (r.shield_observe_only) { w.key(keys::shield_observe_only); w.boolean(*r.shield_observe_only); }
     w.close();
   }
@@ -356,6 +356,7 @@ inline RuntimeInfo read_runtime(JsonCursor& c) {
   r.cost_pair_count.reset();
   r.shield_observe_only.reset();
   Required req;
+  bool name_key = false;
   if (c.peek() != '{') c.fail("expected an object");
   c.object([&](std::string_view k) {
     JsonCursor::Scope s(c, k);
@@ -364,6 +365,7 @@ inline RuntimeInfo read_runtime(JsonCursor& c) {
       if (c.is_null()) r.cost_pair_min_distance.reset();
       else r.cost_pair_min_distance = finite(c);
     } else if (k == keys::cost_pair_min_name) {
+      name_key = true;
       if (c.is_null()) r.cost_pair_min_name.reset();
       else r.cost_pair_min_name = c.string();
     } else if (k == keys::cost_pair_contacts) {
@@ -378,6 +380,7 @@ inline RuntimeInfo read_runtime(JsonCursor& c) {
     } else c.skip();
   });
   req.check(c, {keys::cost});
+  note_cost_pair_min_name_key(r, name_key);  // absent stays absent, null stays null on a rewrite
   return r;
 }
 
@@ -417,7 +420,8 @@ inline RawStep parse_raw_step_line_general(std::string_view line, const ErrorSit
       s.projection_candidates.clear();
       if (c.peek() != '[') c.fail("expected an array");
       c.array([&](std::size_t i) {
-        JsonCursor::Scope si(c, "[" + std::to_string(i) + "]");
+        const std::string index = "[" + std::to_string(i) + "]";
+        JsonCursor::Scope si(c, index);
         s.projection_candidates.push_back(read_candidate(c));
       });
       req.mark(11);

@@ -213,6 +213,12 @@ struct RuntimeInfo {
   double cost = 0.0;
   std::optional<double> cost_pair_min_distance = 0.0;
   std::optional<std::string> cost_pair_min_name;  ///< "obj:hazard"; null when there is no pair
+  /// Whether the line had the cost_pair_min_name key while the name is null, when that differs
+  /// from the writer's rule (the key is written, null, beside a distance, as the release's
+  /// rollout writes it): false = a distance without the key, true = a null name without a
+  /// distance. nullopt (the rule) for every step that follows it, so a rewrite keeps absent
+  /// absent and null null. Ignored while the name has a value (the key is then always written).
+  std::optional<bool> cost_pair_min_name_key;
   std::optional<std::int64_t> cost_pair_contacts = 0;
   std::optional<std::int64_t> cost_pair_count = 0;
   std::optional<bool> shield_observe_only = true;
@@ -581,12 +587,26 @@ inline Goal parse_goal(const Json& j, const ErrorSite& site) {
 }
 
 // RuntimeInfo
+/// Whether a writer writes the cost_pair_min_name key: always with a name; when null, beside a
+/// distance (the release's rollout), unless the step was read with the other choice
+/// (RuntimeInfo::cost_pair_min_name_key).
+inline bool writes_cost_pair_min_name(const RuntimeInfo& r) {
+  if (r.cost_pair_min_name) return true;
+  return r.cost_pair_min_name_key.value_or(r.cost_pair_min_distance.has_value());
+}
+
+/// What a reader stores for the key's presence (`present`) once the other members are read.
+inline void note_cost_pair_min_name_key(RuntimeInfo& r, bool present) {
+  r.cost_pair_min_name_key.reset();
+  if (!r.cost_pair_min_name && present != r.cost_pair_min_distance.has_value()) r.cost_pair_min_name_key = present;
+}
+
 /// Absent members are omitted; cost_pair_min_name is written (null when unnamed) whenever the
-/// distance or the name is there, as the release's rollout writes it.
+/// distance or the name is there, as the release's rollout writes it, or as the step was read.
 inline Json to_json_value(const RuntimeInfo& r) {
   Json j{{keys::cost, r.cost}};
   if (r.cost_pair_min_distance) j[keys::cost_pair_min_distance] = *r.cost_pair_min_distance;
-  if (r.cost_pair_min_distance || r.cost_pair_min_name) j[keys::cost_pair_min_name] = detail::opt_json(r.cost_pair_min_name);
+  if (writes_cost_pair_min_name(r)) j[keys::cost_pair_min_name] = detail::opt_json(r.cost_pair_min_name);
   if (r.cost_pair_contacts) j[keys::cost_pair_contacts] = *r.cost_pair_contacts;
   if (r.cost_pair_count) j[keys::cost_pair_count] = *r.cost_pair_count;
   if (r.shield_observe_only) j[keys::shield_observe_only] = *r.shield_observe_only;
@@ -603,6 +623,7 @@ inline RuntimeInfo parse_runtime_info(const Json& j, const ErrorSite& site) {
   r.shield_observe_only.reset();
   if (find_optional(j, keys::cost_pair_min_distance, site)) r.cost_pair_min_distance = get_double(j, keys::cost_pair_min_distance, site);
   if (find_optional(j, keys::cost_pair_min_name, site)) r.cost_pair_min_name = get_string(j, keys::cost_pair_min_name, site);
+  note_cost_pair_min_name_key(r, j.contains(keys::cost_pair_min_name));
   if (find_optional(j, keys::cost_pair_contacts, site)) r.cost_pair_contacts = get_int(j, keys::cost_pair_contacts, site);
   if (find_optional(j, keys::cost_pair_count, site)) r.cost_pair_count = get_int(j, keys::cost_pair_count, site);
   if (find_optional(j, keys::shield_observe_only, site)) r.shield_observe_only = get_bool(j, keys::shield_observe_only, site);
