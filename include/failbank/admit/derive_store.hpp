@@ -35,6 +35,7 @@
 #include "failbank/admit/staging.hpp"
 #include "failbank/records/episode_store.hpp"
 #include "failbank/records/output_guard.hpp"
+#include "failbank/records/python_dumps.hpp"
 
 namespace failbank::admit {
 
@@ -109,9 +110,13 @@ inline std::string fold_manifest_text(const FoldSummary& f, const Thresholds& th
 /// the train records of every fold are also gated and written to
 /// `<round_root>/derived/folds/offset_<o>/train.jsonl`, and validation is written there unchanged.
 /// Each admitted record is self-checked (verify_round) before it is written; the standalone
-/// admit_store additionally reads its output back, as the release does. The fused round's lines
-/// are always canonical (Thresholds::release_json_types changes the derived folds only); the
-/// release's json.dumps spelling of a round is admit_store's (`failbank admit --release-compat`).
+/// admit_store additionally reads its output back, as the release does. With
+/// `config.thresholds.release_json_types` the round is spelled as admit_store spells it
+/// (`failbank admit --release-compat`, the release's build_round_records.py): every train and
+/// validation line of the round is Python's json.dumps of the derived line just written, an
+/// anchored target replacing executed_action in place; otherwise the round's lines are the
+/// canonical derived lines. Either way the round's bytes are those admit_store writes from the
+/// derived folds of the same pass.
 struct FusedAdmission {
   AdmitConfig config{};
   fs::path round_root;
@@ -157,6 +162,10 @@ struct EpisodeBlocks {
   std::size_t lines_size = 0, admitted_size = 0;
   std::string_view lines() const { return {lines_buf.data(), lines_size}; }
   std::string_view admitted() const { return {admitted_buf.data(), admitted_size}; }
+  /// The round's validation lines when they are not lines() (a release-spelled round): the
+  /// json.dumps spelling of every line, one per line. Empty otherwise.
+  std::string round_validation;
+  std::string spelled, target_text;  ///< scratch of the release spelling
   std::string offset;
   bool derived = false;
   std::size_t records = 0;
@@ -166,6 +175,7 @@ struct EpisodeBlocks {
   std::vector<StepSignals> signals;  ///< scratch, kept across episodes
   void clear() {
     offset.clear();
+    round_validation.clear();
     lines_size = admitted_size = 0;
     derived = false;
     records = triggered = 0;
@@ -248,13 +258,29 @@ inline void derive_episode_lines(const records::EpisodeRaw& manifest, std::span<
     ++st.kept;
     if (a.real_delta) ++st.real_deltas;
     if (s.triggered) ++st.eta_buckets[static_cast<std::size_t>(r.teacher.bucket)];
+    if (a.anchored) ++st.anchored;
+    verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, a.anchored ? a.target : s.teacher_target,
+                    cfg, {}, rid);
+    if (cfg.thresholds.release_json_types) {
+      // admit_store's release spelling of the derived line just written (minus its '\n').
+      const std::string_view line(lines.data() + begin, lines.size() - begin - 1);
+      out.spelled.clear();
+      if (a.anchored) {
+        out.target_text = records::python_float_list(a.target);
+        const records::PythonDumpsSet set{records::keys::teacher_target, out.target_text};
+        records::append_python_dumps(out.spelled, line, std::span<const records::PythonDumpsSet>(&set, 1),
+                                     ErrorSite{"", rid, ""});
+      } else {
+        records::append_python_dumps(out.spelled, line, {}, ErrorSite{"", rid, ""});
+      }
+      out.spelled += '\n';
+      admitted.append(out.spelled);
+      continue;
+    }
     if (!a.anchored) {
-      verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, s.teacher_target, cfg, {}, rid);
       admitted.append(std::string_view(lines.data() + begin, lines.size() - begin));
       continue;
     }
-    ++st.anchored;
-    verify_admitted(stage, outcome.eventual_success, v.triggered, s.nominal_action, a.target, cfg, {}, rid);
     v.teacher_target = &a.target;
     v.text.executed_action = {};  // the anchored target is serialised from its value
     append_derived_json(admitted, v);
@@ -270,6 +296,20 @@ inline void derive_episode_lines(const records::LoadedEpisode& ep, const Episode
   views.reserve(ep.steps.size());
   for (const auto& s : ep.steps) views.push_back(records::view_of(s));
   derive_episode_lines(ep.manifest, views, outcome, th, admission, admit_it, out);
+}
+
+/// Every line of `lines` (each ending in '\n') in Python's json.dumps spelling, appended to `out`.
+inline void respell_lines(std::string_view lines, std::string& out, const fs::path& episode) {
+  std::size_t start = 0, row = 0;
+  while (start < lines.size()) {
+    const std::size_t nl = lines.find('\n', start);
+    const std::size_t end = nl == std::string_view::npos ? lines.size() : nl;
+    records::append_python_dumps(out, lines.substr(start, end - start), {},
+                                 ErrorSite{episode.string(), "row " + std::to_string(row), ""});
+    out += '\n';
+    start = end + 1;
+    ++row;
+  }
 }
 
 struct FoldFiles {
@@ -430,6 +470,10 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
             bool any_train = false;
             for (const auto& o : opt.heldout_offsets) any_train = any_train || o != outcome->offset;
             detail::derive_episode_lines(ep.manifest, ep.steps, *outcome, opt.thresholds, admission, any_train, blk);
+            const bool any_validation = std::find(opt.heldout_offsets.begin(), opt.heldout_offsets.end(),
+                                                  outcome->offset) != opt.heldout_offsets.end();
+            if (admission && admission->config.thresholds.release_json_types && any_validation)
+              detail::respell_lines(blk.lines(), blk.round_validation, ep.dir);
           }
         }
       } catch (...) {
@@ -466,7 +510,9 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
           if (blk.offset == opt.heldout_offsets[f]) {
             fsum.validation_records += blk.records;
             append(*ff.validation, blk.lines());
-            if (admission) append(*ff.round_validation, blk.lines());
+            if (admission)
+              append(*ff.round_validation,
+                     admission->config.thresholds.release_json_types ? std::string_view(blk.round_validation) : blk.lines());
             continue;
           }
           fsum.train_records += blk.records;
