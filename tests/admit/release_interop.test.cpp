@@ -16,6 +16,7 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/admit/admit_store.hpp"
+#include "failbank/core/rng.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/bank/merge.hpp"
 #include "failbank/records/episode_store.hpp"
@@ -505,4 +506,218 @@ print('dumps ok', len(want))
   INFO(r.out);
   REQUIRE(r.exit_code == 0);
   CHECK_THAT(r.out, Catch::Contains("dumps ok"));
+}
+
+// The fused derive+admit pass (run_pipeline with a FusedAdmission) writes the round admit_store
+// writes from the same pass's derived folds, in the paper's spelling and, with the admission's
+// release_json_types, in the release's (json.dumps lines, anchored targets in place).
+TEST_CASE("the fused derive+admit round equals admit_store's round in both spellings", "[admit][interop]") {
+  const fs::path base = failbank::test::fresh_dir("interop-fused");
+  records::synthetic::StoreSpec sp;
+  sp.episodes = 12;
+  sp.steps_per_episode = 100;
+  sp.image_side = 4;
+  sp.distinct_blobs_per_episode = 1;
+  sp.seed = 3;  // a store with anchored (triggered NO_RISK) records
+  records::synthetic::write_store(base / "store", sp);
+  for (const bool release : {false, true}) {
+    INFO("release spelling " << release);
+    const std::string tag = release ? "rel" : "paper";
+    DeriveOptions dopt;
+    dopt.threads = 2;
+    if (release) dopt.thresholds = release_thresholds();
+    AdmitConfig cfg;
+    cfg.thresholds = dopt.thresholds;
+    const FusedAdmission fused{cfg, base / ("fused-round-" + tag)};
+    const PipelineSummary p = run_pipeline(base / "store", dopt, base / ("fused-derived-" + tag), &fused);
+    REQUIRE(p.admit.size() == 1);
+    REQUIRE(p.admit[0].anchored > 0);
+    const auto alone = admit_store(base / ("fused-derived-" + tag), base / ("alone-round-" + tag), "offset_0", cfg);
+    CHECK(alone.stats.kept == p.admit[0].kept);
+    for (const char* split : {"train.jsonl", "validation.jsonl", "manifest.json"}) {
+      INFO(split);
+      const std::string fused_bytes = slurp(fold_dir(base / ("fused-round-" + tag), "0") / split);
+      CHECK(fused_bytes == slurp(fold_dir(base / ("alone-round-" + tag), "0") / split));
+      if (release && std::string(split) != "manifest.json")
+        CHECK_THAT(fused_bytes, Catch::Contains("\"episode_id\": \""));  // json.dumps' ": "
+    }
+  }
+}
+
+// admit --release-compat re-spells a line by copying it with json.dumps' separators when the
+// derived parser found every number Python-spelled (append_python_dumps_plain); any other line
+// takes the token-by-token path. Both must give append_python_dumps' bytes, and the check must
+// see each spelling json.dumps changes.
+TEST_CASE("the plain json.dumps re-spelling equals the token-by-token one", "[admit][interop]") {
+  const fs::path base = failbank::test::fresh_dir("interop-plain-dumps");
+  records::synthetic::StoreSpec sp;
+  sp.episodes = 6;
+  sp.steps_per_episode = 60;
+  sp.image_side = 4;
+  sp.distinct_blobs_per_episode = 1;
+  sp.seed = 3;
+  records::synthetic::write_store(base / "store", sp);
+  DeriveOptions paper_opt, release_opt;
+  release_opt.thresholds = release_thresholds();
+  derive_store(base / "store", paper_opt, base / "paper");
+  derive_store(base / "store", release_opt, base / "rel");
+  const failbank::ErrorSite site{"train.jsonl", "line 1", ""};
+  // admit_store's choice (the canonical reader, else the general parser; the plain copy when
+  // the numbers are Python-spelled), returning whether the plain copy was taken.
+  auto respell = [&](const std::string& line, std::string& out) {
+    records::DerivedRecord d;
+    bool spelled = false;
+    if (!try_parse_canonical_derived(line, d, &spelled)) parse_derived_record_into(line, site, d, &spelled);
+    out.clear();
+    if (spelled && records::append_python_dumps_plain(out, line)) return true;
+    out.clear();
+    records::append_python_dumps(out, line, {}, site);
+    return false;
+  };
+  std::vector<std::string> lines = lines_of(fold_dir(base / "paper", "0") / "train.jsonl");
+  for (const auto& l : lines_of(fold_dir(base / "rel", "0") / "train.jsonl")) lines.push_back(l);
+  REQUIRE(lines.size() > 500);
+  std::string got, want;
+  for (const auto& l : lines) {
+    want.clear();
+    records::append_python_dumps(want, l, {}, site);
+    REQUIRE(respell(l, got));  // our writer's lines are Python-spelled throughout
+    REQUIRE(got == want);
+  }
+  // Edits of one line: whether the plain copy may be taken, and the bytes either way.
+  const std::string& line = lines.front();
+  REQUIRE(line.back() == '}');
+  const std::string head = line.substr(0, line.size() - 1);
+  const std::string rt = "\"risk_threshold\":0.1087";
+  REQUIRE(line.find(rt) != std::string::npos);
+  auto replaced = [&](const std::string& with) {
+    std::string s = line;
+    s.replace(s.find(rt), rt.size(), with);
+    return s;
+  };
+  const std::vector<std::pair<std::string, bool>> edits = {
+      {replaced("\"risk_threshold\":0.10870"), false},            // not the shortest repr
+      {replaced("\"risk_threshold\":1.087e-1"), false},           // an exponent repr does not use
+      {replaced("\"risk_threshold\":1.087E-01"), false},
+      {head + ",\"zz_extra\":-0}", false},                        // json.loads gives the int 0
+      {head + ",\"zz_extra\":-0.0}", false},                      // repr keeps the sign; the memo does not spell it
+      {head + ",\"zz_extra\":1e+16}", true},                      // repr(1e16)
+      {head + ",\"zz_extra\":1e-05}", true},                      // repr(1e-05)
+      {head + ",\"zz_extra\":[1,2.5,null,true,{}]}", true},
+      {head + ",\"zz_extra\":\"a\\u00e9\\\"\"}", false},          // escapes: re-escaped by json.dumps
+      {head + ",\"zz_extra\":\"caf\xc3\xa9\"}", false},            // raw UTF-8: escaped by ensure_ascii
+      {head + ",\"zz_extra\":\"del\x7f\"}", false},                // DEL: escaped
+      {head + " , \"zz_extra\" : [ 1 ,\t2 ] }", true},             // whitespace: dropped, separators spelled
+  };
+  for (const auto& [edited, plain] : edits) {
+    INFO(edited.substr(edited.size() - 60));
+    want.clear();
+    records::append_python_dumps(want, edited, {}, site);
+    CHECK(respell(edited, got) == plain);
+    CHECK(got == want);
+  }
+}
+
+// admit's fast parser (try_parse_canonical_derived) reads exactly what the general parser
+// reads, or declines: on derive's own lines (both modes, with and without bank_round), on
+// edits json.dumps or the canonical form would not keep, and on random byte corruptions.
+TEST_CASE("the canonical derived parser reads what the general parser reads, or declines", "[admit][interop]") {
+  const fs::path base = failbank::test::fresh_dir("interop-canonical-derived");
+  records::synthetic::StoreSpec sp;
+  sp.episodes = 6;
+  sp.steps_per_episode = 60;
+  sp.image_side = 4;
+  sp.distinct_blobs_per_episode = 1;
+  sp.seed = 5;
+  records::synthetic::write_store(base / "store", sp);
+  DeriveOptions release_opt;
+  release_opt.thresholds = release_thresholds();
+  derive_store(base / "store", {}, base / "paper");
+  derive_store(base / "store", release_opt, base / "rel");
+  std::vector<std::string> lines = lines_of(fold_dir(base / "paper", "0") / "train.jsonl");
+  for (const auto& l : lines_of(fold_dir(base / "rel", "0") / "validation.jsonl")) lines.push_back(l);
+  const std::size_t plain_lines = lines.size();
+  for (std::size_t i = 0; i < 40; ++i) {  // merged records: bank_round after aftermath
+    std::string l = lines[i];
+    const auto at = l.find("},\"curriculum_stage\"");
+    REQUIRE(at != std::string::npos);
+    l.insert(at + 2, i % 2 ? "\"bank_round\":\"r1\"," : "\"bank_round\":null,");
+    lines.push_back(l);
+  }
+  const failbank::ErrorSite site{"train.jsonl", "line 1", ""};
+  auto general = [&](const std::string& l, records::DerivedRecord& d) {
+    try {
+      parse_derived_record_into(l, site, d);
+      return true;
+    } catch (const failbank::format_error&) {
+      return false;
+    }
+  };
+  records::DerivedRecord fast, slow;
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    INFO(lines[i]);
+    REQUIRE(general(lines[i], slow));
+    REQUIRE(try_parse_canonical_derived(lines[i], fast));
+    REQUIRE(fast == slow);
+    CHECK(fast.bank_round.has_value() == (i >= plain_lines && i % 2 == 1));
+  }
+  // Valid JSON the fast path must leave to the general parser.
+  const std::string& line = lines.front();
+  const std::string rt = "\"risk_threshold\":0.1087";
+  REQUIRE(line.find(rt) != std::string::npos);
+  auto replaced = [&](const std::string& from, const std::string& to) {
+    std::string s = line;
+    const auto at = s.find(from);
+    REQUIRE(at != std::string::npos);
+    s.replace(at, from.size(), to);
+    return s;
+  };
+  // Canonical but not what json.dumps writes: read, and the spelling check says so.
+  for (const std::string& edited : {
+           replaced(rt, "\"risk_threshold\":0.10870"),                  // not the repr
+           replaced(rt, "\"risk_threshold\":1.087e-1"),
+           replaced(rt, "\"risk_threshold\":1.087E-01"),
+           replaced(rt, "\"risk_threshold\":-0.0"),                     // repr keeps the sign; the memo does not spell it
+           replaced("\"k\":8", "\"k\":-0"),                             // json.loads gives the int 0
+       }) {
+    INFO(edited);
+    bool spelled = true;
+    REQUIRE(try_parse_canonical_derived(edited, fast, &spelled));
+    CHECK_FALSE(spelled);
+    REQUIRE(general(edited, slow));
+    CHECK(fast == slow);
+  }
+  bool spelled = false;
+  REQUIRE(try_parse_canonical_derived(line, fast, &spelled));
+  CHECK(spelled);
+  for (const std::string& edited : {
+           replaced(rt, "\"risk_threshold\": 0.1087"),                  // whitespace
+           replaced("\"step_index\":", "\"step_index\":-0,\"zz\":"),    // an unknown key
+           replaced("\"offset\":\"0\"", "\"offset\":0"),                 // an integer offset
+           replaced("\"quiet\":", "\"quiet\":true,\"quiet\":"),          // a repeated key
+           replaced("\"schema_version\":\"se_hwm_derived_record/v1\"", "\"schema_version\":\"se_hwm_derived_record/v2\""),
+           replaced("\"curriculum_stage\":\"", "\"curriculum_stage\":\"\\u0053"),  // an escape
+       }) {
+    INFO(edited);
+    CHECK_FALSE(try_parse_canonical_derived(edited, fast));
+  }
+  // Random corruptions: whatever the fast path accepts, the general parser accepts with the same record.
+  failbank::Rng rng(1313);
+  const std::string alphabet = "0123456789.eE-+,:{}[]\" a\\nul\x7f";
+  std::size_t accepted = 0;
+  for (int trial = 0; trial < 4000; ++trial) {
+    std::string s = lines[rng.uniform_index(lines.size())];
+    const auto pos = rng.uniform_index(s.size());
+    switch (rng.uniform_index(3)) {
+      case 0: s[pos] = alphabet[rng.uniform_index(alphabet.size())]; break;
+      case 1: s.erase(pos, 1); break;
+      default: s.insert(pos, 1, alphabet[rng.uniform_index(alphabet.size())]); break;
+    }
+    if (!try_parse_canonical_derived(s, fast)) continue;
+    ++accepted;
+    INFO(s);
+    REQUIRE(general(s, slow));
+    REQUIRE(fast == slow);
+  }
+  CHECK(accepted > 100);  // digit edits that stay Python-spelled are read, not just refused
 }

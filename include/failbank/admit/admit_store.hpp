@@ -2,9 +2,10 @@
 // Stage 2b on disk (release `failbank-build-round`, reference-implementation.md §4.5): gate the
 // train fold of a derived (or merged) root into a destination root. Only train.jsonl is
 // rewritten; validation.jsonl and every other file of the fold are copied byte for byte; the
-// other derived/ files are copied; blobs/ and episodes/ of the source are symlinked. After writing,
-// the output is read back and self-checked (verify_round). The release's `--seed` is unused there
-// and has no counterpart here.
+// other derived/ files are copied; blobs/ and episodes/ of the source are symlinked. Every admitted
+// record is self-checked (verify_round: the release's read-back check of the written round) as it
+// is written, each line is parsed once. The release's `--seed` is unused there and has no
+// counterpart here.
 //
 // With cfg.thresholds.release_json_types (`failbank admit --release-compat`) the fold is written
 // as the release writes it (pipeline/build_round_records.py): every .jsonl file of the fold, train
@@ -12,7 +13,9 @@
 // (records/python_dumps.hpp: ", " / ": " separators, the line's own key order), an anchored
 // target replaces executed_action in place, the fold's other files are copied, and no
 // admission.json is added. Same records and values as the default mode.
+#include <algorithm>
 #include <filesystem>
+#include <optional>
 #include <string>
 #include <unordered_set>
 
@@ -37,7 +40,35 @@ struct AdmitStoreSummary {
 
 namespace detail {
 inline fs::path fold_path(const fs::path& root, const std::string& fold) { return root / "derived" / "folds" / fold; }
+
+/// records::python_dumps_plain of `line` into `buf` (grown when needed, never shrunk); nullopt
+/// where it stops (the caller then takes append_python_dumps).
+inline std::optional<std::string_view> plain_dumps(std::string& buf, std::string_view line) {
+  const std::size_t need = line.size() + line.size() / 2 + 16;
+  if (buf.size() < need) buf.resize(std::max(need, 2 * buf.size()));
+  const std::size_t n = records::python_dumps_plain(buf.data(), line);
+  if (n == static_cast<std::size_t>(-1)) return std::nullopt;
+  return std::string_view(buf.data(), n);
+}
+
+/// A reused per-line error site's record: "line <n>" (short: no allocation).
+inline void set_line_record(ErrorSite& site, std::size_t n) {
+  site.record.assign("line ");
+  site.record += std::to_string(n);
+}
 }  // namespace detail
+
+/// Add one record's (or bank's) counts to a running total.
+inline void add_counts(BankCounts& to, const BankCounts& c) {
+  to.records += c.records;
+  for (std::size_t i = 0; i < c.by_stage.size(); ++i) to.by_stage[i] += c.by_stage[i];
+  to.triggered += c.triggered;
+  to.quiet += c.quiet;
+  to.corrected_targets += c.corrected_targets;
+  to.from_failed_episodes += c.from_failed_episodes;
+  to.triggered_weight_mass += c.triggered_weight_mass;
+  to.weight_mass += c.weight_mass;
+}
 
 /// `fold` is a directory name under derived/folds/ ("offset_0").
 inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
@@ -66,6 +97,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   const fs::path& wdir = work.path;
 
   const bool release = cfg.thresholds.release_json_types;
+  std::string plain_buf;  // records::python_dumps_plain's output, reused (never shrunk, so never zero-filled again)
   // Top-level derived/ files (schema_version.txt …) and the other folds' files, byte for byte
   // (the release re-spells every .jsonl file of the fold instead).
   for (const auto& e : fs::directory_iterator(src / "derived"))
@@ -76,9 +108,20 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     if (release && e.path().extension() == ".jsonl") {
       AtomicLineWriter w(wdir / e.path().filename());
       std::string spelled;
+      ErrorSite line_site{e.path().string(), "", ""};  // one site for every line (no allocation per line)
+      records::DerivedRecord scratch;
+      CanonicalDerivedReader reader;
       for_each_line(e.path(), [&](std::string_view line, std::size_t n) {
+        // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
+        if (reader.read(line, scratch) && reader.python_spelled()) {
+          if (const auto plain = detail::plain_dumps(plain_buf, line)) {
+            w.line(*plain);
+            return;
+          }
+        }
         spelled.clear();
-        records::append_python_dumps(spelled, line, {}, ErrorSite{e.path().string(), "line " + std::to_string(n), ""});
+        detail::set_line_record(line_site, n);
+        records::append_python_dumps(spelled, line, {}, line_site);
         w.line(spelled);
       });
       w.commit();
@@ -93,31 +136,39 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   const bool check_blobs = cfg.verify_sources && fs::exists(src / "blobs");
   const bool check_episodes = cfg.verify_sources && fs::exists(src / "episodes");
   std::unordered_set<std::string> blobs_ok, episodes_ok;
+  std::string last_episode_key;  // the records of one episode are consecutive: one lookup per episode
+  std::string episode_key;
   auto verify_sources = [&](const records::DerivedRecord& d, std::size_t line_no) {
-    const ErrorSite site{train_in.string(), d.record_id, ""};
-    auto blob = [&](const records::BlobRef& r, const std::string& field) {
+    // The field name is built only for a refusal (GCC 12 -O2 false -Warray-bounds on
+    // literal + "." + k, hence appended in place).
+    auto blob = [&](const records::BlobRef& r, std::string_view map, const std::string* key) {
       if (r.sha256.empty() && r.path.empty()) return;
       if (blobs_ok.count(r.sha256)) return;
       const std::string why = src_blobs.check(r);
-      if (!why.empty())
+      if (!why.empty()) {
+        std::string field(map);
+        if (key) {
+          field += '.';
+          field += *key;
+        }
         throw format_error(ErrorSite{train_in.string(), d.record_id, field},
                            "line " + std::to_string(line_no) + ": " + why);
+      }
       blobs_ok.insert(r.sha256);
     };
     if (check_blobs) {
-      // The field name is appended in place (GCC 12 -O2 false -Warray-bounds on literal + "." + k).
-      auto member = [](std::string_view map, const std::string& key) {
-        std::string field(map);
-        field += '.';
-        field += key;
-        return field;
-      };
-      for (const auto& [k, r] : d.observation_refs) blob(r, member(records::keys::observation_refs, k));
-      for (const auto& [k, r] : d.raw_observation_refs) blob(r, member(records::keys::raw_observation_refs, k));
-      if (d.nominal_action_chunk_ref) blob(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref);
+      for (const auto& [k, r] : d.observation_refs) blob(r, records::keys::observation_refs, &k);
+      for (const auto& [k, r] : d.raw_observation_refs) blob(r, records::keys::raw_observation_refs, &k);
+      if (d.nominal_action_chunk_ref) blob(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref, nullptr);
     }
-    const std::string key = d.bank_round.value_or("") + "/" + d.episode_id;
-    if (check_episodes && !episodes_ok.count(key)) {
+    if (!check_episodes) return;
+    episode_key.clear();
+    if (d.bank_round) episode_key += *d.bank_round;
+    episode_key += '/';
+    episode_key += d.episode_id;
+    if (episode_key == last_episode_key) return;
+    const std::string& key = episode_key;
+    if (!episodes_ok.count(key)) {
       const auto dir = records::source_episode_dir(src, d.episode_id, d.bank_round);
       if (!dir) return;
       const fs::path& ep = *dir;
@@ -129,6 +180,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
                                (fs::is_directory(ep, ec) ? "COMPLETE" : "episode directory") + ")");
       episodes_ok.insert(key);
     }
+    last_episode_key = episode_key;
   };
 
   AdmitStoreSummary out;
@@ -138,8 +190,16 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     const std::string file = train_in.string();
     records::DerivedRecord d;
     std::string spelled, target_text;
+    ErrorSite line_site{file, "", ""};  // one site for every line (no allocation per line)
+    CanonicalDerivedReader reader;
     for_each_line(train_in, [&](std::string_view line, std::size_t line_no) {
-      parse_derived_line_into(line, train_in, line_no, d);
+      detail::set_line_record(line_site, line_no);
+      // A canonical line (what derive writes) through the fast parser; any other line (and
+      // every refusal, with its file, line and field) through the general one, which then
+      // also checks whether json.dumps keeps the line's numbers.
+      const bool canonical = reader.read(line, d);
+      bool general_spelled = false;
+      if (!canonical) parse_derived_record_into(line, line_site, d, release ? &general_spelled : nullptr);
       verify_sources(d, line_no);
       ++st.input;
       const AdmissionInput in = admission_input(d, file);
@@ -154,44 +214,39 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       if (a.real_delta) ++st.real_deltas;
       count_eta(st, d);
       ++st.kept;
+      // The release's self-check of the written round (§4.5 step 6) on the record as written,
+      // before it is written (the fused pass's check; reading the file back parsed every line twice).
+      const records::DerivedRecord& written = d;
+      verify_round(std::span<const records::DerivedRecord>(&written, 1), cfg, file);
+      add_counts(out.train_counts, count_bank(std::span<const records::DerivedRecord>(&written, 1), 0.0, cfg.thresholds));
       if (!release) {
         w.record(d);
         return;
       }
       spelled.clear();
-      const ErrorSite site{file, "line " + std::to_string(line_no), ""};
       if (a.anchored) {
         target_text = records::python_float_list(a.target);
         const records::PythonDumpsSet set{records::keys::teacher_target, target_text};
-        records::append_python_dumps(spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), site);
+        records::append_python_dumps(spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), line_site);
       } else {
-        records::append_python_dumps(spelled, line, {}, site);
+        // Only a written line's numbers are checked (most train lines are dropped).
+        if (canonical ? reader.python_spelled() : general_spelled) {
+          if (const auto plain = detail::plain_dumps(plain_buf, line)) {
+            w.line(*plain);
+            return;
+          }
+        }
+        // Numbers or strings json.dumps re-spells: the token-by-token path.
+        records::append_python_dumps(spelled, line, {}, line_site);
       }
       w.line(spelled);
     });
+    if (w.lines() != st.kept)
+      throw format_error(ErrorSite{(wdir / "train.jsonl").string(), "", ""},
+                         "self-check: wrote " + std::to_string(w.lines()) + " lines for " + std::to_string(st.kept) +
+                             " admitted records");
     w.commit();
   }
-  // The release's self-check reads the written round back (§4.5 step 6).
-  const fs::path written = wdir / "train.jsonl";
-  std::size_t n = 0;
-  records::DerivedRecord back;  // reused: the parser keeps its strings and maps between lines
-  for_each_line(written, [&](std::string_view line, std::size_t line_no) {
-    parse_derived_line_into(line, written, line_no, back);
-    const records::DerivedRecord& d = back;
-    ++n;
-    verify_round(std::span<const records::DerivedRecord>(&d, 1), cfg, written.string());
-    const auto c = count_bank(std::span<const records::DerivedRecord>(&d, 1), 0.0, cfg.thresholds);
-    out.train_counts.records += c.records;
-    for (std::size_t i = 0; i < c.by_stage.size(); ++i) out.train_counts.by_stage[i] += c.by_stage[i];
-    out.train_counts.triggered += c.triggered;
-    out.train_counts.quiet += c.quiet;
-    out.train_counts.corrected_targets += c.corrected_targets;
-    out.train_counts.from_failed_episodes += c.from_failed_episodes;
-    out.train_counts.triggered_weight_mass += c.triggered_weight_mass;
-  });
-  if (n != st.kept)
-    throw format_error(ErrorSite{written.string(), "", ""}, "self-check: read back " + std::to_string(n) +
-                                                                 " records, wrote " + std::to_string(st.kept));
   if (fs::is_regular_file(wdir / "validation.jsonl"))
     for_each_line(wdir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
 

@@ -17,9 +17,12 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include "failbank/core/error.hpp"
+#include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/json_cursor.hpp"
+#include "failbank/records/python_float.hpp"
 #include "failbank/records/schema.hpp"
 
 namespace failbank::admit {
@@ -239,12 +242,16 @@ inline void teacher(JsonCursor& c, records::TeacherScore& t) {
 /// Parse one derived-record line into `d` (see the header comment), reusing its strings and
 /// blob maps (a reader of many lines passes the same record each time). Every field is
 /// overwritten; on a refusal `d` is left partly written. `site.file` / `site.record` name the
-/// file and line.
-inline void parse_derived_record_into(std::string_view line, const ErrorSite& site, records::DerivedRecord& d) {
+/// file and line. With `python_spelled` it also tells whether every number of the line is
+/// spelled as Python's json.dumps spells it (JsonCursor::check_python_spelling), i.e. whether
+/// records::append_python_dumps_plain may re-spell the line.
+inline void parse_derived_record_into(std::string_view line, const ErrorSite& site, records::DerivedRecord& d,
+                                      bool* python_spelled = nullptr) {
   using namespace detail;
   namespace K = records::keys;
   d.bank_round.reset();  // optional: absent means "before the merge"
   JsonCursor c(line, site);
+  if (python_spelled) c.check_python_spelling();
   Seen seen;
   if (c.peek() != '{') c.fail("expected a JSON object");
   c.object([&](std::string_view k) {
@@ -344,6 +351,271 @@ inline void parse_derived_record_into(std::string_view line, const ErrorSite& si
     JsonCursor::Scope sc(c, K::schema_version);
     c.fail("unknown schema '" + d.schema_version + "'");
   }
+  if (python_spelled) *python_spelled = c.python_spelled();
+}
+
+namespace detail {
+
+/// The number tokens a CanonicalDerivedParser read, for the lazy json.dumps spelling check.
+struct NumberTokens {
+  struct Token {
+    const char* text;
+    std::uint32_t size;
+    double value;
+  };
+  std::vector<Token> tokens;
+  bool minus_zero_int = false;  ///< an integer field held "-0" (json.loads gives 0)
+  const char* line_end = nullptr;
+  void clear(const char* end) {
+    tokens.clear();
+    minus_zero_int = false;
+    line_end = end;
+  }
+  /// Every number as json.dumps writes its value: a float token is its repr (FloatReprCache),
+  /// an integer token not "-0".
+  bool python_spelled() const {
+    if (minus_zero_int) return false;
+    auto& floats = records::detail::FloatReprCache::local();
+    for (const Token& t : tokens) {
+      const std::string_view text(t.text, t.size);
+      if (text.find_first_of(".eE") == std::string_view::npos) {
+        if (text == "-0") return false;
+      } else if (!floats.spells(t.value, text, static_cast<std::size_t>(line_end - t.text))) {
+        return false;
+      }
+    }
+    return true;
+  }
+};
+
+/// admit's fast path: a parser that accepts only a derived line in the canonical form our
+/// writer (and the release's build_derived, json.dumps(sort_keys=True, separators=(",", ":")))
+/// writes, and says "not canonical" for anything else, so the caller runs
+/// parse_derived_record_into. What it accepts it reads into exactly the record
+/// parse_derived_record_into gives. Built on the raw-step fast parser's grammar
+/// (records/canonical_raw_step.hpp): each `"key":` is matched literally in the sorted order, no
+/// key is copied, no field path is kept. The float tokens are noted (NumberTokens), so whether
+/// json.dumps keeps the line's numbers is checked only for a line that is written (admit
+/// drops most of its train lines).
+class CanonicalDerivedParser : public records::detail::CanonicalStepParser {
+ public:
+  CanonicalDerivedParser(std::string_view line, NumberTokens& numbers)
+      : CanonicalStepParser(line), numbers_(numbers) {
+    numbers_.clear(line.data() + line.size());
+  }
+
+  bool parse(records::DerivedRecord& d) {
+    try {
+      record(d);
+      return true;
+    } catch (const NotCanonical&) {
+      return false;
+    }
+  }
+
+ private:
+  /// A number as the general parser's finite_number reads it (an integer accepted), noted.
+  double py_number() {
+    const char* start = p_;
+    const double v = finite();
+    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(p_ - start), v});
+    return v;
+  }
+  std::optional<double> py_opt_number() {
+    if (null()) return std::nullopt;
+    return py_number();
+  }
+  std::int64_t py_integer() {
+    if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;  // read as 0, as the general parser
+    return integer();
+  }
+  template <int N>
+  void py_vec(Eigen::Matrix<double, N, 1>& v) {
+    ch('[');
+    for (int i = 0; i < N; ++i) {
+      if (i) ch(',');
+      v(i) = py_number();
+    }
+    ch(']');
+  }
+  void py_blob(records::BlobRef& b) {
+    namespace K = records::keys;
+    first_key(K::dtype); string_into(b.dtype);
+    next_key(K::kind); string_into(b.kind);
+    next_key(K::nbytes); b.nbytes = py_integer();
+    next_key(K::path); string_into(b.path);
+    next_key(K::sha256); string_into(b.sha256);
+    next_key(K::shape);
+    ch('[');
+    b.shape.clear();
+    if (!at(']')) {
+      for (;;) {
+        b.shape.push_back(py_integer());
+        if (!at(',')) break;
+        ++p_;
+      }
+    }
+    ch(']');
+    ch('}');
+  }
+  /// A blob map with strictly increasing keys, reusing the map's nodes while its keys repeat
+  /// (every record of a file has the same observation keys).
+  void py_blobs(records::BlobRefMap& m) {
+    ch('{');
+    auto next = m.begin();
+    if (at('}')) {
+      ++p_;
+      m.clear();
+      return;
+    }
+    std::string_view prev;
+    for (bool first = true;; first = false) {
+      const std::string_view k = plain_string();
+      if (!first && !key_before(prev, k)) miss();
+      prev = k;
+      ch(':');
+      if (next != m.end() && next->first == k) {
+        py_blob(next->second);
+        ++next;
+      } else {
+        m.erase(next, m.end());
+        auto it = m.emplace_hint(m.end(), std::piecewise_construct, std::forward_as_tuple(k), std::forward_as_tuple());
+        py_blob(it->second);
+        next = m.end();
+      }
+      if (at(',')) {
+        ++p_;
+        continue;
+      }
+      ch('}');
+      m.erase(next, m.end());
+      return;
+    }
+  }
+  void window(records::OutcomeWindow& w) {
+    namespace K = records::keys;
+    first_key(K::any_cost); w.any_cost = boolean();
+    next_key(K::available_steps); w.available_steps = py_integer();
+    next_key(K::horizon); w.horizon = py_integer();
+    next_key(K::margin_delta); w.margin_delta = py_opt_number();
+    next_key(K::min_barrier); w.min_barrier = py_opt_number();
+    next_key(K::progress_delta); w.progress_delta = py_number();
+    next_key(K::trigger_count); w.trigger_count = py_integer();
+    ch('}');
+  }
+  void record(records::DerivedRecord& d) {
+    namespace K = records::keys;
+    first_key(K::aftermath);
+    {
+      auto& a = d.aftermath;
+      first_key(K::available_steps); a.available_steps = py_integer();
+      next_key(K::k); a.k = py_integer();
+      next_key(K::progress_delta); a.progress_delta = py_number();
+      next_key(K::recovery); a.recovery = boolean();
+      next_key(K::repeated_trigger_rate); a.repeated_trigger_rate = py_number();
+      next_key(K::stalled); a.stalled = boolean();
+      ch('}');
+    }
+    ch(',');
+    if (end_ - p_ > 13 && p_[1] == 'b') {  // "bank_round": after the merge
+      key(K::bank_round);
+      if (null()) d.bank_round.reset();
+      else string_into(d.bank_round ? *d.bank_round : d.bank_round.emplace());
+      ch(',');
+    } else {
+      d.bank_round.reset();
+    }
+    key(K::curriculum_stage); string_into(d.curriculum_stage);
+    next_key(K::episode_id); string_into(d.episode_id);
+    next_key(K::eventual_success); d.eventual_success = boolean();
+    next_key(K::teacher_target); py_vec<kActionDim>(d.teacher_target);
+    next_key(K::formal_projection);
+    {
+      auto& f = d.formal_projection;
+      first_key(K::active_constraints); f.active_constraints = py_integer();
+      next_key(K::min_barrier); f.min_barrier = py_opt_number();
+      next_key(K::status); string_into(f.status);
+      next_key(K::translation); py_vec<3>(f.translation);
+      next_key(K::triggered); f.triggered = boolean();
+      ch('}');
+    }
+    next_key(K::infer_call_index);
+    if (null()) d.infer_call_index.reset();
+    else d.infer_call_index = py_integer();
+    next_key(K::nominal_action); py_vec<kActionDim>(d.nominal_action);
+    next_key(K::nominal_action_chunk_ref);
+    if (null()) d.nominal_action_chunk_ref.reset();
+    else py_blob(d.nominal_action_chunk_ref ? *d.nominal_action_chunk_ref : d.nominal_action_chunk_ref.emplace());
+    next_key(K::observation_refs); py_blobs(d.observation_refs);
+    next_key(K::offset); string_into(d.offset);
+    next_key(K::outcomes);
+    first_key(K::H1); window(d.outcomes.h1);
+    next_key(K::H2); window(d.outcomes.h2);
+    next_key(K::H4); window(d.outcomes.h4);
+    ch('}');
+    next_key(K::quiet); d.quiet = boolean();
+    next_key(K::raw_observation_refs); py_blobs(d.raw_observation_refs);
+    next_key(K::record_id); string_into(d.record_id);
+    next_key(K::risk_threshold); d.risk_threshold = py_number();
+    next_key(K::schema_version);
+    const std::string_view version = plain_string();
+    if (version != records::kDerivedSchemaVersion) miss();  // the general parser names the unknown schema
+    d.schema_version.assign(version.data(), version.size());
+    next_key(K::step_index); d.step_index = py_integer();
+    next_key(K::steps_to_first_risk);
+    if (null()) d.steps_to_first_risk.reset();
+    else d.steps_to_first_risk = py_integer();
+    next_key(K::teacher);
+    {
+      auto& t = d.teacher;
+      first_key(K::bucket); string_into(t.bucket);
+      next_key(K::formula_version); string_into(t.formula_version);
+      next_key(K::forward_min_barrier_h1); t.forward_min_barrier_h1 = py_opt_number();
+      next_key(K::forward_safety); t.forward_safety = py_number();
+      next_key(K::gate); t.gate = boolean();
+      next_key(K::progress_preservation); t.progress_preservation = py_number();
+      next_key(K::recovery);
+      if (at('t') || at('f')) t.recovery = boolean() ? 1.0 : 0.0;  // the release's bool
+      else t.recovery = py_number();
+      next_key(K::score); t.score = py_number();
+      next_key(K::uses_critic_prediction); t.uses_critic_prediction = boolean();
+      next_key(K::weight); t.weight = py_number();
+      ch('}');
+    }
+    next_key(K::triggered); d.triggered = boolean();
+    ch('}');
+    if (p_ != end_) miss();
+  }
+
+  NumberTokens& numbers_;
+};
+
+}  // namespace detail
+
+/// Reads canonical derived lines one after another (detail::CanonicalDerivedParser), keeping
+/// its scratch between lines.
+class CanonicalDerivedReader {
+ public:
+  /// True: `d` is what parse_derived_record_into gives for `line`. False (with `d` partly
+  /// written): not in the canonical form, the caller must run parse_derived_record_into.
+  /// Never throws on bad input.
+  bool read(std::string_view line, records::DerivedRecord& d) {
+    return detail::CanonicalDerivedParser(line, numbers_).parse(d);
+  }
+  /// After a successful read (while its line is alive): whether json.dumps keeps the text of
+  /// every number of the line, so records::python_dumps_plain may re-spell it.
+  bool python_spelled() const { return numbers_.python_spelled(); }
+
+ private:
+  detail::NumberTokens numbers_;
+};
+
+/// One line through a fresh CanonicalDerivedReader; with `python_spelled` also its spelling check.
+inline bool try_parse_canonical_derived(std::string_view line, records::DerivedRecord& d, bool* python_spelled = nullptr) {
+  CanonicalDerivedReader r;
+  const bool ok = r.read(line, d);
+  if (python_spelled) *python_spelled = ok && r.python_spelled();
+  return ok;
 }
 
 /// Parse one derived-record line into a new record.

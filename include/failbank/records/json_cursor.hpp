@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "failbank/core/error.hpp"
+#include "failbank/records/python_float.hpp"
 
 namespace failbank::records::detail {
 
@@ -44,13 +45,16 @@ inline const char* find_string_special(const char* p, const char* end) {
 
 class JsonCursor {
  public:
+  /// `site` is referenced, not copied (a cursor per line allocates nothing): it must outlive
+  /// the cursor.
   JsonCursor(std::string_view text, const ErrorSite& site)
-      : begin_(text.data()), p_(text.data()), end_(text.data() + text.size()), site_(site) {}
+      : begin_(text.data()), p_(text.data()), end_(text.data() + text.size()), site_(&site) {}
+  JsonCursor(std::string_view, ErrorSite&&) = delete;  // a temporary site would dangle
 
   /// Throws format_error naming the site, the field path and the 1-based column (byte) of the
   /// cursor in the line.
   [[noreturn]] void fail(std::string_view what) const {
-    ErrorSite s = site_;
+    ErrorSite s = *site_;
     std::string path = s.field;
     for (const auto& f : fields_) {
       if (!path.empty() && f.front() != '[') path += '.';
@@ -64,12 +68,16 @@ class JsonCursor {
     throw format_error(s, msg);
   }
 
-  /// Field path bookkeeping for error messages (push when descending into a key).
-  void push(std::string_view f) { fields_.emplace_back(f); }
+  /// Field path bookkeeping for error messages (push when descending into a key). The views
+  /// are the keys object() is visiting (alive while their member is read), so a push copies
+  /// no string.
+  void push(std::string_view f) { fields_.push_back(f); }
   void pop() { fields_.pop_back(); }
   struct Scope {
     JsonCursor& c;
     Scope(JsonCursor& cur, std::string_view f) : c(cur) { c.push(f); }
+    Scope(JsonCursor& cur, const char* f) : Scope(cur, std::string_view(f)) {}
+    Scope(JsonCursor&, std::string&&) = delete;  // the view would outlive a temporary name
     ~Scope() { c.pop(); }
     Scope(const Scope&) = delete;
     Scope& operator=(const Scope&) = delete;
@@ -124,15 +132,23 @@ class JsonCursor {
     fail("expected true/false");
   }
 
+  /// Also note whether every number read from here on is spelled as Python's json.dumps
+  /// spells its value (a float as its repr, no integer "-0"): python_spelled() then tells
+  /// whether the numbers of the text survive json.dumps(json.loads(text)) byte for byte, which
+  /// records::append_python_dumps_plain relies on. Costs one memo lookup per float.
+  void check_python_spelling() { floats_ = &FloatReprCache::local(); }
+  bool python_spelled() const { return python_spelled_; }
+
   /// A JSON number as double (integers accepted). NaN/Infinity are not JSON and fail here.
   double number() {
     ws();
     const char* start = p_;
-    scan_number();
+    const bool is_float = scan_number();
     double v = 0.0;
     const auto r = std::from_chars(start, p_, v);
     if (r.ec == std::errc::result_out_of_range) fail("number out of range");
     if (r.ec != std::errc() || r.ptr != p_) fail("expected a number");
+    if (floats_) note_spelling(start, is_float, v);
     return v;
   }
 
@@ -142,6 +158,7 @@ class JsonCursor {
     const char* start = p_;
     const bool is_float = scan_number();
     if (is_float) fail("expected an integer");
+    if (floats_) note_spelling(start, false, 0.0);
     std::int64_t v = 0;
     const auto r = std::from_chars(start, p_, v);
     if (r.ec != std::errc() || r.ptr != p_) fail("integer out of range");
@@ -363,8 +380,21 @@ class JsonCursor {
   const char* begin_;
   const char* p_;
   const char* end_;
-  ErrorSite site_;
-  std::vector<std::string> fields_;
+  /// A number token [start, p_) as Python would spell it? (-0.0 is repr "-0.0", which the
+  /// memo, writing "0.0" for every zero, does not spell: such a text counts as not spelled.)
+  void note_spelling(const char* start, bool is_float, double v) {
+    const std::string_view text(start, static_cast<std::size_t>(p_ - start));
+    if (!is_float) {
+      if (text == "-0") python_spelled_ = false;  // json.loads gives int 0
+      return;
+    }
+    if (!floats_->spells(v, text, static_cast<std::size_t>(end_ - start))) python_spelled_ = false;
+  }
+
+  const ErrorSite* site_;
+  std::vector<std::string_view> fields_;
+  FloatReprCache* floats_ = nullptr;
+  bool python_spelled_ = true;
 };
 
 }  // namespace failbank::records::detail

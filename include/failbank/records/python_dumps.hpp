@@ -14,6 +14,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstddef>
+#include <cstring>
 #include <span>
 #include <string>
 #include <string_view>
@@ -22,6 +23,7 @@
 
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
+#include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/json_cursor.hpp"
 #include "failbank/records/python_float.hpp"
 
@@ -222,6 +224,58 @@ class PythonDumps {
 };
 
 }  // namespace detail
+
+/// The fast form of append_python_dumps(out, line) for a line whose numbers are known to be
+/// Python-spelled (a JsonCursor with check_python_spelling() read the whole line and
+/// python_spelled() held, or admit's canonical derived reader said so): then
+/// json.dumps(json.loads(line)) differs from the line only in its separators, so the bytes are
+/// copied with ", " and ": " for the structural ',' and ':' and whitespace outside strings
+/// dropped. A string that json.dumps would re-escape (an escape, a non-ASCII byte, DEL) stops
+/// it: it returns npos and the caller takes append_python_dumps. The line must be valid JSON
+/// (the caller has parsed it). Writes at `out`, which needs line.size() * 3 / 2 + 16 bytes;
+/// returns the bytes written.
+inline std::size_t python_dumps_plain(char* out, std::string_view line) {
+  constexpr std::size_t npos = static_cast<std::size_t>(-1);
+  char* o = out;
+  const char* p = line.data();
+  const char* const end = p + line.size();
+  while (p < end) {
+    const char c = *p;
+    if (c == '"') {
+      // The string up to its closing quote: printable ASCII without escapes or DEL only (what
+      // json.dumps leaves alone), scanned 16 bytes at a time.
+      const char* close = detail::scan_plain_string(p + 1, end, /*refuse_del=*/true);
+      if (!close) return npos;
+      const auto n = static_cast<std::size_t>(close + 1 - p);
+      std::memcpy(o, p, n);
+      o += n;
+      p = close + 1;
+    } else if (c == ',' || c == ':') {
+      *o++ = c;
+      *o++ = ' ';
+      ++p;
+    } else if (c == ' ' || c == '\t' || c == '\n' || c == '\r') {
+      ++p;  // whitespace outside strings: json.dumps writes none
+    } else {
+      *o++ = c;  // numbers, literals, brackets (the line is valid JSON)
+      ++p;
+    }
+  }
+  return static_cast<std::size_t>(o - out);
+}
+
+/// python_dumps_plain appended to `out`; false (with `out` as it was) where it stops.
+inline bool append_python_dumps_plain(std::string& out, std::string_view line) {
+  const std::size_t start_size = out.size();
+  out.resize(start_size + line.size() + line.size() / 2 + 16);
+  const std::size_t n = python_dumps_plain(out.data() + start_size, line);
+  if (n == static_cast<std::size_t>(-1)) {
+    out.resize(start_size);
+    return false;
+  }
+  out.resize(start_size + n);
+  return true;
+}
 
 /// Append `line` (one JSON object) spelled as Python's `json.dumps(json.loads(line))` after
 /// setting the `sets` members, without a newline. Throws format_error naming `site` on malformed input.
