@@ -693,7 +693,14 @@ TEST_CASE("the canonical derived parser reads what the general parser reads, or 
   for (const std::string& edited : {
            replaced(rt, "\"risk_threshold\": 0.1087"),                  // whitespace
            replaced("\"step_index\":", "\"step_index\":-0,\"zz\":"),    // an unknown key
-           replaced("\"offset\":\"0\"", "\"offset\":0"),                 // an integer offset
+           [&] {  // an integer offset
+             std::string s = line;
+             const auto at = s.find("\"offset\":\"");
+             REQUIRE(at != std::string::npos);
+             s.erase(s.find('"', at + 10), 1);  // the closing quote of the value
+             s.erase(at + 9, 1);                // its opening quote
+             return s;
+           }(),
            replaced("\"quiet\":", "\"quiet\":true,\"quiet\":"),          // a repeated key
            replaced("\"schema_version\":\"se_hwm_derived_record/v1\"", "\"schema_version\":\"se_hwm_derived_record/v2\""),
            replaced("\"curriculum_stage\":\"", "\"curriculum_stage\":\"\\u0053"),  // an escape

@@ -183,7 +183,7 @@ TEST_CASE("a rewrite keeps cost_pair_min_name absent or null as read", "[records
   const auto at = line.find(open);
   REQUIRE(at != std::string::npos);
   const auto close = line.find('}', at);
-  for (const std::string runtime : {
+  for (const std::string& runtime : {
            std::string("{\"cost\":0.0,\"cost_pair_min_distance\":0.25}"),         // a distance, no name key
            std::string("{\"cost\":0.0,\"cost_pair_min_name\":null}"),              // a null name, no distance
            std::string("{\"cost\":0.0,\"cost_pair_min_distance\":0.25,\"cost_pair_min_name\":null}"),
