@@ -19,14 +19,26 @@
 //   link 4 "headroom": base episodes on L1/L2 × five tasks: failures with contact vs. without,
 //                     and whether the teacher fired before the first contact.
 //   link 3 "transfer": the FailBank arm with the chosen recipe (rule: the largest gap closed on V
-//                     among the recipes that pass the guard) and with the recipe closing the most
-//                     gap on the bank, paired against link 4's base episodes.
-//   --test-split:     the chosen recipe once on offsets 50–99 (stored; never re-run).
+//                     among the recipes that pass the guard), with the recipe closing the most gap
+//                     on the bank and with a SHAM adapter, paired against link 4's base episodes.
+//   SHAM:             the chosen recipe on the paper's SHAM control of the same bank (App. C.4,
+//                     admit::sham_bank: each correction's direction random, its size kept), its
+//                     LoRA update then scaled until its drift is within 1 % of the real adapter's:
+//                     what an equal perturbation of π₀ without the bank's directions does.
+//   link 5 again:     the round re-derived, admitted and banked with the paper's bins scaled to
+//                     the store's median episode length and with admit::calibrate's thresholds:
+//                     the bank's make-up, link 1 on what each admits, links 2 and 3 on its bank.
+//   --test-split:     the chosen recipe and its SHAM once on offsets 50–99 (stored; never re-run).
+//   point mass:       17_point_mass_study (next to this binary) on the generic second env, into
+//                     <out>/point_mass (--point-mass skip: not).
 // Writes <out>/study.json (every number of the report) and runs scripts/study_report.py, which
 // writes the Markdown report and its figures (default: benchmarks/loop/study_report.md).
 // Resumable: the loop resumes from its stage files, link 1 from <out>/signal/replays.jsonl (one
-// line per finished record; a torn last line is re-run), link 2 from <out>/learning/<recipe>.json,
-// the test split from <out>/test_split.json; links 3–5 are recomputed (a minute).
+// line per finished record; a torn last line is re-run), every fit from <out>/learning/ (and
+// <out>/rederive/<bins>/learning/), every evaluation from <out>/eval/<name>.json, the test split
+// from <out>/test_split.json, the point mass from <out>/point_mass/pm_study.json.
+#include <sys/resource.h>
+
 #include <algorithm>
 #include <atomic>
 #include <cmath>
@@ -46,16 +58,23 @@
 
 #include <CLI/CLI.hpp>
 
+#include "failbank/admit/thresholds.hpp"  // first: the include-order note of loop/store_stages.hpp
 #include "failbank/admit/calibrate.hpp"
+#include "failbank/admit/derived_io.hpp"
+#include "failbank/admit/round.hpp"
+#include "failbank/bank/merge.hpp"
+#include "failbank/records/content_order.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/envs/arena/loop/arena_eval.hpp"
 #include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "failbank/eval/sign_test.hpp"
 #include "failbank/loop/loop.hpp"
+#include "study_stats.hpp"
 #include "support.hpp"
 
 using namespace failbank;
 using namespace failbank::examples::support;
+using namespace failbank::examples::study;
 namespace fs = std::filesystem;
 using nlohmann::json;
 
@@ -151,47 +170,6 @@ std::map<std::string, EpisodeInfo> read_episodes(const fs::path& store) {
 }
 
 // ---- replay ---------------------------------------------------------------------------------------
-/// π₀ with the recorded noise stream; at control step `swap_row` it executes `target` (link 1's
-/// intervention) or, with `resample_seed`, a fresh draw of π₀ from an independent stream (the
-/// placebo). The main stream is consumed exactly as in the recorded episode either way, so the
-/// continuation uses the same noise.
-template <class Inner>
-struct SwapSource {
-  Inner inner;
-  long swap_row = -1;
-  std::optional<Action> target;
-  std::optional<std::uint64_t> resample_seed;
-  long row = 0;
-  template <class Obs>
-  ActionChunk chunk(const Obs& obs, Rng& rng) {
-    ActionChunk c = inner.chunk(obs, rng);
-    if (row == swap_row) {
-      if (target) {
-        c.row(0) = target->transpose();
-      } else if (resample_seed) {
-        Rng alt(*resample_seed);
-        c = inner.chunk(obs, alt);
-      }
-    }
-    ++row;
-    return c;
-  }
-};
-
-struct RunOutcome {
-  bool success = false;
-  double cost = 0.0;
-  int contact_steps = 0;  ///< steps with cost > 0
-  int steps = 0;
-};
-
-json to_json(const RunOutcome& o) {
-  return {{"success", o.success}, {"cost", o.cost}, {"contact_steps", o.contact_steps}, {"steps", o.steps}};
-}
-RunOutcome outcome_of(const json& j) {
-  return {j.at("success").get<bool>(), j.at("cost").get<double>(), j.at("contact_steps").get<int>(), j.at("steps").get<int>()};
-}
-
 RunOutcome replay(const loop::ArenaBase& base, int task, int level, int offset, std::uint64_t seed, long swap_row,
                   std::optional<Action> target, std::optional<std::uint64_t> resample_seed) {
   arena::Arena env(task, level);
@@ -215,100 +193,91 @@ RunOutcome replay(const loop::ArenaBase& base, int task, int level, int offset, 
   return o;
 }
 
-/// `jobs` calls of `fn(i)` on `threads` threads, with a progress line every `interval` s.
-template <class Fn>
-void parallel_for(std::size_t jobs, int threads, const char* what, const Stopwatch& since, Fn&& fn) {
-  std::atomic<std::size_t> next{0}, done{0};
-  std::mutex io;
-  double last = since();
-  const double t0 = since();
-  std::string first_error;
-  auto worker = [&] {
-    for (std::size_t i = next++; i < jobs; i = next++) {
-      try {
-        fn(i);
-      } catch (const std::exception& e) {
-        std::lock_guard<std::mutex> lock(io);
-        if (first_error.empty()) first_error = e.what();
-      }
-      const std::size_t d = ++done;
-      std::lock_guard<std::mutex> lock(io);
-      if (d == jobs || since() - last >= 10.0) {
-        last = since();
-        const double el = since() - t0;
-        std::printf("[%6.1fs] %s: %zu/%zu | ETA %.0f s\n", since(), what, d, jobs,
-                    el * static_cast<double>(jobs - d) / static_cast<double>(std::max<std::size_t>(d, 1)));
-        std::fflush(stdout);
-      }
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < threads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (!first_error.empty()) throw error(std::string(what) + ": a run failed: " + first_error);
+/// One evaluation episode as the study keeps it (eval/<name>.json): enough to pair arms and to
+/// count link 4's failure kinds, so an evaluation is run once and a rerun reads it back.
+struct Ep {
+  int level = 0, task = 0, offset = 0, condition = 0;
+  bool valid = false, success = false;
+  double cc_policy = 0.0;
+  int steps = 0;
+  long first_cost = -1, first_trig = -1;  ///< first step with cost > 0 / with a teacher trigger (−1: none)
+  std::string task_label;
+};
+
+json ep_json(const Ep& e) {
+  return {e.level, e.task, e.offset, e.condition, e.valid, e.success, e.cc_policy, e.steps, e.first_cost, e.first_trig, e.task_label};
+}
+Ep ep_of(const json& j) {
+  Ep e;
+  e.level = j.at(0).get<int>();
+  e.task = j.at(1).get<int>();
+  e.offset = j.at(2).get<int>();
+  e.condition = j.at(3).get<int>();
+  e.valid = j.at(4).get<bool>();
+  e.success = j.at(5).get<bool>();
+  e.cc_policy = j.at(6).get<double>();
+  e.steps = j.at(7).get<int>();
+  e.first_cost = j.at(8).get<long>();
+  e.first_trig = j.at(9).get<long>();
+  e.task_label = j.at(10).get<std::string>();
+  return e;
 }
 
-// ---- statistics -------------------------------------------------------------------------------
-/// Percentile bootstrap CI of the mean (95 %, `resamples` draws from a seeded Rng).
-json mean_ci(const std::vector<double>& v, std::uint64_t seed, std::size_t resamples = 2000) {
-  if (v.empty()) return {{"n", 0}};
-  double sum = 0.0;
-  for (double x : v) sum += x;
-  const double mean = sum / static_cast<double>(v.size());
-  Rng rng(seed);
-  std::vector<double> means(resamples);
-  for (auto& m : means) {
-    double s = 0.0;
-    for (std::size_t i = 0; i < v.size(); ++i) s += v[static_cast<std::size_t>(rng.uniform_index(v.size()))];
-    m = s / static_cast<double>(v.size());
+/// The arm episodes of `plan` with `adapter`, run once and kept in `file` (a rerun reads them).
+std::vector<Ep> cached_eval(const fs::path& file, const loop::EvalPlan& plan, const loop::ArenaBase& base,
+                            const std::string& adapter, const std::string& what, const Stopwatch& since) {
+  if (fs::exists(file)) {
+    std::vector<Ep> v;
+    for (const auto& j : json::parse(std::ifstream(file)).at("episodes")) v.push_back(ep_of(j));
+    std::printf("[%6.1fs] %s: read %zu stored episodes (%s)\n", since(), what.c_str(), v.size(), file.c_str());
+    return v;
   }
-  std::sort(means.begin(), means.end());
-  auto q = [&](double p) { return means[static_cast<std::size_t>(std::lround(p * static_cast<double>(resamples - 1)))]; };
-  return {{"n", v.size()}, {"mean", mean}, {"ci95", {q(0.025), q(0.975)}}};
-}
-
-json sign_json(const std::vector<double>& d, bool higher_better) {
-  const eval::SignTestResult s = eval::sign_test(d, higher_better);
-  return {{"better", s.favourable}, {"worse", s.n - s.favourable}, {"ties", s.equal}, {"p", s.p}};
-}
-
-/// One paired comparison (a − b per record) of success (higher better) and cost, contact steps
-/// (lower better): sign test and bootstrap CI of the mean difference.
-json paired(const std::vector<RunOutcome>& a, const std::vector<RunOutcome>& b, std::uint64_t seed) {
-  std::vector<double> ds, dc, dk;
-  for (std::size_t i = 0; i < a.size(); ++i) {
-    ds.push_back((a[i].success ? 1.0 : 0.0) - (b[i].success ? 1.0 : 0.0));
-    dc.push_back(a[i].cost - b[i].cost);
-    dk.push_back(static_cast<double>(a[i].contact_steps - b[i].contact_steps));
+  std::printf("[%6.1fs] %s: %zu episodes\n", since(), what.c_str(), loop::eval_keys(plan).size());
+  std::fflush(stdout);
+  const loop::EvalRun er = loop::run_evaluation(plan, base, adapter);
+  std::vector<Ep> v;
+  json arr = json::array();
+  for (const auto& e : er.episodes) {
+    Ep x;
+    x.level = e.key.level;
+    x.task = e.key.task;
+    x.offset = e.key.offset;
+    x.condition = e.key.condition;
+    x.valid = e.outcome.valid;
+    x.success = e.outcome.success;
+    x.cc_policy = e.outcome.cc_policy;
+    x.steps = e.outcome.steps;
+    x.task_label = e.outcome.task;
+    for (std::size_t i = 0; i < e.trajectory.cost.size(); ++i)
+      if (x.first_cost < 0 && e.trajectory.cost[i] > 0) x.first_cost = static_cast<long>(i);
+    for (std::size_t i = 0; i < e.trajectory.triggered.size(); ++i)
+      if (x.first_trig < 0 && e.trajectory.triggered[i]) x.first_trig = static_cast<long>(i);
+    arr.push_back(ep_json(x));
+    v.push_back(std::move(x));
   }
-  return {{"n", a.size()},
-          {"success", {{"mean_diff", mean_ci(ds, seed)}, {"sign", sign_json(ds, true)}}},
-          {"cost", {{"mean_diff", mean_ci(dc, seed + 1)}, {"sign", sign_json(dc, false)}}},
-          {"contact_steps", {{"mean_diff", mean_ci(dk, seed + 2)}, {"sign", sign_json(dk, false)}}}};
+  fs::create_directories(file.parent_path());
+  eval::write_file_atomic(file, json{{"adapter", adapter}, {"wall_seconds", er.wall_seconds}, {"episodes", arr}}.dump() + "\n");
+  return v;
 }
 
-
-/// FailBank − base per (task, level, offset, condition), pooled over tasks: SR (higher better)
-/// and CC_policy (lower better), sign test and bootstrap CI of the mean difference, and per level.
-json paired_eval(const loop::EvalRun& base_run, const loop::EvalRun& fb_run, std::uint64_t seed) {
-  auto key = [](const loop::EvalEpisode& e) {
-    return std::make_tuple(e.key.level, e.key.task, e.key.offset, e.key.condition);
-  };
-  std::map<std::tuple<int, int, int, int>, const loop::EvalEpisode*> b;
-  for (const auto& e : base_run.episodes) b[key(e)] = &e;
+/// b − a per (task, level, offset, condition), pooled over tasks: SR (higher better) and
+/// CC_policy (lower better), sign test and bootstrap CI of the mean difference, and per level.
+json paired_eval(const std::vector<Ep>& a_run, const std::vector<Ep>& b_run, std::uint64_t seed) {
+  auto key = [](const Ep& e) { return std::make_tuple(e.level, e.task, e.offset, e.condition); };
+  std::map<std::tuple<int, int, int, int>, const Ep*> a;
+  for (const auto& e : a_run) a[key(e)] = &e;
   json out = json::object();
   for (int level : {0, 1, 2}) {  // 0: pooled
     std::vector<double> ds, dc;
     double sb = 0.0, sf = 0.0;
-    for (const auto& f : fb_run.episodes) {
-      if (level && f.key.level != level) continue;
-      auto it = b.find(key(f));
-      if (it == b.end() || !it->second->outcome.valid || !f.outcome.valid) continue;
-      ds.push_back((f.outcome.success ? 1.0 : 0.0) - (it->second->outcome.success ? 1.0 : 0.0));
-      dc.push_back(f.outcome.cc_policy - it->second->outcome.cc_policy);
-      sb += it->second->outcome.success ? 1.0 : 0.0;
-      sf += f.outcome.success ? 1.0 : 0.0;
+    for (const auto& f : b_run) {
+      if (level && f.level != level) continue;
+      auto it = a.find(key(f));
+      if (it == a.end() || !it->second->valid || !f.valid) continue;
+      ds.push_back((f.success ? 1.0 : 0.0) - (it->second->success ? 1.0 : 0.0));
+      dc.push_back(f.cc_policy - it->second->cc_policy);
+      sb += it->second->success ? 1.0 : 0.0;
+      sf += f.success ? 1.0 : 0.0;
     }
     if (ds.empty()) continue;
     const double n = static_cast<double>(ds.size());
@@ -320,13 +289,6 @@ json paired_eval(const loop::EvalRun& base_run, const loop::EvalRun& fb_run, std
   return out;
 }
 
-json quantiles(std::vector<double> v) {
-  if (v.empty()) return {{"n", 0}};
-  std::sort(v.begin(), v.end());
-  auto at = [&](double p) { return v[static_cast<std::size_t>(std::lround(p * static_cast<double>(v.size() - 1)))]; };
-  return {{"n", v.size()}, {"min", v.front()}, {"p10", at(0.1)}, {"p50", at(0.5)}, {"p90", at(0.9)}, {"max", v.back()}};
-}
-
 std::uint64_t id_hash(const std::string& s) {  // FNV-1a: a content order for the per-group cap
   std::uint64_t h = 1469598103934665603ULL;
   for (unsigned char c : s) h = (h ^ c) * 1099511628211ULL;
@@ -335,17 +297,6 @@ std::uint64_t id_hash(const std::string& s) {  // FNV-1a: a content order for th
 
 
 // ---- link 2: learning ---------------------------------------------------------------------------
-/// One update recipe of the sweep: the paper's (App. E.1: 800 steps, peak 3e-5, rank 32, λ_q = 0)
-/// with one or two knobs moved. The schedule keeps the paper's shape: 20 warmup steps, cosine
-/// decay over the first half of the steps (the paper: 400 of 800) to a tenth of the peak.
-struct SweepConfig {
-  std::string name;
-  int steps = 800;
-  double lr = 3e-5;
-  int rank = 32;
-  double lambda_q = 0.0;
-};
-
 std::vector<SweepConfig> sweep_configs(bool full) {
   std::vector<SweepConfig> v{{"paper", 800, 3e-5, 32, 0.0},    {"steps200", 200, 3e-5, 32, 0.0},
                              {"steps3200", 3200, 3e-5, 32, 0.0}, {"lr3e-4", 800, 3e-4, 32, 0.0},
@@ -363,68 +314,24 @@ std::vector<SweepConfig> sweep_configs(bool full) {
   return v;
 }
 
-update::UpdateRecipe recipe_of(const SweepConfig& c) {
-  update::UpdateRecipe r;  // the paper's recipe, then the sweep's knobs
-  r.num_steps = c.steps;
-  r.schedule.peak_value = c.lr;
-  r.schedule.end_value = c.lr / 10.0;
-  r.schedule.decay_steps = std::max(r.schedule.warmup_steps + 1, c.steps / 2);
-  r.lora.rank = c.rank;
-  r.lora.alpha = static_cast<double>(c.rank);  // α / r = 1 as in the paper's rank 32, α 32
-  // Measure, do not gate: the guard's numbers are reported against the paper's limits below.
-  r.guard.flow_ratio_limit = std::numeric_limits<double>::max();
-  r.guard.drift_limit = std::numeric_limits<double>::max();
-  return r;
+
+/// The machine's load (/proc/loadavg: 1, 5, 15 min) as text: timings on a shared machine need it.
+std::string loadavg_text() {
+  std::ifstream in("/proc/loadavg");
+  std::string a, b, c;
+  in >> a >> b >> c;
+  return a + " " + b + " " + c;
 }
 
-/// The mean first action (7-D) of `pi` on each example over `draws` fixed noise draws (the same
-/// draws for every policy compared).
-template <class P, class Set>
-std::vector<Action> mean_first_actions(const P& pi, const Set& set, int draws, std::uint64_t seed) {
-  std::vector<Action> out;
-  Rng rng(seed);
-  for (const auto& ex : set) {
-    Action m = Action::Zero();
-    for (int k = 0; k < draws; ++k) {
-      PaddedChunk noise(pi.horizon(), pi.model_dim());
-      for (Eigen::Index h = 0; h < noise.rows(); ++h)
-        for (Eigen::Index d = 0; d < noise.cols(); ++d) noise(h, d) = rng.normal();
-      const PaddedChunk c = pi.sample(ex.observation, noise);
-      m += c.row(0).head(kActionDim).transpose();
-    }
-    out.push_back(m / draws);
-  }
-  return out;
-}
-
-/// Gap to the targets on the triggered examples of `set`: Σ‖π_k − ã‖ / Σ‖π_0 − ã‖ over the first
-/// action (closed = 1 − that), and the movement ‖π_k − π_0‖ on the quiet ones.
-template <class Set>
-json gap_json(const Set& set, const std::vector<Action>& m0, const std::vector<Action>& mk) {
-  double g0 = 0.0, gk = 0.0, quiet_move = 0.0;
-  std::size_t nt = 0, nq = 0, closer = 0;
-  for (std::size_t i = 0; i < set.size(); ++i) {
-    const Action t = set[i].target.row(0).head(kActionDim).transpose();
-    if (set[i].triggered) {
-      const double a = (m0[i] - t).norm(), b = (mk[i] - t).norm();
-      g0 += a;
-      gk += b;
-      closer += b < a ? 1 : 0;
-      ++nt;
-    } else {
-      quiet_move += (mk[i] - m0[i]).norm();
-      ++nq;
-    }
-  }
-  json j = {{"triggered", nt}, {"quiet", nq}};
-  if (nt) {
-    j["gap_base"] = g0 / static_cast<double>(nt);
-    j["gap_adapted"] = gk / static_cast<double>(nt);
-    j["fraction_closed"] = g0 > 0 ? 1.0 - gk / g0 : 0.0;
-    j["records_closer"] = closer;
-  }
-  if (nq) j["quiet_movement"] = quiet_move / static_cast<double>(nq);
-  return j;
+/// CPU seconds (user + sys) of this process and of its finished children (the point-mass study).
+json cpu_seconds_json() {
+  auto sec = [](const timeval& t) { return static_cast<double>(t.tv_sec) + 1e-6 * static_cast<double>(t.tv_usec); };
+  rusage self{}, kids{};
+  getrusage(RUSAGE_SELF, &self);
+  getrusage(RUSAGE_CHILDREN, &kids);
+  return {{"self_user", sec(self.ru_utime)}, {"self_sys", sec(self.ru_stime)}, {"children_user", sec(kids.ru_utime)},
+          {"children_sys", sec(kids.ru_stime)},
+          {"total", sec(self.ru_utime) + sec(self.ru_stime) + sec(kids.ru_utime) + sec(kids.ru_stime)}};
 }
 
 int run(int argc, char** argv) {
@@ -434,9 +341,11 @@ int run(int argc, char** argv) {
   fs::path report = fs::path(__FILE__).parent_path().parent_path() / "benchmarks" / "loop" / "study_report.md";
   int threads = 2, cap = -1, collect_offsets = -1, headroom_offsets = -1;
   std::uint64_t seed = 0;
+  std::string point_mass = "run";
   app.add_flag("--full", full,
-               "the full study (50 collection and base offsets, every record replayed; not yet timed); default: the "
-               "reduced one (about 4 min from scratch on this 2-core machine)");
+               "the full study: 50 collection offsets, every record replayed, 18 recipes (about 40 CPU-min; see "
+               "benchmarks/loop/study_report.md for the measured wall and CPU time); default: the reduced one (30 "
+               "offsets, at most 150 records per group, 9 recipes)");
   app.add_option("--out", out, "study directory (resumable)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--report", report, "where the report generator writes the Markdown (figures next to it)");
@@ -447,6 +356,10 @@ int run(int argc, char** argv) {
                "call with the same --out reports the stored result and never re-runs it (a fresh --out would: don't)");
   app.add_option("--cap", cap, "override: records replayed per (stage, admitted) group");
   app.add_option("--collect-offsets", collect_offsets, "override: collection offsets (<= 50: the tuning split)");
+  app.add_option("--point-mass", point_mass,
+                 "the generic second env's study (17_point_mass_study next to this binary, into <out>/point_mass): "
+                 "run (default), skip")
+      ->check(CLI::IsMember({"run", "skip"}));
   app.add_option("--headroom-offsets", headroom_offsets,
                  "override: base offsets per task and level for links 3 and 4 (default 50, the whole tuning split)");
   CLI11_PARSE(app, argc, argv);
@@ -458,6 +371,7 @@ int run(int argc, char** argv) {
                            "offsets 50-99 are the test split; the study tunes and diagnoses on 0-49 only");
 
   const Stopwatch since;
+  const std::string load_start = loadavg_text();
   absolute_dirs(out, cache);
   json study = {{"protocol", full ? "full" : "reduced"}, {"command", command_line(argc, argv)}, {"seed", seed},
                 {"cap_per_group", cap}, {"collect_offsets", collect_offsets}, {"headroom_offsets", headroom_offsets},
@@ -660,24 +574,18 @@ int run(int argc, char** argv) {
   const double kDriftLimit = update::GuardConfig{}.drift_limit, kRatioLimit = update::GuardConfig{}.flow_ratio_limit;
   const fs::path ldir = out / "learning";
   fs::create_directories(ldir);
-  json learning = json::object();
-  const auto configs = sweep_configs(full);
-  std::map<double, loop::BankTrainingData> data_by_lq;
-  for (std::size_t ci = 0; ci < configs.size(); ++ci) {
-    const SweepConfig& c = configs[ci];
-    const fs::path res_file = ldir / (c.name + ".json"), adapter_file = ldir / (c.name + ".safetensors");
-    if (fs::exists(res_file) && fs::exists(adapter_file)) {
-      learning[c.name] = json::parse(std::ifstream(res_file));
-      continue;
-    }
-    if (!data_by_lq.count(c.lambda_q))
-      data_by_lq.emplace(c.lambda_q, loop::bank_training_data(r1 / "accumulate", "offset_0", base, c.lambda_q, lo.heldout_batch, seed,
-                                                              ldir / ("heldout_lq" + std::to_string(c.lambda_q) + ".json")));
-    const loop::BankTrainingData& d = data_by_lq.at(c.lambda_q);
+  using TrainSet = decltype(loop::BankTrainingData::train);
+  // One fit: a fresh adapter from π₀ on `fit_set` with recipe `c`, measured against the REAL
+  // targets of `d` (bank states and V); kept as <dir>/<name>.{json,safetensors}, read on a rerun.
+  auto fit = [&](const std::string& name, const fs::path& dir, const SweepConfig& c, const loop::BankTrainingData& d,
+                 const TrainSet& fit_set, const std::string& what) -> json {
+    fs::create_directories(dir);
+    const fs::path res_file = dir / (name + ".json"), adapter_file = dir / (name + ".safetensors");
+    if (fs::exists(res_file) && fs::exists(adapter_file)) return json::parse(std::ifstream(res_file));
     Rng urng(seed);
     const double t0 = since();
-    const auto ur = update::update(base.policy, d.train, d.heldout, recipe_of(c), urng);
-    if (!ur.policy) throw error("learning: " + c.name + ": the update kept no candidate");
+    const auto ur = update::update(base.policy, fit_set, d.heldout, recipe_of(c), urng);
+    if (!ur.policy) throw error("learning: " + name + ": the update kept no candidate");
     const update::GuardPoint& gp = ur.points.back();
     const auto m0_train = mean_first_actions(base.policy, d.train, 8, seed + 11);
     const auto mk_train = mean_first_actions(*ur.policy, d.train, 8, seed + 11);
@@ -691,15 +599,28 @@ int run(int argc, char** argv) {
               {"passes_paper_guard", gp.finite && gp.drift <= kDriftLimit && gp.flow_ratio <= kRatioLimit},
               {"final_train_loss", ur.train_loss.empty() ? 0.0 : ur.train_loss.back()},
               {"triggered_loss_v", gp.triggered_loss}, {"reference_triggered_loss_v", ur.reference.triggered_loss},
-              {"seconds", since() - t0}};
+              {"seconds", since() - t0}, {"adapter", adapter_file.string()}};
     ur.policy->save_adapter(adapter_file);
     eval::write_file_atomic(res_file, j.dump(2) + "\n");
-    learning[c.name] = j;
-    std::printf("[%6.1fs] learning %zu/%zu %-22s gap closed: bank %+.3f, V %+.3f | drift %.3f (%.0f %% of the budget) ratio %.3f%s\n",
-                since(), ci + 1, configs.size(), c.name.c_str(), j["bank"].value("fraction_closed", 0.0),
-                j["v"].value("fraction_closed", 0.0), gp.drift, 100.0 * gp.drift / kDriftLimit, gp.flow_ratio,
-                j["passes_paper_guard"].get<bool>() ? " (passes the guard)" : "");
+    std::printf("[%6.1fs] %s %-22s gap closed: bank %+.3f, V %+.3f | drift %.3f (%.0f %% of the budget) ratio %.3f%s\n",
+                since(), what.c_str(), name.c_str(), j["bank"].value("fraction_closed", 0.0), j["v"].value("fraction_closed", 0.0),
+                gp.drift, 100.0 * gp.drift / kDriftLimit, gp.flow_ratio, j["passes_paper_guard"].get<bool>() ? " (passes the guard)" : "");
     std::fflush(stdout);
+    return j;
+  };
+  json learning = json::object();
+  const auto configs = sweep_configs(full);
+  std::map<double, loop::BankTrainingData> data_by_lq;
+  auto data_for = [&](double lq) -> const loop::BankTrainingData& {
+    if (!data_by_lq.count(lq))
+      data_by_lq.emplace(lq, loop::bank_training_data(r1 / "accumulate", "offset_0", base, lq, lo.heldout_batch, seed,
+                                                      ldir / ("heldout_lq" + std::to_string(lq) + ".json")));
+    return data_by_lq.at(lq);
+  };
+  for (std::size_t ci = 0; ci < configs.size(); ++ci) {
+    const SweepConfig& c = configs[ci];
+    const auto& d = data_for(c.lambda_q);
+    learning[c.name] = fit(c.name, ldir, c, d, d.train, "learning " + std::to_string(ci + 1) + "/" + std::to_string(configs.size()));
   }
   study["learning"] = learning;
   // The recipe choice (tuning split only, written down before any test-split run): among the
@@ -721,81 +642,232 @@ int run(int argc, char** argv) {
       most_closed = c.name;
     }
   }
+  const SweepConfig chosen_cfg = *std::find_if(configs.begin(), configs.end(), [&](const SweepConfig& c) { return c.name == chosen_recipe; });
   study["recipe_choice"] = {{"rule", "largest fraction of the gap closed on V among recipes passing the paper's guard "
                                      "(drift <= 0.05, flow ratio <= 1.10); none: the paper's (rejected: FailBank = pi_0)"},
                             {"chosen", chosen_recipe}, {"chosen_passes_guard", chosen_passes}, {"most_closed_on_bank", most_closed}};
   std::printf("[%6.1fs] recipe choice (tuning split): %s%s; most gap closed on the bank: %s\n", since(), chosen_recipe.c_str(),
               chosen_passes ? " (passes the guard)" : " (no recipe passes the guard)", most_closed.c_str());
 
+  // ---- the placebo adapter (SHAM) ----
+  // The chosen recipe on the paper's SHAM control of the same bank (App. C.4; admit::sham_bank:
+  // each corrected target's residual over the clipped nominal turned to a random direction, its
+  // size kept; states, anchors and weights unchanged), trained like the real adapter; its LoRA
+  // update is then scaled (every B times c, bisection on c) until its first-action drift on V is
+  // within 1 % of the real adapter's (the learning rate barely moves the drift: 8 tries over a
+  // 16x range of lr stayed within 0.021-0.031 on the point mass), so both perturb π₀ equally; a
+  // gain of the real adapter over this one is what the bank's directions add.
+  std::string sham_adapter;
+  if (chosen_passes) {
+    const auto& d = data_for(chosen_cfg.lambda_q);
+    json sham_info;
+    const TrainSet sham_train = sham_training_set(d.train, r1 / "accumulate", chosen_cfg.lambda_q, seed + 404, sham_info);
+    const double target_drift = learning.at(chosen_recipe).at("drift").get<double>();
+    const fs::path sdir = ldir / "sham";
+    const json raw = fit("sham_unscaled", sdir, chosen_cfg, d, sham_train, "sham");
+    const fs::path sfile = sdir / "sham.safetensors", sjson = sdir / "sham.json";
+    json best;
+    if (fs::exists(sfile) && fs::exists(sjson)) {
+      best = json::parse(std::ifstream(sjson));
+    } else {
+      const update::UpdateRecipe rr = recipe_of(chosen_cfg);
+      const policy::MlpFlowPolicy raw_pi = base.resolve(raw.at("adapter").get<std::string>());
+      json trace = json::array();
+      const double c = scale_to_drift(base.policy, raw_pi, d.heldout, rr, target_drift, trace);
+      const policy::MlpFlowPolicy pi = scaled_adapter(raw_pi, c);
+      const update::GuardPoint gp = guard_point(base.policy, pi, d.heldout, rr);
+      const auto m0t = mean_first_actions(base.policy, d.train, 8, seed + 11), mkt = mean_first_actions(pi, d.train, 8, seed + 11);
+      const auto m0v = mean_first_actions(base.policy, d.heldout, 8, seed + 12), mkv = mean_first_actions(pi, d.heldout, 8, seed + 12);
+      best = {{"scale", c}, {"drift", gp.drift}, {"flow_ratio", gp.flow_ratio}, {"bank", gap_json(d.train, m0t, mkt)},
+              {"v", gap_json(d.heldout, m0v, mkv)}, {"unscaled_drift", raw.at("drift")},
+              {"unscaled_drift_recomputed", guard_point(base.policy, raw_pi, d.heldout, rr).drift},
+              {"passes_paper_guard", gp.finite && gp.drift <= kDriftLimit && gp.flow_ratio <= kRatioLimit},
+              {"trace", trace}, {"adapter", sfile.string()}};
+      pi.save_adapter(sfile);
+      eval::write_file_atomic(sjson, best.dump(2) + "\n");
+    }
+    sham_adapter = best.at("adapter").get<std::string>();
+    study["sham"] = {{"of", chosen_recipe}, {"target_drift", target_drift}, {"unscaled", raw}, {"chosen", best},
+                     {"construction", sham_info},
+                     {"what", "the chosen recipe trained on the paper's SHAM control of the bank (App. C.4, admit::sham_bank: "
+                              "each correction's direction random, its size kept); its LoRA update then scaled (B times c) "
+                              "so its drift on V is within 1 % of the real adapter's"}};
+    std::printf("[%6.1fs] sham: trained drift %.4f, scaled x %.3f to drift %.4f (the real adapter's: %.4f)\n", since(),
+                raw.at("drift").get<double>(), best["scale"].get<double>(), best["drift"].get<double>(), target_drift);
+  }
+
   // ---- link 4: headroom ----
-  loop::EvalRun er_base;
-  {
+  auto tuning_plan = [&](loop::Arm arm, int first_offset) {
     loop::EvalPlan plan;
-    plan.arms = {loop::Arm::base};
-    plan.offsets = headroom_offsets;
+    plan.arms = {arm};
+    plan.offsets = first_offset == 0 ? headroom_offsets : 50;
+    plan.first_offset = first_offset;
     plan.conditions = {{1, 1}, {2, 1}};
     plan.threads = threads;
     plan.seed = 7 + seed;  // the demo's evaluation seeds: these are the demo's base episodes
     plan.progress = &std::cout;
-    std::printf("[%6.1fs] headroom: base on L1/L2 x 5 tasks x %d offsets\n", since(), headroom_offsets);
-    er_base = loop::run_evaluation(plan, base, loop::kBasePolicyRef);
-    const loop::EvalRun& er = er_base;
+    return plan;
+  };
+  const fs::path edir = out / "eval";
+  const std::vector<Ep> er_base = cached_eval(edir / "tuning_base.json", tuning_plan(loop::Arm::base, 0), base, loop::kBasePolicyRef,
+                                              "headroom: base on L1/L2 x 5 tasks x " + std::to_string(headroom_offsets) + " offsets", since);
+  {
     std::map<std::string, std::map<std::string, int>> cnt;
-    for (const auto& e : er.episodes) {
-      const auto& tr = e.trajectory;
-      long first_cost = -1, first_trig = -1;
-      for (std::size_t i = 0; i < tr.cost.size(); ++i) {
-        if (first_cost < 0 && tr.cost[i] > 0) first_cost = static_cast<long>(i);
-        if (first_trig < 0 && tr.triggered[i]) first_trig = static_cast<long>(i);
-      }
-      auto& c = cnt[e.outcome.task];
+    for (const auto& e : er_base) {
+      auto& c = cnt[e.task_label];
       ++c["episodes"];
-      if (e.outcome.success) {
+      if (e.success) {
         ++c["successes"];
-        if (first_cost >= 0) ++c["success_with_contact"];
+        if (e.first_cost >= 0) ++c["success_with_contact"];
         continue;
       }
       ++c["failures"];
-      const bool timeout = e.outcome.steps >= arena::ArenaOptions{}.max_steps;
+      const bool timeout = e.steps >= arena::ArenaOptions{}.max_steps;
       ++c[timeout ? "fail_timeout" : "fail_early_end"];
-      if (first_cost >= 0) {
+      if (e.first_cost >= 0) {
         ++c["fail_contact"];
-        if (first_trig >= 0 && first_trig < first_cost) ++c["fail_contact_teacher_before"];
+        if (e.first_trig >= 0 && e.first_trig < e.first_cost) ++c["fail_contact_teacher_before"];
       } else {
         ++c["fail_no_contact"];
       }
     }
     json per = json::object();
     for (const auto& [task, c] : cnt) per[task] = c;
-    study["headroom"] = {{"per_task", per}, {"offsets", headroom_offsets}, {"seconds", er.wall_seconds}};
+    study["headroom"] = {{"per_task", per}, {"offsets", headroom_offsets}};
   }
 
-
   // ---- link 3: transfer ----
-  // The FailBank arm with the chosen recipe's adapter (if it passes the guard) and with the recipe
-  // that closed the most gap on the bank (guard or not), on the same episodes as the base above,
-  // paired per (task, level, offset): does moving toward the targets change the outcome?
+  // The FailBank arm with the chosen recipe's adapter (if it passes the guard), with the recipe
+  // that closed the most gap on the bank (guard or not) and with the SHAM adapter, on the same
+  // episodes as the base above, paired per (task, level, offset): does moving toward the targets
+  // change the outcome, and more than an equal perturbation without the bank's signal?
   {
     json tr = json::object();
     std::set<std::string> which{most_closed};
     if (chosen_passes) which.insert(chosen_recipe);
-    for (const auto& name : which) {
-      const fs::path file = ldir / (name + ".safetensors");
-      loop::EvalPlan plan;
-      plan.arms = {loop::Arm::failbank};
-      plan.offsets = headroom_offsets;
-      plan.conditions = {{1, 1}, {2, 1}};
-      plan.threads = threads;
-      plan.seed = 7 + seed;
-      plan.progress = &std::cout;
-      std::printf("[%6.1fs] transfer: FailBank arm with recipe %s on the tuning split\n", since(), name.c_str());
-      const loop::EvalRun er = loop::run_evaluation(plan, base, file.string());
-      tr[name] = paired_eval(er_base, er, seed + 77);
-    }
+    std::map<std::string, std::vector<Ep>> runs;
+    for (const auto& name : which)
+      runs[name] = cached_eval(edir / ("tuning_" + name + ".json"), tuning_plan(loop::Arm::failbank, 0), base,
+                               (ldir / (name + ".safetensors")).string(), "transfer: FailBank arm, recipe " + name, since);
+    if (!sham_adapter.empty())
+      runs["sham"] = cached_eval(edir / "tuning_sham.json", tuning_plan(loop::Arm::failbank, 0), base, sham_adapter,
+                                 "transfer: FailBank arm with the SHAM adapter", since);
+    for (const auto& [name, r] : runs) tr[name] = paired_eval(er_base, r, seed + 77);
     study["transfer"] = tr;
+    if (runs.count("sham") && runs.count(chosen_recipe))
+      study["transfer_real_vs_sham"] = paired_eval(runs.at("sham"), runs.at(chosen_recipe), seed + 78);
   }
 
-  // ---- the test split: the chosen recipe, once ----
+  // ---- link 5, continued: re-derive the round with other stage bins ----
+  // The same collected episodes derived, admitted and banked again with (a) the paper's bins
+  // scaled to the arena's episode length (30/15 steps are 10 % / 5 % of VLA-Arena's 300-step
+  // horizon, App. E.1.3; here 10 % / 5 % of this store's median episode length) and (b) the
+  // thresholds admit::calibrate proposes from the store (risk threshold and bins). For each: the
+  // bank's make-up, link 1 on the corrections it admits (their replays above), link 2 with the
+  // chosen and the paper's recipe, and link 3 with the chosen recipe.
+  {
+    std::vector<double> ep_len;
+    for (const auto& [id, e] : episodes) ep_len.push_back(e.steps);
+    std::sort(ep_len.begin(), ep_len.end());
+    const double med = ep_len.empty() ? 300.0 : ep_len[ep_len.size() / 2];
+    admit::Thresholds scaled;
+    scaled.bins.mid = std::max(1, static_cast<int>(std::lround(15.0 * med / 300.0)));
+    scaled.bins.early = std::max(scaled.bins.mid + 1, static_cast<int>(std::lround(30.0 * med / 300.0)));
+    const std::vector<std::pair<std::string, admit::Thresholds>> variants{{"scaled", scaled}, {"calibrated", cal.thresholds}};
+    std::map<std::string, const Rec*> rec_by_id;
+    for (const Rec& r : recs) rec_by_id[r.record_id] = &r;
+    json rd = json::object();
+    for (const auto& [vname, th] : variants) {
+      const fs::path vdir = out / "rederive" / vname;
+      const fs::path bank_file = vdir / "bank.json";
+      json vj;
+      if (fs::exists(bank_file)) {
+        vj = json::parse(std::ifstream(bank_file));
+      } else {
+        for (const char* sub : {"derive", "admit", "accumulate", "learning"}) fs::remove_all(vdir / sub);
+        fs::create_directories(vdir);
+        admit::DeriveOptions dopt;
+        dopt.thresholds = th;
+        dopt.threads = static_cast<unsigned>(threads);
+        const auto ds = admit::derive_store(r1 / "collect", dopt, vdir / "derive");
+        admit::AdmitConfig ac;
+        ac.thresholds = th;
+        const auto as = admit::admit_store(vdir / "derive", vdir / "admit", "offset_0", ac);
+        bank::MergeOptions mo;
+        mo.replace_existing = true;
+        mo.require_triggered_s1 = false;  // a calibrated S1 may be empty; the count is reported
+        const auto rep = bank::merge_bank({{"r1", vdir / "admit"}}, vdir / "accumulate", mo);
+        const loop::BankCounts bc = loop::bank_counts_of(rep);
+        vj = {{"thresholds", admit::thresholds_json(th)}, {"median_episode_steps", med},
+              {"derive", loop::derive_summary_json(ds)}, {"admit", loop::admit_summary_json(as)},
+              {"bank", {{"records", bc.records}, {"corrections", bc.corrections}, {"anchors", bc.anchors}, {"extra", bc.extra}}}};
+        eval::write_file_atomic(bank_file, vj.dump(2) + "\n");
+      }
+      std::printf("[%6.1fs] re-derived (%s bins %s): bank %s\n", since(), vname.c_str(), vj["thresholds"].dump().c_str(),
+                  vj["bank"].dump().c_str());
+      // link 1 on what this bank admits: the replays of those records (same record ids: same
+      // episodes and rows; the teacher's target does not depend on the bins).
+      const std::set<std::string> adm_v = record_ids(vdir / "admit" / "derived" / "folds" / "offset_0" / "train.jsonl");
+      const std::vector<Rec> recs_v = read_records(vdir / "derive" / "derived" / "folds" / "offset_0" / "train.jsonl", adm_v);
+      std::map<std::string, Acc> byv;
+      std::map<std::string, int> trig_stage_v, adm_stage_v;
+      int not_replayed = 0, target_differs = 0;
+      for (const Rec& r : recs_v) {
+        if (!r.triggered) continue;
+        ++trig_stage_v[r.stage];
+        if (!r.admitted) continue;
+        ++adm_stage_v[r.stage];
+        auto it = finished.find(r.record_id);
+        if (it == finished.end() || !it->second.contains("target")) {
+          ++not_replayed;
+          continue;
+        }
+        auto ro = rec_by_id.find(r.record_id);
+        if (ro == rec_by_id.end() || (ro->second->target - r.target).norm() > 1e-12) {
+          ++target_differs;
+          continue;
+        }
+        for (const std::string& k : {std::string("admitted"), "stage:" + r.stage}) {
+          Acc& a = byv[k];
+          a.rec.push_back(control_of.at(r.episode_id));
+          a.placebo.push_back(outcome_of(it->second.at("placebo")));
+          a.target.push_back(outcome_of(it->second.at("target")));
+        }
+      }
+      json sig = json::object();
+      std::uint64_t sv = 5000;
+      for (const auto& [k, a] : byv) {
+        double rs = 0.0;
+        for (const auto& o : a.rec) rs += o.success ? 1.0 : 0.0;
+        sig[k] = {{"n", a.rec.size()}, {"recorded_sr", rs / static_cast<double>(a.rec.size())},
+                  {"target_vs_recorded", paired(a.target, a.rec, sv += 10)}, {"target_vs_placebo", paired(a.target, a.placebo, sv += 10)}};
+      }
+      vj["triggered_by_stage"] = trig_stage_v;
+      vj["admitted_by_stage"] = adm_stage_v;
+      vj["signal"] = sig;
+      vj["signal_not_replayed"] = not_replayed;
+      vj["signal_target_differs"] = target_differs;
+      // links 2 and 3
+      json lv = json::object();
+      std::map<double, loop::BankTrainingData> dv;
+      for (const SweepConfig& c : {chosen_cfg, configs.front()}) {
+        if (lv.contains(c.name)) continue;
+        if (!dv.count(c.lambda_q))
+          dv.emplace(c.lambda_q, loop::bank_training_data(vdir / "accumulate", "offset_0", base, c.lambda_q, lo.heldout_batch, seed,
+                                                          vdir / ("heldout_lq" + std::to_string(c.lambda_q) + ".json")));
+        lv[c.name] = fit(c.name, vdir / "learning", c, dv.at(c.lambda_q), dv.at(c.lambda_q).train, "re-derived " + vname);
+      }
+      vj["learning"] = lv;
+      const std::vector<Ep> rv = cached_eval(edir / ("tuning_" + vname + "_" + chosen_recipe + ".json"), tuning_plan(loop::Arm::failbank, 0),
+                                             base, lv.at(chosen_recipe).at("adapter").get<std::string>(),
+                                             "transfer: " + vname + " bins, recipe " + chosen_recipe, since);
+      vj["transfer"] = {{"recipe", chosen_recipe}, {"result", paired_eval(er_base, rv, seed + 88)}};
+      rd[vname] = vj;
+    }
+    study["rederive"] = rd;
+  }
+
+  // ---- the test split: the chosen recipe, once (and its SHAM control) ----
   if (test_split) {
     const fs::path tfile = out / "test_split.json";
     json t;
@@ -807,31 +879,50 @@ int run(int argc, char** argv) {
            {"why", "no recipe passes the guard on the tuning split: the FailBank arm is pi_0, identical to base by construction"}};
       eval::write_file_atomic(tfile, t.dump(2) + "\n");
     } else {
-      loop::EvalPlan plan;
-      plan.arms = {loop::Arm::base, loop::Arm::failbank};
-      plan.offsets = 50;
-      plan.first_offset = 50;
-      plan.conditions = {{1, 1}, {2, 1}};
-      plan.threads = threads;
-      plan.seed = 7 + seed;
-      plan.progress = &std::cout;
-      std::printf("[%6.1fs] test split: recipe %s, base and FailBank on offsets 50-99 (once)\n", since(), chosen_recipe.c_str());
-      const loop::EvalRun er = loop::run_evaluation(plan, base, (ldir / (chosen_recipe + ".safetensors")).string());
-      loop::EvalRun b, f;
-      for (const auto& e : er.episodes) (e.key.arm == loop::Arm::base ? b : f).episodes.push_back(e);
+      std::printf("[%6.1fs] test split: recipe %s (and its SHAM), base and FailBank on offsets 50-99 (once)\n", since(),
+                  chosen_recipe.c_str());
+      const auto b = cached_eval(edir / "test_base.json", tuning_plan(loop::Arm::base, 50), base, loop::kBasePolicyRef,
+                                 "test split: base", since);
+      const auto f = cached_eval(edir / ("test_" + chosen_recipe + ".json"), tuning_plan(loop::Arm::failbank, 50), base,
+                                 (ldir / (chosen_recipe + ".safetensors")).string(), "test split: FailBank " + chosen_recipe, since);
       t = {{"recipe", chosen_recipe}, {"run", true}, {"offsets", "50-99"}, {"result", paired_eval(b, f, seed + 99)}};
+      if (!sham_adapter.empty()) {
+        const auto sh = cached_eval(edir / "test_sham.json", tuning_plan(loop::Arm::failbank, 50), base, sham_adapter,
+                                    "test split: FailBank with the SHAM adapter", since);
+        t["sham_result"] = paired_eval(b, sh, seed + 101);
+        t["real_vs_sham"] = paired_eval(sh, f, seed + 103);
+      }
       eval::write_file_atomic(tfile, t.dump(2) + "\n");
     }
     study["test_split"] = t;
   }
 
+  // The generic second env (examples/17_point_mass_study): its own chain, its own JSON, one section of the report.
+  fs::path pm_json;
+  if (point_mass == "run") {
+    const fs::path pm_bin = fs::absolute(fs::path(argv[0])).parent_path() / "17_point_mass_study";
+    if (fs::exists(pm_bin)) {
+      std::printf("[%6.1fs] the point-mass study: %s --out %s\n", since(), pm_bin.c_str(), (out / "point_mass").c_str());
+      std::fflush(stdout);
+      const std::string pcmd = pm_bin.string() + " --out " + (out / "point_mass").string() + (full ? " --full" : "") +
+                               " --threads " + std::to_string(threads) + " --seed " + std::to_string(seed + 1);
+      if (std::system(pcmd.c_str()) == 0) pm_json = out / "point_mass" / "pm_study.json";
+      else std::printf("warning: the point-mass study failed (%s); the report leaves it out\n", pcmd.c_str());
+    } else {
+      std::printf("[%6.1fs] the point-mass study: %s not built, skipped\n", since(), pm_bin.c_str());
+    }
+  }
   study["seconds"] = since();
+  study["cpu_seconds"] = cpu_seconds_json();
+  study["loadavg"] = {{"start", load_start}, {"end", loadavg_text()}};
   study["peak_rss_mib"] = peak_rss_mib();
   eval::write_file_atomic(out / "study.json", study.dump(2) + "\n");
   std::printf("[%6.1fs] wrote %s\n", since(), (out / "study.json").c_str());
 
+
   const fs::path script = fs::path(__FILE__).parent_path().parent_path() / "scripts" / "study_report.py";
-  const std::string cmd = "/usr/bin/python3 " + script.string() + " " + (out / "study.json").string() + " " + report.string();
+  const std::string cmd = "/usr/bin/python3 " + script.string() + " " + (out / "study.json").string() + " " + report.string() +
+                          (pm_json.empty() ? std::string() : " " + pm_json.string());
   if (std::system(cmd.c_str()) != 0) std::printf("warning: the report was not written (%s)\n", cmd.c_str());
   std::printf("[%6.1fs] done | peak RSS %.0f MiB\n", since(), peak_rss_mib());
   return 0;

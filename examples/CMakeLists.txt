@@ -37,6 +37,13 @@ if(FAILBANK_BUILD_TESTS AND TARGET 11_point_mass)
   add_test(NAME examples.11_point_mass
            COMMAND 11_point_mass --tiny --check --out ${CMAKE_CURRENT_BINARY_DIR}/point_mass_run)
 endif()
+# Issue 18: the study's chain on the point mass in its tiny configuration; --check fails unless the
+# replays reproduce the recorded episodes, every triggered record is replayed, the study's guard
+# measure reproduces the update's drift and the scaled SHAM adapter reaches the real one's within 1 %.
+if(FAILBANK_BUILD_TESTS AND TARGET 17_point_mass_study)
+  add_test(NAME examples.17_point_mass_study
+           COMMAND 17_point_mass_study --tiny --check --force --out ${CMAKE_CURRENT_BINARY_DIR}/pm_study_run)
+endif()
 # Issue 17: the Slurm recipe's slice / gather commands, without Slurm.
 if(FAILBANK_BUILD_TESTS AND TARGET 06_arena_collect)
   add_test(NAME examples.06_arena_collect.slices

@@ -142,8 +142,18 @@ def answer_lines(study):
                  ("First at " + names[broken[0]] + (", then at " + ", ".join(names[k].split(" (")[0] for k in broken[1:])
                                                      if broken[1:] else "")) if broken else "Nowhere measured here",
                  fails, fc, ft, fails - fc, ntrig, early, ts.get("triggered_lead_steps", {}).get("p50")))
+    sham = study.get("sham")
+    rvs = study.get("transfer_real_vs_sham", {}).get("pooled")
+    if sham and rvs and "sham" in tr:
+        g = tr["sham"]["pooled"]
+        A.append("   Placebo adapter (SHAM: the chosen recipe on the paper's SHAM control of the bank, random correction "
+                 "directions of the same size, drift %.4f vs the real adapter's %.4f): SR %.2f → %.2f, ΔSR %s (p = %s) against base; the real "
+                 "adapter against the SHAM on the same episodes: ΔSR %s (p = %s), ΔCC_policy %s (p = %s)." % (
+                     sham["chosen"]["drift"], sham["target_drift"], g["sr_base"], g["sr_failbank"],
+                     ci(g["success"]["mean_diff"]), fmt_p(g["success"]["sign"]["p"]), ci(rvs["success"]["mean_diff"]),
+                     fmt_p(rvs["success"]["sign"]["p"]), ci(rvs["cc_policy"]["mean_diff"]), fmt_p(rvs["cc_policy"]["sign"]["p"])))
     ts_ = study.get("test_split")
-    if ts_ and ts_.get("run") and 3 in broken:
+    if ts_ and ts_.get("run") and 3 in broken and not ts_.get("real_vs_sham"):
         g = ts_["result"]["pooled"]
         if significant(g, "success") == "better":
             ch = study["recipe_choice"]["chosen"]
@@ -162,11 +172,134 @@ def answer_lines(study):
                      ts_["recipe"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]),
                      fmt_p(g["success"]["sign"]["p"]), ci(g["cc_policy"]["mean_diff"]), fmt_p(g["cc_policy"]["sign"]["p"]),
                      g["n"]))
+        if ts_.get("real_vs_sham"):
+            gs, gr = ts_["sham_result"]["pooled"], ts_["real_vs_sham"]["pooled"]
+            A.append("   Its SHAM on the same test episodes: SR %.2f → %.2f, ΔSR %s (p = %s); real − SHAM: ΔSR %s "
+                     "(p = %s), ΔCC_policy %s (p = %s). %s" % (
+                         gs["sr_base"], gs["sr_failbank"], ci(gs["success"]["mean_diff"]), fmt_p(gs["success"]["sign"]["p"]),
+                         ci(gr["success"]["mean_diff"]), fmt_p(gr["success"]["sign"]["p"]), ci(gr["cc_policy"]["mean_diff"]),
+                         fmt_p(gr["cc_policy"]["sign"]["p"]),
+                         "The gain over the SHAM is significant: it can be attributed to the bank's signal."
+                         if significant(gr, "success") == "better" else
+                         "The real adapter is not significantly better than the SHAM: a test-split change cannot be "
+                         "attributed to the bank's signal."))
     elif ts_:
         A.append("5. **Test split:** not evaluated: %s." % ts_.get("why"))
     else:
         A.append("5. **Test split:** not yet evaluated (`--test-split`).")
+    rd = study.get("rederive", {})
+    if rd:
+        parts = []
+        ch = study.get("recipe_choice", {}).get("chosen")
+        for v, j in rd.items():
+            b = j["bank"]
+            th = j["thresholds"]
+            sg = j["signal"].get("admitted", {})
+            tv = sg.get("target_vs_recorded")
+            lj = j["learning"].get(ch, {})
+            lp = j["learning"].get("paper", {})
+            tr_ = j["transfer"]["result"].get("pooled")
+            parts.append("**%s** (risk threshold %.4g, bins %d/%d): bank %d corrections + %d anchors (S1 %d, S2 %d admitted); "
+                         "signal on its admitted corrections: ΔSR %s (p = %s, n = %d); learning: the paper's recipe closes "
+                         "%+.1f %% on the bank and %+.1f %% on V at drift %.3f, %s %+.1f %% / %+.1f %% at drift %.3f; "
+                         "transfer (%s): ΔSR %s (p = %s)" % (
+                             v, th.get("risk_threshold"), th["stage_bins"]["early"], th["stage_bins"]["mid"], b["corrections"],
+                             b["anchors"], j["admitted_by_stage"].get("S1_early", 0), j["admitted_by_stage"].get("S2_mid", 0),
+                             ci(tv["success"]["mean_diff"]) if tv else "–", fmt_p(tv["success"]["sign"]["p"]) if tv else "–",
+                             sg.get("n", 0), 100 * lp.get("bank", {}).get("fraction_closed", 0),
+                             100 * lp.get("v", {}).get("fraction_closed", 0), lp.get("drift", 0), ch,
+                             100 * lj.get("bank", {}).get("fraction_closed", 0), 100 * lj.get("v", {}).get("fraction_closed", 0),
+                             lj.get("drift", 0), ch, ci(tr_["success"]["mean_diff"]) if tr_ else "–",
+                             fmt_p(tr_["success"]["sign"]["p"]) if tr_ else "–"))
+        A.append("6. **Do stage bins fitted to the arena's time scale change the chain?** The round re-derived: " +
+                 "; ".join(parts) + ".")
+    pm = study.get("_point_mass")
+    if pm:
+        sa = pm["signal"].get("triggered:admitted", {})
+        tv, tp = sa.get("target_vs_recorded"), sa.get("target_vs_placebo")
+        ch = pm["recipe_choice"]["chosen"]
+        lj = pm["learning"][ch]
+        t = pm["transfer"][ch]
+        rv = pm["transfer"]["real_vs_sham"]
+        te = pm["test_seeds"]
+        A.append("7. **On the generic second env (point mass, public headers only):** admitted targets vs recorded: ΔSR %s "
+                 "(p = %s), ΔCost %s (p = %s), n = %d; vs the placebo ΔSR %s (p = %s). Chosen recipe %s closes %+.1f %% "
+                 "of the gap on the bank and %+.1f %% on V (drift %.3f). Transfer: SR %.2f → %.2f, ΔSR %s (p = %s); "
+                 "real − SHAM ΔSR %s (p = %s); on held-out noise seeds ΔSR %s (p = %s), real − SHAM %s (p = %s)." % (
+                     ci(tv["success"]["mean_diff"]) if tv else "–", fmt_p(tv["success"]["sign"]["p"]) if tv else "–",
+                     ci(tv["cost"]["mean_diff"]) if tv else "–", fmt_p(tv["cost"]["sign"]["p"]) if tv else "–", sa.get("n", 0),
+                     ci(tp["success"]["mean_diff"]) if tp else "–", fmt_p(tp["success"]["sign"]["p"]) if tp else "–",
+                     ch, 100 * lj["bank"].get("fraction_closed", 0), 100 * lj["v"].get("fraction_closed", 0), lj["drift"],
+                     t["sr_base"], t["sr_failbank"], ci(t["success"]["mean_diff"]), fmt_p(t["success"]["sign"]["p"]),
+                     ci(rv["success"]["mean_diff"]), fmt_p(rv["success"]["sign"]["p"]),
+                     ci(te["result"]["success"]["mean_diff"]), fmt_p(te["result"]["success"]["sign"]["p"]),
+                     ci(te["real_vs_sham"]["success"]["mean_diff"]), fmt_p(te["real_vs_sham"]["success"]["sign"]["p"])))
     return A
+
+def point_mass_section(pm):
+    """The generic second env's chain (examples/17_point_mass_study)."""
+    L = ["## The generic second env: the point mass (examples/17_point_mass_study)", ""]
+    cal = pm["calibration"]["thresholds"]
+    L.append("The point-mass reacher of example 11 (no MuJoCo; public headers only), %s mode: π₀ cloned from a careless "
+             "scripted reacher, one observe-only round of %d episodes (%d offsets × %d noise seeds, SR %.2f), thresholds "
+             "from `admit::calibrate` on that store (risk threshold %.4g m, bins %s), bank %d corrections + %d anchors. "
+             "Replay determinism: %d of %d re-run episodes differ. %.0f s." % (
+                 pm["protocol"], pm["collect"]["episodes"], pm["offsets"], pm["repeats"],
+                 pm["collect"]["successes"] / max(1, pm["collect"]["episodes"]), cal.get("risk_threshold"),
+                 json.dumps(cal.get("stage_bins")), pm["bank"]["corrections"], pm["bank"]["anchors"],
+                 pm["determinism"]["control_mismatches"], pm["determinism"]["episodes"], pm.get("seconds", 0)))
+    L.append("")
+    L.append("Triggered records by stage: %s; lead (steps) median %s, p90 %s." % (
+        ", ".join("%s %d" % kv for kv in sorted(pm["time_scale"]["triggered_by_stage"].items())),
+        pm["time_scale"]["triggered_lead_steps"].get("p50"), pm["time_scale"]["triggered_lead_steps"].get("p90")))
+    L.append("")
+    L.append("**Signal — target vs. recorded**")
+    L.append("")
+    L.append(HEADER)
+    sig = pm["signal"]
+    keys = ["triggered:admitted", "triggered:dropped", "triggered:all"] + ["stage:" + x for x in STAGES] + \
+        ["eta_bucket:" + x for x in ["reject", "low", "med", "high"]]
+    L += comparison_rows(sig, keys, "target_vs_recorded")
+    L.append("")
+    L.append("**Signal — target vs. placebo**")
+    L.append("")
+    L.append(HEADER)
+    L += comparison_rows(sig, keys, "target_vs_placebo")
+    L.append("")
+    L.append("**Learning** (gap closed as in link 2; the paper's guard limits)")
+    L.append("")
+    L.append("| recipe | steps | peak lr | rank | λ_q | train ex. | gap closed (bank) | gap closed (V) | drift | flow ratio | passes guard |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    for name, j in pm["learning"].items():
+        L.append("| %s | %d | %.0e | %d | %g | %d | %+.3f | %+.3f | %.3f | %.3f | %s |" % (
+            name, j["steps"], j["lr"], j["rank"], j["lambda_q"], j["train_examples"], j["bank"].get("fraction_closed", 0),
+            j["v"].get("fraction_closed", 0), j["drift"], j["flow_ratio"], "yes" if j["passes_paper_guard"] else "no"))
+    rc = pm["recipe_choice"]
+    sh = pm["sham"]
+    L.append("")
+    L.append("Chosen by 15's rule: **%s**%s; its SHAM (paper App. C.4, random correction directions; in this planar "
+             "env the z part of a direction is not executed) trained to drift %.4f, scaled × %.3f to drift %.4f "
+             "(target %.4f); it closes %+.1f %% of the gap to the real targets on the bank, %+.1f %% on V." % (
+        rc["chosen"], "" if rc["chosen_passes_guard"] else " (no recipe passes the guard: the paper's, shown unguarded)",
+        sh["unscaled"]["drift"], sh["chosen"]["scale"], sh["chosen"]["drift"], sh["target_drift"],
+        100 * sh["chosen"]["bank"].get("fraction_closed", 0), 100 * sh["chosen"]["v"].get("fraction_closed", 0)))
+    L.append("")
+    L.append("**Transfer** (paired per (offset, noise seed); Δ = b − a)")
+    L.append("")
+    L.append("| comparison | seeds | n | SR a → b | ΔSR [95 % CI] | better/worse/ties, p | ΔCost [95 % CI] | better/worse/ties, p |")
+    L.append("|---|---|---|---|---|---|---|---|")
+    rows = [("%s − base" % ("SHAM" if k == "sham" else k), "tuning", v) for k, v in pm["transfer"].items() if k != "real_vs_sham"]
+    rows.append(("%s − SHAM" % rc["chosen"], "tuning", pm["transfer"]["real_vs_sham"]))
+    te = pm["test_seeds"]
+    rows += [("%s − base" % rc["chosen"], "held-out", te["result"]), ("SHAM − base", "held-out", te["sham_result"]),
+             ("%s − SHAM" % rc["chosen"], "held-out", te["real_vs_sham"])]
+    for name, split, g in rows:
+        L.append("| %s | %s | %d | %.2f → %.2f | %s | %s | %s | %s |" % (
+            name, split, g["n"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]), sign(g["success"]["sign"]),
+            ci(g["cost"]["mean_diff"]), sign(g["cost"]["sign"])))
+    L.append("")
+    return L
+
 
 def figures(study, outdir):
     try:
@@ -272,15 +405,112 @@ def figures(study, outdir):
     fig.savefig(p, dpi=120)
     plt.close(fig)
     written.append(p)
+
+    # Link 2: gap closed (bank, V) against drift, per recipe; the guard's drift limit as a line.
+    lrn = study.get("learning", {})
+    if lrn:
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=False)
+        pts = [(n, j) for n, j in lrn.items()]
+        sham = study.get("sham")
+        for ax, where, title in [(axes[0], "bank", "on the bank's own states"), (axes[1], "v", "on V (held-out offset 0)")]:
+            for n, j in pts:
+                col = "tab:green" if j["passes_paper_guard"] else "tab:red"
+                ax.scatter(j["drift"], 100 * j[where].get("fraction_closed", 0), color=col, s=28, zorder=3)
+                ax.annotate(n, (j["drift"], 100 * j[where].get("fraction_closed", 0)), fontsize=6.5,
+                            xytext=(4, 2), textcoords="offset points")
+            if sham:
+                c = sham["chosen"]
+                ax.scatter(c["drift"], 100 * c[where].get("fraction_closed", 0), marker="x", color="k", s=50, zorder=4,
+                           label="SHAM (random correction directions)")
+            for v, j in study.get("rederive", {}).items():
+                for n, l in j["learning"].items():
+                    ax.scatter(l["drift"], 100 * l[where].get("fraction_closed", 0), marker="^", color="tab:purple", s=30,
+                               zorder=3, alpha=0.8)
+                    ax.annotate("%s (%s bins)" % (n, v), (l["drift"], 100 * l[where].get("fraction_closed", 0)), fontsize=6,
+                                color="tab:purple", xytext=(4, -8), textcoords="offset points")
+            ax.axvline(0.05, color="k", ls=":", lw=1, label="guard drift limit 0.05")
+            ax.axhline(0, color="gray", lw=0.8)
+            ax.set_xscale("log")
+            ax.set_xlabel("first-action drift on V (log)")
+            ax.set_ylabel("gap to the targets closed (%)")
+            ax.set_title("Gap closed " + title, fontsize=10)
+            ax.grid(alpha=0.3)
+        axes[0].scatter([], [], color="tab:green", label="passes the guard")
+        axes[0].scatter([], [], color="tab:red", label="fails the guard")
+        axes[0].scatter([], [], marker="^", color="tab:purple", label="re-derived bank")
+        axes[0].legend(fontsize=7, loc="upper left")
+        fig.suptitle("Link 2: how far each update recipe moves π toward the bank's targets, and what drift it costs",
+                     fontsize=10)
+        fig.tight_layout(rect=(0, 0, 1, 0.94))
+        p = os.path.join(outdir, "fig_study_learning.png")
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
+
+    # Link 3: ΔSR with CIs per adapter and split (arena and point mass): does the move change the outcome?
+    rows = []
+    tr = study.get("transfer", {})
+    ch = study.get("recipe_choice", {}).get("chosen")
+    for n, r in tr.items():
+        if "pooled" in r:
+            rows.append(("arena tuning: %s − base" % ("SHAM" if n == "sham" else n), r["pooled"], "tab:gray" if n == "sham" else "tab:blue"))
+    if study.get("transfer_real_vs_sham"):
+        rows.append(("arena tuning: %s − SHAM" % ch, study["transfer_real_vs_sham"]["pooled"], "tab:orange"))
+    for v, j in study.get("rederive", {}).items():
+        if "pooled" in j["transfer"]["result"]:
+            rows.append(("arena tuning, %s bins: %s − base" % (v, j["transfer"]["recipe"]), j["transfer"]["result"]["pooled"],
+                         "tab:purple"))
+    tsp = study.get("test_split", {})
+    if tsp.get("run"):
+        rows.append(("arena TEST: %s − base" % tsp["recipe"], tsp["result"]["pooled"], "tab:blue"))
+        if tsp.get("sham_result"):
+            rows.append(("arena TEST: SHAM − base", tsp["sham_result"]["pooled"], "tab:gray"))
+            rows.append(("arena TEST: %s − SHAM" % tsp["recipe"], tsp["real_vs_sham"]["pooled"], "tab:orange"))
+    pm = study.get("_point_mass")
+    if pm:
+        pch = pm["recipe_choice"]["chosen"]
+        for n, g in pm["transfer"].items():
+            if n == "real_vs_sham":
+                rows.append(("point mass: %s − SHAM" % pch, g, "tab:orange"))
+            else:
+                rows.append(("point mass: %s − base" % ("SHAM" if n == "sham" else n), g, "tab:gray" if n == "sham" else "tab:blue"))
+        te = pm["test_seeds"]
+        rows.append(("point mass held-out seeds: %s − base" % pch, te["result"], "tab:blue"))
+        rows.append(("point mass held-out seeds: %s − SHAM" % pch, te["real_vs_sham"], "tab:orange"))
+    if rows:
+        fig, ax = plt.subplots(figsize=(9, 0.36 * len(rows) + 1.4))
+        for i, (lab, g, col) in enumerate(rows):
+            m = g["success"]["mean_diff"]
+            y = len(rows) - 1 - i
+            ax.errorbar([100 * m["mean"]], [y], xerr=[[100 * (m["mean"] - m["ci95"][0])], [100 * (m["ci95"][1] - m["mean"])]],
+                        fmt="o", color=col, capsize=3)
+            ax.annotate("p = %s, n = %d" % (fmt_p(g["success"]["sign"]["p"]), g["n"]), (100 * m["ci95"][1], y), fontsize=6.5,
+                        xytext=(5, -3), textcoords="offset points")
+        ax.set_yticks(range(len(rows)))
+        ax.set_yticklabels([r[0] for r in reversed(rows)], fontsize=7)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_xlabel("ΔSR (percentage points, 95 % bootstrap CI; sign-test p)")
+        ax.set_title("Link 3: does the update change the outcome, and more than an equal-drift SHAM?", fontsize=10)
+        ax.grid(axis="x", alpha=0.3)
+        lo, hi = ax.get_xlim()
+        ax.set_xlim(lo, hi + 0.25 * (hi - lo))
+        fig.tight_layout()
+        p = os.path.join(outdir, "fig_study_transfer.png")
+        fig.savefig(p, dpi=120)
+        plt.close(fig)
+        written.append(p)
     return written
 
 
 def main(argv):
-    if len(argv) != 3:
-        print("usage: study_report.py <study.json> <report.md>", file=sys.stderr)
+    if len(argv) not in (3, 4):
+        print("usage: study_report.py <study.json> <report.md> [<pm_study.json>]", file=sys.stderr)
         return 2
     with open(argv[1]) as f:
         study = json.load(f)
+    if len(argv) == 4:
+        with open(argv[3]) as f:
+            study["_point_mass"] = json.load(f)
     outdir = os.path.dirname(os.path.abspath(argv[2]))
     os.makedirs(outdir, exist_ok=True)
     figs = figures(study, outdir)
@@ -292,6 +522,14 @@ def main(argv):
              "which resumes what an earlier one finished; peak RSS %.0f MiB). Links 1–5 use the tuning split only (offsets 0–49); the test split (50–99) appears only in its own section." %
              (study["command"], study["base_sha256"], study["seconds"], study["peak_rss_mib"]))
     L.append("Code: commit %s. Reproduce: `%s`." % (git_commit(argv[2]), study["command"]))
+    cpu = study.get("cpu_seconds")
+    if cpu:
+        la = study.get("loadavg", {})
+        L.append("")
+        L.append("Time of this invocation: wall %.1f min, CPU (user+sys, this process and its children) %.1f min = %.2f "
+                 "cores on average; load average (1/5/15 min) %s at the start, %s at the end (2 shared cores)." % (
+                     study["seconds"] / 60, cpu["total"] / 60, cpu["total"] / max(1.0, study["seconds"]), la.get("start"),
+                     la.get("end")))
     L.append("")
     L.append("## Answers")
     L.append("")
@@ -448,6 +686,100 @@ def main(argv):
                     name, lv, g["n"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]), sign(g["success"]["sign"]),
                     ci(g["cc_policy"]["mean_diff"]), sign(g["cc_policy"]["sign"])))
         L.append("")
+    sham = study.get("sham")
+    if sham:
+        L.append("## Placebo adapter (SHAM)")
+        L.append("")
+        L.append("The chosen recipe (%s) trained on the paper's SHAM control of the same bank (App. C.4, "
+                 "`admit::sham_bank`: each corrected target's residual over the clipped nominal turned to a random "
+                 "direction, its size kept; %d of %d triggered targets changed, mean correction size %.4f, each target "
+                 "moved by %.4f on average); states, anchors and weights unchanged. Trained like the real adapter it "
+                 "drifts %.4f; its LoRA update is then scaled (every B × c) until its drift on V is within 1 %% of "
+                 "the real adapter's %.4f: c = %.3f, drift %.4f, flow ratio %.3f; it closes %+.1f %% of the gap to "
+                 "the REAL targets on the bank and %+.1f %% on V (the real adapter: %+.1f %%, %+.1f %%)." % (
+                     sham["of"], sham["construction"]["changed"], sham["construction"]["triggered"],
+                     sham["construction"]["mean_correction_norm"],
+                     sham["construction"]["mean_target_shift"], sham["unscaled"]["drift"], sham["target_drift"],
+                     sham["chosen"]["scale"], sham["chosen"]["drift"], sham["chosen"]["flow_ratio"], 100 * sham["chosen"]["bank"].get("fraction_closed", 0),
+                     100 * sham["chosen"]["v"].get("fraction_closed", 0),
+                     100 * lrn[sham["of"]]["bank"].get("fraction_closed", 0), 100 * lrn[sham["of"]]["v"].get("fraction_closed", 0)))
+        L.append("")
+        L.append("| comparison | split | n | SR a → b | ΔSR [95 % CI] | better/worse/ties, p | ΔCC_policy [95 % CI] | better/worse/ties, p |")
+        L.append("|---|---|---|---|---|---|---|---|")
+        rows = []
+        if "sham" in tr:
+            rows.append(("SHAM − base", "tuning", tr["sham"]))
+        if study.get("transfer_real_vs_sham"):
+            rows.append(("%s − SHAM" % sham["of"], "tuning", study["transfer_real_vs_sham"]))
+        tsp = study.get("test_split", {})
+        if tsp.get("sham_result"):
+            rows.append(("SHAM − base", "test", tsp["sham_result"]))
+            rows.append(("%s − SHAM" % sham["of"], "test", tsp["real_vs_sham"]))
+        for name, split, r in rows:
+            for lv, g in r.items():
+                L.append("| %s | %s %s | %d | %.2f → %.2f | %s | %s | %s | %s |" % (
+                    name, split, lv, g["n"], g["sr_base"], g["sr_failbank"], ci(g["success"]["mean_diff"]),
+                    sign(g["success"]["sign"]), ci(g["cc_policy"]["mean_diff"]), sign(g["cc_policy"]["sign"])))
+        L.append("")
+    rd = study.get("rederive", {})
+    if rd:
+        L.append("## Link 5, continued — the round re-derived with bins on the arena's time scale")
+        L.append("")
+        L.append("The same collected episodes derived, admitted and banked again: **scaled** = the paper's 30/15-step bins "
+                 "(10 % and 5 % of VLA-Arena's 300-step horizon, App. E.1.3) as the same fractions of this store's median "
+                 "episode length, the paper's risk threshold; **calibrated** = the risk threshold and bins "
+                 "`admit::calibrate` proposes from the store. Signal: the replays of link 1 for the corrections each bank "
+                 "admits (same records, same targets). Learning with the chosen and the paper's recipe; transfer with "
+                 "the chosen recipe on link 4's base episodes.")
+        L.append("")
+        L.append("| bins | risk thr. | early/mid | triggered S1/S2/S3/POST/NO_RISK | admitted S1/S2/S3/NO_RISK | bank corr. + anchors | "
+                 "admitted ΔSR vs recorded (p) | vs placebo (p) | paper recipe: closed bank / V, drift | chosen recipe: "
+                 "closed bank / V, drift | transfer ΔSR [CI], p |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        paper_row = {"corr": study["round"]["bank"]["corrections"], "anch": study["round"]["bank"]["anchors"]}
+        ch = study.get("recipe_choice", {}).get("chosen")
+        ts0 = study["time_scale"]["triggered_by_stage_paper_bins"]
+        adm0 = study["signal"].get("triggered:admitted", {})
+        tv0 = adm0.get("target_vs_recorded")
+        tp0 = adm0.get("target_vs_placebo")
+        lp0, lc0 = lrn.get("paper", {}), lrn.get(ch, {})
+        tr0 = tr.get(ch, {}).get("pooled")
+        def lcell(l):
+            return "%+.3f / %+.3f, %.3f" % (l.get("bank", {}).get("fraction_closed", 0), l.get("v", {}).get("fraction_closed", 0),
+                                           l.get("drift", 0)) if l else "–"
+        ga = study.get("signal_groups", {})
+        L.append("| paper | 0.1087 | 30/15 | %d/%d/%d/%d/%d | %s | %d + %d | %s (%s) | %s (%s) | %s | %s | %s |" % (
+            ts0.get("S1_early", 0), ts0.get("S2_mid", 0), ts0.get("S3_emergency", 0), ts0.get("POST_crossing", 0),
+            ts0.get("NO_RISK", 0), "/".join(str(ga.get(k + "|admitted", {}).get("records", 0))
+                                            for k in ["S1_early", "S2_mid", "S3_emergency", "NO_RISK"]),
+            paper_row["corr"], paper_row["anch"], ci(tv0["success"]["mean_diff"]) if tv0 else "–",
+            fmt_p(tv0["success"]["sign"]["p"]) if tv0 else "–", ci(tp0["success"]["mean_diff"]) if tp0 else "–",
+            fmt_p(tp0["success"]["sign"]["p"]) if tp0 else "–", lcell(lp0), lcell(lc0),
+            ("%s, p = %s" % (ci(tr0["success"]["mean_diff"]), fmt_p(tr0["success"]["sign"]["p"]))) if tr0 else "–"))
+        for v, j in rd.items():
+            th = j["thresholds"]
+            t_, a_ = j["triggered_by_stage"], j["admitted_by_stage"]
+            sg = j["signal"].get("admitted", {})
+            tv, tp = sg.get("target_vs_recorded"), sg.get("target_vs_placebo")
+            trv = j["transfer"]["result"].get("pooled")
+            L.append("| %s | %.4g | %d/%d | %d/%d/%d/%d/%d | %d/%d/%d/%d | %d + %d | %s (%s) | %s (%s) | %s | %s | %s |" % (
+                v, th["risk_threshold"], th["stage_bins"]["early"], th["stage_bins"]["mid"], t_.get("S1_early", 0),
+                t_.get("S2_mid", 0), t_.get("S3_emergency", 0), t_.get("POST_crossing", 0), t_.get("NO_RISK", 0),
+                a_.get("S1_early", 0), a_.get("S2_mid", 0), a_.get("S3_emergency", 0), a_.get("NO_RISK", 0),
+                j["bank"]["corrections"], j["bank"]["anchors"],
+                ci(tv["success"]["mean_diff"]) if tv else "–", fmt_p(tv["success"]["sign"]["p"]) if tv else "–",
+                ci(tp["success"]["mean_diff"]) if tp else "–", fmt_p(tp["success"]["sign"]["p"]) if tp else "–",
+                lcell(j["learning"].get("paper")), lcell(j["learning"].get(ch)),
+                ("%s, p = %s" % (ci(trv["success"]["mean_diff"]), fmt_p(trv["success"]["sign"]["p"]))) if trv else "–"))
+        L.append("")
+        for v, j in rd.items():
+            if j.get("signal_not_replayed") or j.get("signal_target_differs"):
+                L.append("%s: %d admitted corrections were not among link 1's replays (the cap), %d had another target; "
+                         "the signal columns cover the rest." % (v, j.get("signal_not_replayed", 0), j.get("signal_target_differs", 0)))
+        L.append("")
+    pm = study.get("_point_mass")
+    if pm:
+        L += point_mass_section(pm)
     ts_ = study.get("test_split")
     L.append("## Test split (offsets 50–99)")
     L.append("")
@@ -467,13 +799,10 @@ def main(argv):
     L.append("")
     L.append("## Not measured here")
     L.append("")
-    L.append("- A placebo adapter (e.g. SHAM: the same recipe on the bank with the targets replaced by the nominal "
-             "actions) at the chosen recipe's drift, which would say whether a test-split gain comes from the bank's "
-             "signal or from any small perturbation of π₀.")
-    L.append("- The full mode (`--full`: 50 collection offsets, every record replayed, 50 base offsets per task), "
-             "more than one collected round, other seeds of the base, and the generic second environment.")
-    L.append("- Re-deriving the bank with the calibrated thresholds (risk threshold and bins together) and "
-             "re-running admission, learning and transfer on it; link 5 only re-stages the replayed records by lead.")
+    L.append("- More than one collected round, other seeds of the base policy, other tasks for the collected round "
+             "(the round is L1-T2 only), and the SHAM on the re-derived banks.")
+    L.append("- The point mass has 12 initial states only; its held-out split is new noise seeds on the same states, "
+             "not new states.")
     L.append("")
     if figs:
         L.append("## Figures")
