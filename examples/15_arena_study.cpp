@@ -338,7 +338,12 @@ int run(int argc, char** argv) {
   CLI::App app{"Issue 18's study on the arena: signal, learning, transfer, headroom, time scale (tuning split 0-49)"};
   bool full = false, test_split = false;
   fs::path out = "failbank_study", cache = "failbank_cache";
-  fs::path report = fs::path(__FILE__).parent_path().parent_path() / "benchmarks" / "loop" / "study_report.md";
+  // The source tree: __FILE__ is relative to the build's examples/ dir when ccache's base dir
+  // rewrites paths (CCACHE_BASEDIR), so resolve it against this binary's directory.
+  fs::path src_file = __FILE__;
+  if (src_file.is_relative()) src_file = fs::absolute(fs::path(argv[0])).parent_path() / src_file;
+  const fs::path source_root = src_file.lexically_normal().parent_path().parent_path();
+  fs::path report = source_root / "benchmarks" / "loop" / "study_report.md";
   int threads = 2, cap = -1, collect_offsets = -1, headroom_offsets = -1;
   std::uint64_t seed = 0;
   std::string point_mass = "run";
@@ -920,7 +925,7 @@ int run(int argc, char** argv) {
   std::printf("[%6.1fs] wrote %s\n", since(), (out / "study.json").c_str());
 
 
-  const fs::path script = fs::path(__FILE__).parent_path().parent_path() / "scripts" / "study_report.py";
+  const fs::path script = source_root / "scripts" / "study_report.py";
   const std::string cmd = "/usr/bin/python3 " + script.string() + " " + (out / "study.json").string() + " " + report.string() +
                           (pm_json.empty() ? std::string() : " " + pm_json.string());
   if (std::system(cmd.c_str()) != 0) std::printf("warning: the report was not written (%s)\n", cmd.c_str());
