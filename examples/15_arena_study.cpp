@@ -228,7 +228,8 @@ std::vector<Ep> cached_eval(const fs::path& file, const loop::EvalPlan& plan, co
                             const std::string& adapter, const std::string& what, const Stopwatch& since) {
   if (fs::exists(file)) {
     std::vector<Ep> v;
-    for (const auto& j : json::parse(std::ifstream(file)).at("episodes")) v.push_back(ep_of(j));
+    const json stored = json::parse(std::ifstream(file));  // a named json: a range-for over a temporary's member dangles
+    for (const auto& j : stored.at("episodes")) v.push_back(ep_of(j));
     std::printf("[%6.1fs] %s: read %zu stored episodes (%s)\n", since(), what.c_str(), v.size(), file.c_str());
     return v;
   }
