@@ -349,9 +349,9 @@ int run(int argc, char** argv) {
   std::uint64_t seed = 0;
   std::string point_mass = "run";
   app.add_flag("--full", full,
-               "the full study: 50 collection offsets, every record replayed, 18 recipes (about 40 CPU-min; see "
-               "benchmarks/loop/study_report.md for the measured wall and CPU time); default: the reduced one (30 "
-               "offsets, at most 150 records per group, 9 recipes)");
+               "the full study: 50 collection offsets, every record replayed, 18 recipes (measured from scratch: "
+               "10.3 CPU-min, 30.8 min wall under load ~8 on 2 shared cores; benchmarks/loop/study_report.md); "
+               "default: the reduced one (30 offsets, at most 150 records per group, 9 recipes)");
   app.add_option("--out", out, "study directory (resumable)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--report", report, "where the report generator writes the Markdown (figures next to it)");
