@@ -192,6 +192,10 @@ int pm_main(int argc, char** argv) {
     return 0;
   }
   for (const char* sub : {"store", "derive", "admit", "accumulate"}) fs::remove_all(cfg.out / sub);
+  // V's selection names record ids, which carry the new store's episode ids: a stale one refuses.
+  if (fs::is_directory(cfg.out))
+    for (const auto& f : fs::directory_iterator(cfg.out))
+      if (f.path().filename().string().rfind("heldout_lq", 0) == 0) fs::remove(f.path());
   fs::create_directories(cfg.out);
   json study = {{"env", "point mass (examples/point_mass.hpp)"}, {"protocol", cfg.full ? "full" : "reduced"}, {"seed", cfg.seed},
                 {"offsets", cfg.offsets}, {"repeats", cfg.repeats}, {"eval_seeds", cfg.eval_seeds}};
