@@ -5,7 +5,7 @@ find_package(CLI11 CONFIG REQUIRED)
 option(FAILBANK_BUILD_ALL_EXAMPLES
        "Build every example with the default target (otherwise only those the tests run)" OFF)
 # The examples ctest runs (below): always built with the tests.
-set(_failbank_tested_examples 06_arena_collect 11_point_mass 14_mpi_loop)
+set(_failbank_tested_examples 06_arena_collect 11_point_mass 14_mpi_loop 17_point_mass_study)
 file(GLOB _examples RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOURCE_DIR}/[0-9][0-9]_*.cpp")
 list(SORT _examples)
 foreach(_src IN LISTS _examples)
