@@ -5,14 +5,14 @@
 //   failbank inspect PATH [--quiet-weight L]          (PATH: a .jsonl, a fold dir or a root)
 //   failbank sensitivity STORE [--heldout 0] [--mode s1s2]
 //   failbank controls SRC DST [--fold offset_0] [--seed 17] [--quiet-weight L]
-//   failbank calibrate STORE [--crossing-fraction 0.5] [--early-fraction 0.5]   (JSON on stdout)
+//   failbank calibrate STORE [--crossing-fraction 0.5] [--early-fraction 0.5] [--no-verify-blobs]  (JSON on stdout)
 //   failbank export BANK OUT [--fold offset_0] [--quiet-weight L] [--model-dim 32] ...
 //   failbank guard EXPORT --candidate C.safetensors --reference R.safetensors
 //   failbank store gc STORE [--min-age S] [--dry-run]   (temp files of killed writers)
 //   failbank inspect STORE                               (episodes, steps, COMPLETE/partial, bytes)
 // Every command that writes refuses an output that overlaps an input or exists without its own
-// marker (records/output_guard.hpp) and publishes each output directory with one rename; blobs
-// are verified unless --no-verify-blobs.
+// marker (records/output_guard.hpp; --force replaces an unmarked one, never an overlapping one)
+// and publishes each output directory with one rename; blobs are verified unless --no-verify-blobs.
 // derive, admit and sensitivity take --thresholds FILE (the JSON calibrate prints, or its
 // "thresholds" object); explicit flags override the file.
 // Errors print "failbank <command>: <message>" on stderr and exit non-zero.
@@ -180,6 +180,12 @@ bool inspect_store(const fs::path& root) {
   std::printf("  episode bytes                  %ju in %zu files\n", static_cast<std::uintmax_t>(ep_bytes), ep_files);
   std::printf("  blob bytes                     %ju in %zu blobs\n", static_cast<std::uintmax_t>(blob_bytes), blob_files);
   std::printf("  temp files (failbank store gc) %zu\n", temps);
+  const std::size_t indexed = reader.committed_ids().size();
+  if (indexed > 0 || fs::is_directory(reader.layout().committed()))
+    std::printf("  committed/ index entries       %zu (missing folders: %zu)\n", indexed, reader.missing_episodes().size());
+  else
+    std::printf("  committed/ index               none (written before it existed, or by the release): a deleted "
+                "episode folder is not detectable\n");
   for (const auto& r : scan.refusals) std::fprintf(stderr, "refused: %s\n", r.message().c_str());
   return scan.refusals.empty();
 }
@@ -206,6 +212,10 @@ int main(int argc, char** argv) {
   derive->add_flag("--allow-refused", derive_allow_refused,
                    "derive the good episodes when some are refused (damaged, unfinished) and list them, as the "
                    "release does (default: fail, naming each refused episode, and publish nothing)");
+  bool derive_force = false;
+  derive->add_flag("--force", derive_force,
+                   "replace an existing output folder that failbank derive did not mark (e.g. written before "
+                   "markers existed, or by the release); an output overlapping the store is still refused");
   derive_th.add(derive);
 
   // ---- merge ----
@@ -220,6 +230,10 @@ int main(int argc, char** argv) {
                   "skip hashing the rounds' blobs and checking that every referenced blob and episode exists "
                   "(on by default)");
   merge->add_option("--round", merge_rounds, "TAG=ROOT, in round order (repeatable)")->required();
+  bool merge_force = false;
+  merge->add_flag("--force", merge_force,
+                  "replace an existing --out that failbank merge did not mark (e.g. a bank written before markers "
+                  "existed); an --out overlapping a round is still refused");
   bool merge_per_split = false;
   merge->add_option("--fold", merge_fold, "fold directory name");
   merge->add_flag("--per-split-dedup", merge_per_split,
@@ -240,6 +254,10 @@ int main(int argc, char** argv) {
   bool admit_no_verify = false;
   admit->add_flag("--no-verify-blobs", admit_no_verify,
                   "skip checking every referenced blob (size + sha256) and episode of the source (on by default)");
+  bool admit_force = false;
+  admit->add_flag("--force", admit_force,
+                  "replace an existing destination that failbank admit did not mark (e.g. written before markers "
+                  "existed); a destination overlapping the source is still refused");
   bool admit_release = false;
   admit->add_flag("--release-compat", admit_release,
                   "write the fold as the release's build_round_records.py does (json.dumps defaults for every "
@@ -277,6 +295,10 @@ int main(int argc, char** argv) {
   controls->add_option("--fold", ctl_fold, "fold directory name");
   controls->add_option("--seed", ctl_seed, "SHAM direction seed");
   controls->add_option("--quiet-weight", ctl_quiet, "lambda_q the SFT0/SHAM/SFTPOS banks are trained with");
+  bool ctl_force = false;
+  controls->add_flag("--force", ctl_force,
+                     "replace an existing dst that failbank controls did not mark (e.g. written before markers "
+                     "existed); a dst overlapping the source is still refused");
 
   // ---- calibrate ----
   auto* calib = app.add_subcommand("calibrate",
@@ -288,6 +310,10 @@ int main(int argc, char** argv) {
                     "share of the episodes with a risk signal that should cross (default 0.5)");
   calib->add_option("--early-fraction", calib_opt.early_fraction,
                     "early bin = this share of the median crossing row (default 0.5)");
+  bool calib_no_verify = false;
+  calib->add_flag("--no-verify-blobs", calib_no_verify,
+                  "skip the size + sha256 check of every referenced blob (on by default; for speed on a store "
+                  "verified otherwise)");
   // ---- export (the bank as a training set for an outside trainer) ----
   auto* exp = app.add_subcommand("export", "the admitted bank as safetensors + .npy for a PyTorch/JAX trainer");
   std::string exp_bank, exp_out, exp_normaliser = "bank";
@@ -346,6 +372,7 @@ int main(int argc, char** argv) {
       opt.heldout_offsets = derive_folds;
       opt.verify_blobs = !derive_no_verify;
       opt.fail_on_refusal = !derive_allow_refused;
+      opt.replace_unmarked = derive_force;
       const auto s = derive_store(derive_store_path, opt, derive_out);
       std::printf("derived %zu records from %zu episodes\n", s.records, s.episodes);
       for (const auto& f : s.folds)
@@ -368,6 +395,7 @@ int main(int argc, char** argv) {
       mopt.verify_blobs = !merge_no_verify;
       if (merge_per_split) mopt.dedup = failbank::bank::DedupScope::per_split;
       mopt.release_json = merge_release;
+      mopt.replace_unmarked = merge_force;
       const auto m = failbank::bank::merge_bank(rounds, merge_out, mopt);
       for (const auto& r : m.rounds)
         std::printf("  round %s: train +%zu (dup %zu), validation +%zu (dup %zu)\n", r.tag.c_str(), r.splits[0].added,
@@ -381,6 +409,7 @@ int main(int argc, char** argv) {
       if (!admit_th.file.empty()) cfg.thresholds = admit_th.get();
       cfg.thresholds.release_json_types = admit_release;
       cfg.verify_sources = !admit_no_verify;
+      cfg.replace_unmarked = admit_force;
       require_fold("--fold", admit_fold);
       const auto s = admit_store(admit_src, admit_dst, admit_fold, cfg);
       std::printf("admitted %zu of %zu train records (mode %s): dropped %zu by stage, %zu failed-episode; %zu "
@@ -446,6 +475,7 @@ int main(int argc, char** argv) {
       std::fputs(format_sensitivity_table(rows).c_str(), stdout);
     } else if (*calib) {
       command = "calibrate";
+      calib_opt.verify_blobs = !calib_no_verify;
       const Calibration c = calibrate(calib_store, calib_opt);
       std::printf("%s\n", calibration_json(c).dump(2).c_str());
       for (const auto& n : c.notes) std::fprintf(stderr, "failbank calibrate: note: %s\n", n.c_str());
@@ -453,7 +483,7 @@ int main(int argc, char** argv) {
     } else if (*controls) {
       command = "controls";
       require_fold("--fold", ctl_fold);
-      const auto s = write_controls(ctl_src, ctl_dst, ctl_fold, ctl_seed, ctl_quiet);
+      const auto s = write_controls(ctl_src, ctl_dst, ctl_fold, ctl_seed, ctl_quiet, {}, ctl_force);
       for (const auto& b : s.banks)
         std::printf("  %-16s changed %zu, lambda_q %g -> %s\n", std::string(control_name(b.control)).c_str(), b.changed,
                     b.quiet_weight, (fs::path(ctl_dst) / std::string(control_name(b.control))).string().c_str());

@@ -11,6 +11,7 @@
 #include <string>
 
 #include "failbank/admit/admit_store.hpp"
+#include "failbank/admit/controls_store.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/records/synthetic.hpp"
 #include "../records/test_support.hpp"
@@ -72,17 +73,25 @@ TEST_CASE("derive verifies blobs by default and fails closed on a missing or dam
     else if (d == "truncate") fs::resize_file(victim, fs::file_size(victim) - 3);
     else fs::remove_all(root / "blobs");
 
-    // Default (the release's listing of refusals): the damaged episode is refused, naming the blob.
-    const DeriveSummary listed = derive_store(root);
-    REQUIRE(!listed.refusals.empty());
-    if (d != "no blobs/") REQUIRE_THAT(listed.refusals[0], Catch::Contains(victim.filename().string()));
-    REQUIRE(listed.episodes < 6);
+    // The release's listing of refusals (fail_on_refusal = false, `--allow-refused`): the
+    // damaged episode is refused, naming the blob; a store with every episode refused fails.
+    DeriveOptions listing;
+    listing.fail_on_refusal = false;
+    if (d != "no blobs/") {
+      const DeriveSummary listed = derive_store(root, listing);
+      REQUIRE(!listed.refusals.empty());
+      REQUIRE_THAT(listed.refusals[0], Catch::Contains(victim.filename().string()));
+      REQUIRE(listed.episodes < 6);
+    } else {
+      REQUIRE_THROWS_WITH(derive_store(root, listing, fc_fresh("blob-none") / "r"), Catch::Contains("none derived"));
+    }
 
-    // fail_on_refusal (the CLI's default): nothing is published, the error names the episode.
+    // The default (fail closed, the API as the CLI): nothing is published, the error names the
+    // store and the episode.
     const fs::path out = fc_fresh("blob-out");
-    DeriveOptions strict;
-    strict.fail_on_refusal = true;
-    REQUIRE_THROWS_WITH(derive_store(root, strict, out / "r"), Catch::Contains("refused") && Catch::Contains("blob"));
+    REQUIRE(DeriveOptions{}.fail_on_refusal);
+    REQUIRE_THROWS_WITH(derive_store(root, {}, out / "r"),
+                        Catch::Contains("refused") && Catch::Contains("blob") && Catch::Contains(root.string()));
     REQUIRE(!fs::exists(out / "r" / "derived" / "folds" / "offset_0"));
 
     // The opt-out restores the unverified read (what every CLI path did before: identical output).
@@ -171,6 +180,132 @@ TEST_CASE("admit fails closed on a damaged blob of the source", "[admit][fail_cl
   REQUIRE_THROWS_WITH(admit_store(derived, fc_fresh("admit-blob-dst")), Catch::Contains("sha256"));
 }
 
+TEST_CASE("derive fails naming the path of an episode folder deleted from the store", "[admit][fail_closed]") {
+  const fs::path root = fc_fresh("gone-ep");
+  records::synthetic::write_store(root, fc_spec(5, 10));
+  REQUIRE(derive_store(root, {}, fc_fresh("gone-ep-ok")).episodes == 5);
+  const auto dirs = records::StoreReader(root).episode_dirs();
+  const fs::path victim = dirs[2];
+  fs::remove_all(victim);
+  const fs::path out = fc_fresh("gone-ep-out");
+  REQUIRE_THROWS_WITH(derive_store(root, {}, out / "r"), Catch::Contains(victim.string()) && Catch::Contains("missing"));
+  CHECK(!fs::exists(out / "r" / "derived" / "folds" / "offset_0"));
+  // The fused pipeline (derive + admit in one pass) fails the same way.
+  FusedAdmission fused;
+  fused.round_root = out / "round";
+  REQUIRE_THROWS_WITH(run_pipeline(root, {}, out / "r2", &fused), Catch::Contains(victim.string()));
+  CHECK(!fs::exists(fused.round_root / "derived" / "folds" / "offset_0"));
+  // --allow-refused: the rest is derived and the missing episode listed.
+  DeriveOptions listing;
+  listing.fail_on_refusal = false;
+  const DeriveSummary s = derive_store(root, listing, out / "r3");
+  CHECK(s.episodes == 4);
+  REQUIRE(s.refusals.size() == 1);
+  CHECK_THAT(s.refusals[0], Catch::Contains(victim.string()));
+  // Without the committed/ index (a release-written or older store) the deletion is not seen.
+  fs::remove_all(records::StoreLayout{root}.committed());
+  CHECK(derive_store(root, {}, out / "r4").episodes == 4);
+}
+
+TEST_CASE("run_pipeline fails closed by default when episodes are refused", "[admit][fail_closed]") {
+  const fs::path root = fc_fresh("all-refused");
+  records::synthetic::write_store(root, fc_spec(4, 10));
+  fs::remove_all(root / "blobs");  // every episode refused
+  const auto dirs = records::StoreReader(root).episode_dirs();
+  const fs::path out = fc_fresh("all-refused-out");
+  FusedAdmission fused;
+  fused.round_root = out / "round";
+  // The error names the store and the first refused episode; nothing is published.
+  REQUIRE_THROWS_WITH(run_pipeline(root, {}, out / "d", &fused),
+                      Catch::Contains(root.string()) && Catch::Contains("the first: " + dirs[0].string()));
+  CHECK(!fs::exists(out / "d" / "derived" / "folds" / "offset_0"));
+  CHECK(!fs::exists(fused.round_root / "derived" / "folds" / "offset_0"));
+  // Tolerating refusals does not turn a store with none derivable into an empty bank.
+  DeriveOptions listing;
+  listing.fail_on_refusal = false;
+  REQUIRE_THROWS_WITH(run_pipeline(root, listing, out / "d", &fused), Catch::Contains("none derived"));
+  CHECK(!fs::exists(fused.round_root / "derived" / "folds" / "offset_0"));
+  // The explicit opt-out of the blob check (a store whose blobs are verified otherwise) derives.
+  DeriveOptions unverified;
+  unverified.verify_blobs = false;
+  CHECK(run_pipeline(root, unverified, out / "d", &fused).derive.episodes == 4);
+}
+
+TEST_CASE("outputs written before the marker existed: a clear refusal, and replace_unmarked (--force)",
+          "[admit][fail_closed]") {
+  const fs::path root = fc_fresh("legacy");
+  records::synthetic::write_store(root, fc_spec(6, 40));
+  const fs::path derived = fc_fresh("legacy-derived");
+  derive_store(root, {}, derived);
+  const fs::path dst = fc_fresh("legacy-admitted");
+  admit_store(derived, dst);
+  // Strip the markers: what a failbank before markers (or the release) left.
+  for (const fs::path& d : {derived, fold_dir(derived, "0"), dst, dst / "derived" / "folds" / "offset_0"})
+    fs::remove(d / records::kWriterMarkerFile);
+  const auto derived_before = failbank::test::tree_digest(derived);
+  REQUIRE_THROWS_WITH(derive_store(root, {}, derived), Catch::Contains("written before failbank marked") &&
+                                                          Catch::Contains("--force"));
+  REQUIRE_THROWS_WITH(admit_store(derived, dst), Catch::Contains("written before failbank marked"));
+  CHECK(failbank::test::tree_digest(derived) == derived_before);
+  // Into the store itself (the release's layout): its fold is refused the same way.
+  derive_store(root);
+  fs::remove(fold_dir(root, "0") / records::kWriterMarkerFile);
+  REQUIRE_THROWS_WITH(derive_store(root), Catch::Contains("a derived or admitted fold"));
+
+  DeriveOptions force;
+  force.replace_unmarked = true;
+  CHECK(derive_store(root, force).episodes == 6);
+  CHECK(records::has_marker(fold_dir(root, "0"), "derive"));
+  CHECK(derive_store(root, force, derived).episodes == 6);
+  CHECK(records::has_marker(derived, "derive"));
+  AdmitConfig cforce;
+  cforce.replace_unmarked = true;
+  CHECK_NOTHROW(admit_store(derived, dst, "offset_0", cforce));
+  CHECK(records::has_marker(dst / "derived" / "folds" / "offset_0", "admit"));
+  // --force never lets an output overlap an input.
+  for (const fs::path& bad : {root / "episodes", root / "blobs" / "x", root.parent_path()}) {
+    INFO(bad);
+    REQUIRE_THROWS_AS(derive_store(root, force, bad), failbank::invalid_argument);
+  }
+  for (const fs::path& bad : {derived, derived / "derived", derived.parent_path(), root / "episodes"}) {
+    INFO(bad);
+    REQUIRE_THROWS_AS(admit_store(derived, bad, "offset_0", cforce), failbank::invalid_argument);
+  }
+  REQUIRE(records::StoreReader(root).load_all().second.refusals.empty());
+}
+
+TEST_CASE("controls publishes its four banks as one unit and keeps the other folds", "[admit][fail_closed]") {
+  const fs::path root = fc_fresh("controls");
+  records::synthetic::write_store(root, fc_spec(6, 40));
+  const fs::path derived = fc_fresh("controls-derived");
+  DeriveOptions two;
+  two.heldout_offsets = {"0", "1"};
+  derive_store(root, two, derived);
+  const fs::path admitted = fc_fresh("controls-admitted");
+  admit_store(derived, admitted, "offset_0");
+  admit_store(derived, admitted, "offset_1");
+  const fs::path dst = fc_fresh("controls-dst") / "ctl";
+  write_controls(admitted, dst, "offset_0", 17, 0.0);
+  write_controls(admitted, dst, "offset_1", 17, 0.0);
+  for (const char* c : {"sft0", "sham", "sftpos", "correction_only"})
+    for (const char* f : {"offset_0", "offset_1"}) {
+      INFO(c << " " << f);
+      CHECK(fs::is_regular_file(dst / c / "derived" / "folds" / f / "train.jsonl"));
+      CHECK(fs::is_regular_file(dst / c / "derived" / "folds" / f / "control.json"));
+    }
+  CHECK(records::has_marker(dst, "controls"));
+  // No work directories are left beside it.
+  std::size_t stray = 0;
+  for (const auto& e : fs::directory_iterator(dst.parent_path()))
+    stray += e.path().filename().string().rfind("." + dst.filename().string() + ".", 0) == 0;
+  CHECK(stray == 0);
+  // An unmarked controls folder: a clear refusal, --force replaces it, never the source.
+  fs::remove(dst / records::kWriterMarkerFile);
+  REQUIRE_THROWS_WITH(write_controls(admitted, dst, "offset_0", 17, 0.0), Catch::Contains("a folder of control banks"));
+  CHECK_NOTHROW(write_controls(admitted, dst, "offset_0", 17, 0.0, {}, true));
+  REQUIRE_THROWS_AS(write_controls(admitted, admitted / "ctl", "offset_0", 17, 0.0, {}, true), failbank::invalid_argument);
+}
+
 namespace {
 /// Kill `run` at every syscall k = 1, 2, … until a run completes; after each kill `state()` must
 /// be one of `a` or `b`. `run(target)` writes the target state (0 = a, 1 = b); each attempt aims
@@ -256,4 +391,28 @@ TEST_CASE("admit killed at every syscall leaves the old round or the new one, ne
   run(0);
   CHECK(partial_siblings(fold.parent_path()) == 0);
   CHECK(count_entries(dst) > 0);
+}
+
+TEST_CASE("controls killed at every syscall leaves the old four banks or the new four, never a mix",
+          "[admit][fail_closed][crash]") {
+  const fs::path root = fc_fresh("kill-controls");
+  records::synthetic::write_store(root, fc_spec(3, 30));
+  const fs::path derived = fc_fresh("kill-controls-derived");
+  derive_store(root, {}, derived);
+  const fs::path admitted = fc_fresh("kill-controls-admitted");
+  admit_store(derived, admitted);
+  const fs::path dst = fc_fresh("kill-controls-dst") / "ctl";
+  // Two runs that differ in every bank: the SHAM seed and the quiet weight in control.json.
+  auto run = [&](int target) { write_controls(admitted, dst, "offset_0", target == 0 ? 17 : 18, target == 0 ? 0.0 : 0.5); };
+  auto state = [&] { return failbank::test::tree_digest(dst); };
+  run(0);
+  const auto a = state();
+  run(1);
+  const auto b = state();
+  const auto [old_left, new_left] = kill_everywhere(run, state, a, b);
+  UNSCOPED_INFO("controls: " << old_left << " kills left the old banks, " << new_left << " the new ones");
+  CHECK(old_left >= 10);
+  CHECK(new_left > 0);
+  run(0);
+  CHECK(partial_siblings(dst.parent_path()) == 0);
 }

@@ -73,6 +73,7 @@ TEST_CASE("The parallel pipeline writes the bytes of the reference path on a see
     DeriveOptions opt;
     opt.heldout_offsets = folds;
     opt.threads = threads;
+    opt.fail_on_refusal = false;  // the two refusals are listed, as the reference path lists them
     const FusedAdmission fused{cfg, round};
     const PipelineSummary p = run_pipeline(root, opt, out, &fused);
     REQUIRE(p.derive.episodes == want.episodes);

@@ -76,7 +76,11 @@ TEST_CASE("derive_store refuses episodes without a readable outcome and keeps th
     std::ofstream out(root / "results" / eid / "result.json", std::ios::trunc);
     out << R"({"episodes":[{"success":true}],"init_state_offset":1})";
   }
-  const DeriveSummary s = derive_store(root);
+  // By default the refusal fails the pass, naming the episode; the release's listing on request.
+  REQUIRE_THROWS_WITH(derive_store(root), Catch::Contains(eid) && Catch::Contains("checksum"));
+  DeriveOptions listing;
+  listing.fail_on_refusal = false;
+  const DeriveSummary s = derive_store(root, listing);
   REQUIRE(s.episodes == 5);
   REQUIRE(s.refusals.size() == 1);
   REQUIRE_THAT(s.refusals[0], Catch::Contains(eid) && Catch::Contains("checksum"));

@@ -6,6 +6,7 @@
 #include <fstream>
 #include <functional>
 #include <map>
+#include <optional>
 #include <string>
 
 #include "failbank/admit/admit_store.hpp"
@@ -93,6 +94,52 @@ TEST_CASE("merge fails when a record's episode is gone from its round", "[bank][
   bank::MergeOptions unchecked;
   unchecked.verify_blobs = false;
   CHECK_NOTHROW(bank::merge_bank({{"r1", r1}, {"r2", r2}}, base / "bank", unchecked));
+}
+
+TEST_CASE("merge fails when a bank given as a round has lost a record's episode", "[bank][merge][fail_closed]") {
+  const auto base = failbank::test::fresh_dir("merge-fc-bank-round");
+  const auto [r1, r2] = mfc_rounds(base, 12, 70);
+  const fs::path bank1 = base / "bank1";
+  bank::merge_bank({{"r1", r1}, {"r2", r2}}, bank1);
+  // A bank of a bank whose episodes are all there merges (and a bank whose rounds had no
+  // episodes/ has nothing to check).
+  CHECK_NOTHROW(bank::merge_bank({{"b1", bank1}}, base / "bank2"));
+  // An episode of round r2 is deleted from its store: merging bank1 as a round must notice it
+  // (was: skipped for every round that is itself a bank).
+  const auto rec = admit::read_derived(bank::bank_fold_dir(bank1, "offset_0") / "train.jsonl").back();
+  REQUIRE(rec.bank_round == std::optional<std::string>("r2"));
+  const fs::path ep = records::StoreLayout{base / "store2"}.episode_dir(rec.episode_id);
+  fs::remove_all(ep);
+  REQUIRE_THROWS_WITH(bank::merge_bank({{"b1", bank1}}, base / "bank3"),
+                      Catch::Contains(rec.episode_id) && Catch::Contains("gone"));
+  CHECK(!fs::exists(base / "bank3"));
+  // A round's whole episodes/ gone (the bank's episodes/r2 link dangles): refused as well.
+  fs::remove_all(base / "store2" / "episodes");
+  REQUIRE_THROWS_WITH(bank::merge_bank({{"b1", bank1}}, base / "bank3"), Catch::Contains("gone"));
+  bank::MergeOptions unchecked;
+  unchecked.verify_blobs = false;
+  CHECK_NOTHROW(bank::merge_bank({{"b1", bank1}}, base / "bank3", unchecked));
+}
+
+TEST_CASE("merge: a bank written before markers is refused with a clear message; --force replaces it",
+          "[bank][merge][fail_closed]") {
+  const auto base = failbank::test::fresh_dir("merge-fc-legacy");
+  const auto [r1, r2] = mfc_rounds(base, 12, 70);
+  const fs::path out = base / "bank";
+  bank::merge_bank({{"r1", r1}, {"r2", r2}}, out);
+  fs::remove(out / records::kWriterMarkerFile);
+  const auto before = failbank::test::tree_digest(out);
+  REQUIRE_THROWS_WITH(bank::merge_bank({{"r1", r1}}, out), Catch::Contains("a merged bank written before failbank marked"));
+  CHECK(failbank::test::tree_digest(out) == before);
+  bank::MergeOptions force;
+  force.replace_unmarked = true;
+  CHECK_NOTHROW(bank::merge_bank({{"r1", r1}}, out, force));
+  CHECK(records::has_marker(out, "merge"));
+  // --force never lets the bank overlap a round.
+  for (const fs::path& bad : {r1, r1 / "derived", base, base / "store1" / "episodes"}) {
+    INFO(bad);
+    REQUIRE_THROWS_AS(bank::merge_bank({{"r1", r1}}, bad, force), failbank::invalid_argument);
+  }
 }
 
 TEST_CASE("merge killed at every syscall leaves the old bank or the new one, never a mix",

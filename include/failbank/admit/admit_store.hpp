@@ -57,8 +57,8 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     records::refuse_overlap("admit", dst, inputs);
   }
   const fs::path out_dir = detail::fold_path(dst, fold);
-  records::check_output_dir("admit", dst);
-  records::check_output_dir("admit", out_dir);
+  records::check_output_dir("admit", dst, cfg.replace_unmarked);
+  records::check_output_dir("admit", out_dir, cfg.replace_unmarked);
   records::detail::make_dirs(dst);
   records::write_marker(dst, "admit");
   // The fold is built in a sibling work directory and published whole by one rename.

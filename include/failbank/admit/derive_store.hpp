@@ -54,11 +54,17 @@ struct DeriveOptions {
   /// records::ReaderOptions::verify_blobs): a missing or damaged blob refuses its episode. On by
   /// default (fail closed); off only for speed on a store verified otherwise.
   bool verify_blobs = true;
-  /// Throw (before anything is published) when any episode is refused, naming each refused
-  /// episode's path and reason, instead of deriving the rest and listing them in
-  /// DeriveSummary::refusals (the release's behaviour and the default here). `failbank derive`
-  /// sets it unless --allow-refused is given.
-  bool fail_on_refusal = false;
+  /// Throw (before anything is published) when any episode is refused (damaged, unfinished,
+  /// unknown outcome, or listed in the store's committed/ index but missing), naming the store,
+  /// the first refused episode and every other one. On by default (fail closed), in the API as
+  /// in `failbank derive`. false = the release's behaviour (`failbank derive --allow-refused`):
+  /// derive the rest and list the refused ones in DeriveSummary::refusals. Even then a store
+  /// whose every episode is refused is an error, not an empty fold.
+  bool fail_on_refusal = true;
+  /// Replace an existing output folder (derived root or fold) that carries no derive/admit
+  /// marker, e.g. one written before the marker existed or by the release (`--force`). An
+  /// output that is, contains or lies inside the store's data is still refused.
+  bool replace_unmarked = false;
 };
 
 struct FoldSummary {
@@ -286,12 +292,29 @@ inline void add_stats(AdmitStats& to, const AdmitStats& from) {
   for (std::size_t i = 0; i < to.eta_buckets.size(); ++i) to.eta_buckets[i] += from.eta_buckets[i];
 }
 
+/// The fail-closed rule of run_pipeline over its refusals (see there): throws format_error
+/// naming the store and the first refused episode (and listing the others) when `fail` and any
+/// episode was refused, or when episodes were refused and none derived.
+inline void refuse_refused(const fs::path& root, const DeriveSummary& summary, bool fail) {
+  if (summary.refusals.empty()) return;
+  if (!fail && summary.episodes > 0) return;
+  std::string msg = std::to_string(summary.refusals.size()) + " episode(s) refused";
+  if (summary.episodes == 0) msg += " and none derived";
+  msg += ", nothing published; the first: " + summary.refusals.front();
+  for (std::size_t i = 1; i < summary.refusals.size(); ++i) msg += "\n  refused: " + summary.refusals[i];
+  if (fail) msg += "\n(DeriveOptions::fail_on_refusal = false / `failbank derive --allow-refused` derives the rest)";
+  throw format_error(ErrorSite{root.string(), "", ""}, msg);
+}
+
 }  // namespace detail
 
 /// Derive `root`'s store and write the folds under `out_root` (default: `root` itself, as the
 /// release does); optionally gate the train folds in the same pass. An `out_root` (or round root)
-/// other than `root` gets symlinks to the store's blobs/ and episodes/ (link_store_data). Refused episodes (reader
-/// refusal or unknown outcome) are listed, not fatal.
+/// other than `root` gets symlinks to the store's blobs/ and episodes/ (link_store_data). A
+/// refused episode (reader refusal, unknown outcome, or an episode the store's committed/ index
+/// lists but whose folder is gone) fails the whole pass before anything is published, unless
+/// opt.fail_on_refusal is false; then the refused episodes are listed, and only a pass that
+/// derived none of the store's episodes fails.
 ///
 /// Episodes are read (as step views), derived, gated and serialised on `opt.threads` workers,
 /// a bounded ring of episodes ahead of the calling thread, which writes them in store order; so
@@ -311,7 +334,8 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
   // store's data directories, and a fold directory that exists is replaced only if derive (or,
   // for a round, admit) wrote it.
   const records::StoreLayout store{root};
-  const std::vector<fs::path> store_inputs{store.episodes(), store.blobs(), store.partial(), root / "results"};
+  const std::vector<fs::path> store_inputs{store.episodes(), store.blobs(), store.partial(), root / "results",
+                                           store.committed()};
   auto guard_root = [&](const fs::path& out, const char* command) {
     records::refuse_overlap(command, out / "derived", store_inputs);
     if (records::detail::resolved_path(out) != records::detail::resolved_path(root)) {
@@ -319,9 +343,9 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
       if (records::detail::path_within(records::detail::resolved_path(root), records::detail::resolved_path(out)))
         throw invalid_argument(ErrorSite{out.string(), "", ""},
                                std::string("failbank ") + command + ": the output contains the store " + root.string());
-      records::check_output_dir(command, out);
+      records::check_output_dir(command, out, opt.replace_unmarked);
     }
-    for (const auto& o : opt.heldout_offsets) records::check_output_dir(command, fold_dir(out, o));
+    for (const auto& o : opt.heldout_offsets) records::check_output_dir(command, fold_dir(out, o), opt.replace_unmarked);
   };
   // A root other than the store is marked as soon as it is known to be ours, so a run killed
   // later may be repeated.
@@ -501,13 +525,9 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
     if (!r.empty()) summary.refusals.push_back(r);
   for (const auto& r : read_refusals)
     if (r) summary.refusals.push_back(r->message());
-
-  if (opt.fail_on_refusal && !summary.refusals.empty()) {
-    std::string all;
-    for (const auto& r : summary.refusals) all += "\n  refused: " + r;
-    throw format_error(ErrorSite{root.string(), "", ""},
-                       std::to_string(summary.refusals.size()) + " episode(s) refused, nothing published" + all);
-  }
+  // Episodes the store's committed/ index lists but that are gone (records/episode_store.hpp).
+  for (const auto& r : records::StoreReader(root).missing_episodes()) summary.refusals.push_back(r.message());
+  detail::refuse_refused(root, summary, opt.fail_on_refusal);
 
   for (std::size_t f = 0; f < nf; ++f) {
     const std::string manifest = fold_manifest_text(summary.folds[f], opt.thresholds);

@@ -24,6 +24,10 @@ struct AdmitConfig {
   /// (size and sha256, once per distinct blob) and that its episode is still in the source's
   /// episodes/ (with COMPLETE); a missing or damaged one fails naming the path. On by default.
   bool verify_sources = true;
+  /// admit_store: also replace an existing destination (or fold) that carries no admit marker,
+  /// e.g. one written before markers existed (`failbank admit --force`). A destination
+  /// overlapping the source is still refused.
+  bool replace_unmarked = false;
 };
 
 /// The stage of a derived record; an unknown string is a format_error naming record and field.

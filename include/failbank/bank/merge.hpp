@@ -38,6 +38,7 @@
 #include <exception>
 #include <filesystem>
 #include <map>
+#include <optional>
 #include <set>
 #include <string>
 #include <string_view>
@@ -93,6 +94,9 @@ struct MergeOptions {
   /// marker) or an empty one is ever replaced; any other existing `out` is refused (the release
   /// wipes whatever is there).
   bool replace_existing = true;
+  /// Also replace an existing `out` that carries no merge marker (a bank written before markers
+  /// existed; `failbank merge --force`). An `out` overlapping a round is still refused.
+  bool replace_unmarked = false;
   bool release_json = false;           ///< lines spelled as the release's json.dumps(r) (see above)
   bool durable = false;                ///< fsync the written files before the final rename
   /// Threads that parse and re-serialise lines (0 = hardware concurrency); the bank's bytes do
@@ -189,6 +193,9 @@ inline void for_each_line_hashed(const fs::path& p, records::Sha256& h, std::siz
 /// its bank_round tag; `error` holds the parse error of a bad line, rethrown in file order.
 struct ParsedLine {
   records::DerivedRecord record;
+  /// The record's bank_round as the source line had it (a merged bank given as a round names
+  /// its own rounds there), before this merge's tag replaced it.
+  std::optional<std::string> source_round;
   std::string line;
   std::exception_ptr error;
 };
@@ -225,6 +232,7 @@ class LineBatch {
           const std::size_t end = k + 1 < n ? starts_[k + 1] : text_.size();
           admit::parse_derived_line_into(std::string_view(text_).substr(starts_[k], end - starts_[k]), src, numbers_[k],
                                          pl.record);
+          pl.source_round = std::move(pl.record.bank_round);
           pl.record.bank_round = tag;
           if (release_json)
             records::append_python_dumps(pl.line, std::string_view(text_).substr(starts_[k], end - starts_[k]),
@@ -339,20 +347,37 @@ inline void check_blob_refs(const records::DerivedRecord& d, const std::unordere
 
 /// With verify_blobs: a record's episode must still be in its round's episodes/ (when the round
 /// has one) as a finished episode directory (episodes/<id[:2]>/<id>/COMPLETE, the store layout of
-/// records/episode_store.hpp), or the bank would name provenance that is gone.
-inline void check_episode(const records::DerivedRecord& d, const fs::path& round_root,
-                          std::unordered_set<std::string>& seen, const fs::path& src) {
+/// records/episode_store.hpp), or the bank would name provenance that is gone. `source_round` is
+/// the record's bank_round in the round's own file: a merged bank given as a round keeps its
+/// rounds' episodes as episodes/<that tag>/ (a symlink to the round's episodes/), and the record
+/// is looked up there; a tag without such an entry is a round that had no episodes/ (nothing to
+/// check), a dangling one is a round whose episodes are gone.
+inline void check_episode(const records::DerivedRecord& d, const std::optional<std::string>& source_round,
+                          const fs::path& round_root, std::unordered_set<std::string>& seen, const fs::path& src) {
   std::string key = round_root.string();
   key += '\n';
-  key += d.bank_round.value_or("");
+  key += source_round.value_or("");
   key += '/';
   key += d.episode_id;
   if (seen.count(key)) return;
-  // A merged bank given as a round keeps episodes/<its tags>/; the record's old tag was replaced
-  // by this round's, so its episode is not located here (admit over that bank checks it).
   std::error_code ec;
-  if (fs::is_regular_file(round_root / kBankManifestFile, ec)) return;
-  const auto dir = records::source_episode_dir(round_root, d.episode_id, d.bank_round);
+  std::optional<fs::path> dir;
+  if (fs::is_regular_file(round_root / kBankManifestFile, ec)) {
+    if (!source_round || source_round->empty() || source_round->find('/') != std::string::npos ||
+        *source_round == "." || *source_round == "..")
+      throw format_error(ErrorSite{src.string(), d.record_id, std::string(records::keys::bank_round)},
+                         "a record of the merged bank " + round_root.string() +
+                             " has no valid bank_round naming the round it came from");
+    const fs::path entry = round_root / "episodes" / *source_round;
+    if (!fs::exists(fs::symlink_status(entry, ec))) {
+      seen.insert(std::move(key));
+      return;  // that round had no episodes/ (merge_bank links only the ones it has)
+    }
+    if (d.episode_id.size() < 2) return;
+    dir = entry / d.episode_id.substr(0, 2) / d.episode_id;
+  } else {
+    dir = records::source_episode_dir(round_root, d.episode_id, source_round);
+  }
   if (!dir) return;
   if (!fs::is_regular_file(*dir / "COMPLETE", ec))
     throw format_error(ErrorSite{src.string(), d.record_id, std::string(records::keys::episode_id)},
@@ -394,7 +419,7 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
         if (fs::exists(r.root / sub)) inputs.push_back(r.root / sub);
     }
     records::refuse_overlap("merge", out, inputs);
-    records::check_output_dir("merge", out);
+    records::check_output_dir("merge", out, opt.replace_unmarked);
     std::error_code ec;
     if (!opt.replace_existing && fs::exists(out, ec) && !fs::is_empty(out, ec))
       throw invalid_argument(ErrorSite{out.string(), "", ""}, "merge_bank: the bank exists");
@@ -460,7 +485,7 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
           }
           if (opt.verify_blobs) {
             detail::check_blob_refs(pl.record, blob_names, src);
-            detail::check_episode(pl.record, rounds[i].root, episodes_seen, src);
+            detail::check_episode(pl.record, pl.source_round, rounds[i].root, episodes_seen, src);
           }
           split.added_counts.add(pl.record);
           rep.splits[s].add(pl.record);

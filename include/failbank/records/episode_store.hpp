@@ -4,6 +4,7 @@
 //   <root>/.partial/<shard>/<episode_id>/   in progress; renamed away when complete
 //   <root>/episodes/<shard>/<episode_id>/{episode.json, raw_steps.jsonl, COMPLETE[, result.json]}
 //   <root>/blobs/<sha[:2]>/<sha256>.npy
+//   <root>/committed/<shard>/<episode_id>   empty; this library's index of committed episodes
 //
 // shard = the first 2 hex characters of episode_id. The writer appends canonical-JSON RawStep
 // lines under .partial/, then writes episode.json, then COMPLETE (sha256 and size of every other
@@ -11,6 +12,16 @@
 // inline result.json is named by a non-null result_ref, as the release's records/recorder.py
 // writes them, so its Stage 2a reads these stores unmodified. A process killed at any point leaves
 // either nothing under episodes/ or a complete episode.
+//
+// committed/ is this library's addition to the release's layout: one empty file per episode,
+// created right after the rename that publishes it. Nothing else lists a store's episodes, so
+// without it an episode folder deleted from episodes/ is simply not there; with it the reader
+// refuses the missing episode by path (StoreReader::missing_episodes, part of every scan). The
+// release's tools read only episodes/*/*/ and blobs/ (pipeline/build_derived.py globs
+// "episodes/*/*/episode.json"), so they ignore it, and a store without committed/ (written by the
+// release or by a version before it) reads as before, with a deleted episode folder then not
+// detectable. A kill between the rename and the index entry leaves a readable episode that is
+// not indexed (its later deletion goes unnoticed), never an entry without its episode.
 //
 // The reader is fail-closed: an episode without COMPLETE, with a listed file missing, a size or
 // checksum mismatch, an unlisted file, a line count different from step_count, or a line that does
@@ -74,6 +85,11 @@ struct StoreLayout {
   std::filesystem::path episodes() const { return root / "episodes"; }
   std::filesystem::path partial() const { return root / ".partial"; }
   std::filesystem::path blobs() const { return root / "blobs"; }
+  /// The index of committed episodes (see the header comment).
+  std::filesystem::path committed() const { return root / "committed"; }
+  std::filesystem::path committed_entry(std::string_view episode_id) const {
+    return committed() / shard_of(episode_id) / std::string(episode_id);
+  }
   static std::string shard_of(std::string_view episode_id) { return std::string(episode_id.substr(0, 2)); }
   std::filesystem::path episode_dir(std::string_view episode_id) const {
     return episodes() / shard_of(episode_id) / std::string(episode_id);
@@ -196,10 +212,31 @@ class EpisodeWriter {
       detail::fsync_dir(dir_.parent_path());
     }
     committed_ = true;
+    index_committed();
     return final_dir;
   }
 
+  /// Whether commit() wrote this episode's committed/ index entry (false only if the disk refused
+  /// it after the episode itself was published: the episode is then readable but not indexed).
+  bool indexed() const noexcept { return indexed_; }
+
  private:
+  /// The committed/ entry, after the episode is published (never before: an entry always has
+  /// its episode). One empty file per episode, so concurrent writers never share a file. A
+  /// failure here does not undo the published episode; it is reported by indexed().
+  void index_committed() noexcept {
+    try {
+      const std::filesystem::path entry = layout_.committed_entry(header_.episode_id);
+      detail::make_dirs(entry.parent_path());
+      const int fd = ::open(entry.c_str(), O_WRONLY | O_CREAT | O_CLOEXEC, 0644);
+      if (fd < 0) return;
+      ::close(fd);
+      if (options_.durable) detail::fsync_dir(entry.parent_path());
+      indexed_ = true;
+    } catch (...) {
+    }
+  }
+
   void flush() {
     if (buffer_.empty()) return;
     detail::write_all(fd_, buffer_, dir_ / header_.steps_file);
@@ -220,6 +257,7 @@ class EpisodeWriter {
   std::size_t steps_bytes_ = 0;
   std::size_t steps_ = 0;
   bool committed_ = false;
+  bool indexed_ = false;
 };
 
 // ---- reading -------------------------------------------------------------------------------------
@@ -367,6 +405,37 @@ class StoreReader {
     return out;
   }
 
+  /// The episode ids of the committed/ index, sorted (empty for a store without one).
+  std::vector<std::string> committed_ids() const {
+    std::vector<std::string> out;
+    std::error_code ec;
+    for (std::filesystem::directory_iterator s(layout_.committed(), ec), end; !ec && s != end; s.increment(ec)) {
+      std::error_code ec2;
+      for (std::filesystem::directory_iterator e(s->path(), ec2), end2; !ec2 && e != end2; e.increment(ec2)) {
+        std::string id = e->path().filename().string();
+        if (is_lower_hex(id, 24) && StoreLayout::shard_of(id) == s->path().filename().string()) out.push_back(std::move(id));
+      }
+    }
+    std::sort(out.begin(), out.end());
+    return out;
+  }
+
+  /// A refusal for every episode the committed/ index lists whose folder is not in episodes/
+  /// (deleted or moved after its commit), in id order, each naming the missing folder. Empty
+  /// for a store without the index (nothing to compare against). for_each includes these.
+  std::vector<Refusal> missing_episodes() const {
+    std::vector<Refusal> out;
+    for (const auto& id : committed_ids()) {
+      const std::filesystem::path dir = layout_.episode_dir(id);
+      std::error_code ec;
+      if (std::filesystem::is_directory(dir, ec)) continue;
+      out.push_back(Refusal{dir, "episode folder missing: the store's committed/ index lists it (written when it was "
+                                 "committed), but the folder is gone; if it was removed on purpose, remove " +
+                                     layout_.committed_entry(id).string() + " too"});
+    }
+    return out;
+  }
+
   /// Load and verify one episode directory. Bad data never throws: it is a Refusal. Safe to call
   /// from several threads at once (on one reader or several); each thread reuses its own file
   /// buffer across calls.
@@ -416,6 +485,21 @@ class StoreReader {
   /// ahead of the visitor, which runs in the calling thread. An exception from the visitor stops
   /// the loaders and propagates.
   StoreScan for_each(const std::function<void(LoadedEpisode&&)>& visit) {
+    StoreScan scan = for_each_present(visit);
+    for (auto& r : missing_episodes()) scan.refusals.push_back(std::move(r));
+    return scan;
+  }
+
+  /// Load every good episode into memory.
+  std::pair<std::vector<LoadedEpisode>, StoreScan> load_all() {
+    std::vector<LoadedEpisode> eps;
+    StoreScan scan = for_each([&](LoadedEpisode&& e) { eps.push_back(std::move(e)); });
+    return {std::move(eps), std::move(scan)};
+  }
+
+ private:
+  /// for_each over the episode folders that are there (without the missing-episode check).
+  StoreScan for_each_present(const std::function<void(LoadedEpisode&&)>& visit) {
     const std::vector<std::filesystem::path> dirs = episode_dirs();
     StoreScan scan;
     auto take = [&](EpisodeLoad&& l) {
@@ -512,14 +596,6 @@ class StoreReader {
     return scan;
   }
 
-  /// Load every good episode into memory.
-  std::pair<std::vector<LoadedEpisode>, StoreScan> load_all() {
-    std::vector<LoadedEpisode> eps;
-    StoreScan scan = for_each([&](LoadedEpisode&& e) { eps.push_back(std::move(e)); });
-    return {std::move(eps), std::move(scan)};
-  }
-
- private:
   // Each file is read once into the thread's buffer; its size and sha256 are checked on that
   // buffer and raw_steps.jsonl is split and parsed from the same bytes.
   LoadedEpisode load_checked(const std::filesystem::path& dir, ReaderScratch& scratch, std::string& reason) {

@@ -131,9 +131,30 @@ inline bool has_marker(const fs::path& dir, std::string_view command) {
   }
 }
 
+namespace detail {
+/// What an unmarked output folder looks like it holds, when it looks like a failbank (or the
+/// release's) output written before markers existed: a derived fold, a derived/admitted root,
+/// a merged bank, a control-bank folder. Empty otherwise.
+inline std::string legacy_output_kind(const fs::path& out) {
+  std::error_code ec;
+  auto file = [&](const fs::path& p) { return fs::is_regular_file(p, ec); };
+  if (file(out / "bank_manifest.json")) return "a merged bank";
+  if (file(out / "train.jsonl") && file(out / "manifest.json")) return "a derived or admitted fold";
+  if (file(out / "derived" / "schema_version.txt") || fs::is_directory(out / "derived" / "folds", ec))
+    return "a derived or admitted root";
+  for (const char* c : {"sft0", "sham", "sftpos", "correction_only"})
+    if (fs::is_directory(out / c / "derived", ec)) return "a folder of control banks";
+  return {};
+}
+}  // namespace detail
+
 /// An output directory may be written (and later replaced) iff it does not exist, is an empty
-/// directory, or carries `command`'s marker. Anything else is refused, naming the path.
-inline void check_output_dir(std::string_view command, const fs::path& out) {
+/// directory, or carries `command`'s marker. Anything else is refused, naming the path; an
+/// output that looks like one written before markers existed (detail::legacy_output_kind) is
+/// named as such, with the way forward. `replace_unmarked` (the CLI's --force) accepts any
+/// existing directory: the caller must have refused overlaps with its inputs (refuse_overlap)
+/// first, which --force never skips.
+inline void check_output_dir(std::string_view command, const fs::path& out, bool replace_unmarked = false) {
   std::error_code ec;
   const auto st = fs::symlink_status(out, ec);
   if (ec || !fs::exists(st)) return;
@@ -142,10 +163,20 @@ inline void check_output_dir(std::string_view command, const fs::path& out) {
                            "failbank " + std::string(command) + ": the output exists and is not a directory");
   if (fs::is_empty(out, ec) && !ec) return;
   if (has_marker(out, command)) return;
+  if (replace_unmarked) return;
+  const std::string legacy = detail::legacy_output_kind(out);
+  if (!legacy.empty())
+    throw invalid_argument(ErrorSite{out.string(), "", ""},
+                           "failbank " + std::string(command) + ": the output looks like " + legacy +
+                               " written before failbank marked its outputs (no " + kWriterMarkerFile +
+                               " naming failbank " + std::string(command) +
+                               "), so it is not replaced by default; pass --force (API: replace_unmarked) to "
+                               "replace it, or remove it yourself");
   throw invalid_argument(ErrorSite{out.string(), "", ""},
                          "failbank " + std::string(command) + ": the output exists and was not written by failbank " +
                              std::string(command) + " (no " + kWriterMarkerFile +
-                             " marker naming it); refusing to replace it: remove it yourself or choose another path");
+                             " marker naming it); refusing to replace it: remove it yourself, choose another path, "
+                             "or pass --force (API: replace_unmarked) if it is yours to replace");
 }
 
 /// Leave `command`'s marker in `dir` (atomic write; `dir` must exist).
