@@ -45,6 +45,7 @@
 #include <string_view>
 #include <thread>
 #include <unordered_map>
+#include <unordered_set>
 #include <utility>
 #include <vector>
 
@@ -643,6 +644,7 @@ class StoreReader {
     const std::size_t lines = ends.size();
     ep.steps.reserve(lines);
     BlobsSeen seen;
+    SpansSeen spans_ok;
     std::size_t start = 0;
     for (std::size_t row = 0; row < lines; ++row) {
       const std::string_view line(steps_text.data() + start, ends[row] - start);
@@ -666,9 +668,10 @@ class StoreReader {
         if (v.full) {
           why = verify_step_blobs(*v.full, seen);
         } else {
-          why = verify_span_blobs(v.text.raw_observation_refs, keys::raw_observation_refs, true, seen);
-          if (why.empty()) why = verify_span_blobs(v.text.model_input_refs, keys::model_input_refs, true, seen);
-          if (why.empty()) why = verify_span_blobs(v.text.nominal_action_chunk_ref, keys::nominal_action_chunk_ref, false, seen);
+          why = verify_span_once(v.text.raw_observation_refs, keys::raw_observation_refs, true, seen, spans_ok);
+          if (why.empty()) why = verify_span_once(v.text.model_input_refs, keys::model_input_refs, true, seen, spans_ok);
+          if (why.empty())
+            why = verify_span_once(v.text.nominal_action_chunk_ref, keys::nominal_action_chunk_ref, false, seen, spans_ok);
         }
         if (!why.empty()) {
           reason = "row " + std::to_string(row) + ": " + why;
@@ -834,6 +837,24 @@ class StoreReader {
   };
   /// (sha, nbytes) pairs already checked in this episode; a step reuses its episode's few blobs.
   using BlobsSeen = std::unordered_map<std::string, std::int64_t, ShaPrefixHash>;
+
+  /// Reference spans of this episode already verified, by their bytes (views into the episode's
+  /// verified raw_steps.jsonl, alive while its lines are checked).
+  using SpansSeen = std::unordered_set<std::string_view>;
+
+  /// verify_span_blobs, skipped for a span whose exact bytes already passed in this episode:
+  /// steps between two policy calls repeat the call's model_input_refs and action-chunk
+  /// reference byte for byte, and equal bytes are equal references. On bench_admit_pass's store
+  /// (4 blob sets per episode) it cut the check's own instructions from 62.3 M to 15.0 M per
+  /// 3,600 steps (callgrind; benchmarks/admit/RESULTS.md).
+  std::string verify_span_once(std::string_view span, std::string_view field, bool is_map, BlobsSeen& seen,
+                               SpansSeen& spans_ok) {
+    if (span.size() < 16) return verify_span_blobs(span, field, is_map, seen);  // null / {}: nothing to remember
+    if (spans_ok.count(span)) return {};
+    std::string why = verify_span_blobs(span, field, is_map, seen);
+    if (why.empty()) spans_ok.insert(span);
+    return why;
+  }
 
   /// The blob references in one canonical span of a fast-path view (a blob map {"key":{ref},…},
   /// one ref object, or null), checked as verify_step_blobs checks them. The view parser proved
