@@ -88,8 +88,12 @@ endif()
 # ---- subprojects -------------------------------------------------------------------------------
 # Each area keeps its own CMakeLists.txt in tests/<area>/, benchmarks/<area>/, so areas can be
 # added without touching this file.
-if(FAILBANK_BUILD_TESTS)
+# ctest also runs the examples' --help checks of a tree built without the test suite
+# (FAILBANK_BUILD_ALL_EXAMPLES, as .ci/run's compile-check tree does).
+if(FAILBANK_BUILD_TESTS OR FAILBANK_BUILD_EXAMPLES)
   enable_testing()
+endif()
+if(FAILBANK_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
 if(FAILBANK_BUILD_EXAMPLES)

@@ -10,14 +10,18 @@
 #   once per build tree into one PCH per kind, which every target of that kind reuses
 #   (REUSE_FROM). Only third-party headers go in: a test that forgets to include a failbank header
 #   still fails to compile.
-# - Tests, examples and tools are optimised at FAILBANK_PROGRAM_OPT (-O2 by default) in Release
-#   builds instead of CMake's -O3: GCC's back end is most of the time of the heavy translation
-#   units, and -O2 keeps the arena's numbers bit-identical (no fast-math, no FMA contraction at the
-#   baseline x86-64 ISA). Benchmarks keep -O3, the level their published figures were measured at.
+# - Examples and tools are optimised at FAILBANK_PROGRAM_OPT (-O2 by default) in Release builds
+#   instead of CMake's -O3: GCC's back end is most of the time of the heavy translation units, and
+#   -O2 keeps the arena's numbers bit-identical (no fast-math, no FMA contraction at the baseline
+#   x86-64 ISA). Tests are optimised at FAILBANK_TEST_OPT (-O1 by default): a test checks
+#   behaviour, not speed, and -O1 compiles the test units ~25 % faster (benchmarks/build/RESULTS.md,
+#   session 8); the programs users run, and the examples the tests run, stay at -O2. Benchmarks
+#   keep -O3, the level their published figures were measured at.
 option(FAILBANK_CCACHE "Compile our own targets through ccache when it is installed" ON)
 option(FAILBANK_PCH "Precompiled headers for our own targets" ON)
 set(FAILBANK_PROGRAM_OPT "-O2" CACHE STRING
-    "Optimisation flags of tests, examples and tools in Release builds (benchmarks keep -O3)")
+    "Optimisation flags of examples and tools in Release builds (benchmarks keep -O3)")
+set(FAILBANK_TEST_OPT "-O1" CACHE STRING "Optimisation flags of the test programs in Release builds")
 
 if(FAILBANK_CCACHE AND NOT CMAKE_CXX_COMPILER_LAUNCHER AND NOT DEFINED ENV{CMAKE_CXX_COMPILER_LAUNCHER})
   find_program(FAILBANK_CCACHE_PROGRAM ccache)
@@ -67,7 +71,10 @@ endfunction()
 
 function(_failbank_apply_flags target kind)
   failbank_target_warnings(${target})
-  if(NOT kind STREQUAL "benchmark")
+  if(kind STREQUAL "test")
+    separate_arguments(_opt UNIX_COMMAND "${FAILBANK_TEST_OPT}")
+    target_compile_options(${target} PRIVATE $<$<CONFIG:Release>:${_opt}>)
+  elseif(NOT kind STREQUAL "benchmark")
     separate_arguments(_opt UNIX_COMMAND "${FAILBANK_PROGRAM_OPT}")
     target_compile_options(${target} PRIVATE $<$<CONFIG:Release>:${_opt}>)
   endif()

@@ -46,7 +46,7 @@ foreach(_src IN LISTS _examples)
   target_link_libraries(${_name} PRIVATE ${_libs} CLI11::CLI11)
   failbank_own_target(${_name} program)
   # Every example takes --help and exits 0 (checked where every example is built).
-  if(FAILBANK_BUILD_ALL_EXAMPLES AND FAILBANK_BUILD_TESTS)
+  if(FAILBANK_BUILD_ALL_EXAMPLES)
     # Exit 0 and a usage text: an example that ignored --help would run its whole job instead.
     add_test(NAME examples.${_name}.help
              COMMAND bash -c "out=$(\"$1\" --help) && grep -qi usage <<< \"$out\"" _ $<TARGET_FILE:${_name}>)
@@ -80,5 +80,5 @@ if(FAILBANK_BUILD_TESTS AND TARGET 14_mpi_loop AND TARGET mpi_collect)
   add_test(NAME examples.14_mpi_loop
            COMMAND bash ${PROJECT_SOURCE_DIR}/tests/mpi/run_mpi_loop_test.sh ${FAILBANK_MPIEXEC}
                    $<TARGET_FILE:14_mpi_loop> $<TARGET_FILE:mpi_collect> ${CMAKE_CURRENT_BINARY_DIR}/mpi_loop_runs)
-  set_tests_properties(examples.14_mpi_loop PROPERTIES TIMEOUT 900)
+  set_tests_properties(examples.14_mpi_loop PROPERTIES TIMEOUT 900 COST 500)  # long: started early
 endif()

@@ -5,6 +5,10 @@ include(Catch)
 add_library(failbank_catch_main STATIC main.cpp)
 target_link_libraries(failbank_catch_main PUBLIC Catch2::Catch2)
 target_compile_features(failbank_catch_main PUBLIC cxx_std_20)
+# The test runner's own code needs no more optimisation than the tests (CMake's Release -O3 made
+# this unit alone ~28 s).
+separate_arguments(_failbank_test_opt UNIX_COMMAND "${FAILBANK_TEST_OPT}")
+target_compile_options(failbank_catch_main PRIVATE $<$<CONFIG:Release>:${_failbank_test_opt}>)
 
 # failbank_add_test(<name> [UNITY] SOURCES a.test.cpp ... [LIBS lib ...])
 # One executable per area; every TEST_CASE becomes a ctest entry via catch_discover_tests.
@@ -52,7 +56,10 @@ endif()
 add_test(NAME cmake_import.configure
   COMMAND ${CMAKE_COMMAND} -S "${CMAKE_CURRENT_SOURCE_DIR}/cmake_import"
           -B "${CMAKE_CURRENT_BINARY_DIR}/cmake_import"
-          -G "${CMAKE_GENERATOR}" -DCMAKE_BUILD_TYPE=Release ${_failbank_import_where} --fresh)
+          -G "${CMAKE_GENERATOR}" -DCMAKE_BUILD_TYPE=Release ${_failbank_import_where}
+          # The consumer is compiled at the tests' level, not CMake's -O3: it proves the package
+          # and the public headers, and its build was the suite's longest test (73 s).
+          "-DCMAKE_CXX_FLAGS_RELEASE=${FAILBANK_TEST_OPT} -DNDEBUG" --fresh)
 add_test(NAME cmake_import.build
   COMMAND ${CMAKE_COMMAND} --build "${CMAKE_CURRENT_BINARY_DIR}/cmake_import")
 add_test(NAME cmake_import.run COMMAND "${CMAKE_CURRENT_BINARY_DIR}/cmake_import/consumer")
@@ -62,3 +69,5 @@ endif()
 set_tests_properties(cmake_import.configure PROPERTIES FIXTURES_SETUP cmake_import_cfg)
 set_tests_properties(cmake_import.build PROPERTIES FIXTURES_REQUIRED cmake_import_cfg FIXTURES_SETUP cmake_import_bld)
 set_tests_properties(cmake_import.run PROPERTIES FIXTURES_REQUIRED cmake_import_bld)
+# Started first: on a fresh build ctest has no timings yet, and this chain is the longest.
+set_tests_properties(cmake_import.configure cmake_import.build PROPERTIES COST 1000)

@@ -8,6 +8,8 @@ if(TARGET failbank::mpi AND TARGET failbank::arena AND TARGET CLI11::CLI11 AND F
   target_link_libraries(mpi_collect PRIVATE failbank::mpi failbank::arena CLI11::CLI11)
   failbank_target_warnings(mpi_collect)
   failbank_own_target(mpi_collect program)
+  # A test driver, optimised as the tests are (FAILBANK_TEST_OPT comes after the programs' level).
+  target_compile_options(mpi_collect PRIVATE $<$<CONFIG:Release>:${_failbank_test_opt}>)
   add_test(NAME mpi.runner
     COMMAND bash "${CMAKE_CURRENT_SOURCE_DIR}/run_mpi_tests.sh" "${FAILBANK_MPIEXEC}" "$<TARGET_FILE:mpi_collect>"
             "${CMAKE_CURRENT_BINARY_DIR}/mpi_runs")

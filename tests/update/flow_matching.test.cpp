@@ -50,9 +50,10 @@ TEST_CASE("x_tau interpolates noise at tau 1 and data at tau 0 with target eps m
 }
 
 TEST_CASE("Euler sampling with the true straight-line velocity lands on the data", "[update][flow]") {
-  Eigen::RowVectorXd a(4), e(4);
-  a << 0.5, -0.25, 1.0, 0.0;
-  e << -1.0, 2.0, 0.3, 0.7;
+  // Initialiser lists, not the comma initialiser: GCC 12 at -O1 (the tests' level) cannot see
+  // that `a << ...` filled the vector and warns (-Wmaybe-uninitialized) on the copy below.
+  const Eigen::RowVectorXd a{{0.5, -0.25, 1.0, 0.0}};
+  const Eigen::RowVectorXd e{{-1.0, 2.0, 0.3, 0.7}};
   Eigen::RowVectorXd x = e, v(4);
   int calls = 0;
   std::vector<double> taus;
