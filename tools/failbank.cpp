@@ -1,7 +1,7 @@
 // failbank: the command-line face of Stages 2–3 on a schema-v1 store.
 //   failbank derive STORE [--fold O]... [--risk-threshold X] [--settle-offset N] [--release-compat]
 //   failbank merge --out BANK --round TAG=ROOT... [--fold offset_0] [--release-compat]
-//   failbank admit SRC DST [--fold offset_0] [--mode s1s2] [--release-compat]
+//   failbank admit SRC DST [--fold offset_0] [--mode s1s2] [--release-compat] [--threads N]
 //   failbank inspect PATH [--quiet-weight L]          (PATH: a .jsonl, a fold dir or a root)
 //   failbank sensitivity STORE [--heldout 0] [--mode s1s2]
 //   failbank controls SRC DST [--fold offset_0] [--seed 17] [--quiet-weight L]
@@ -258,6 +258,9 @@ int main(int argc, char** argv) {
   admit->add_flag("--force", admit_force,
                   "replace an existing destination that failbank admit did not mark (e.g. written before markers "
                   "existed); a destination overlapping the source is still refused");
+  unsigned admit_threads = 0;
+  admit->add_option("--threads", admit_threads,
+                    "threads reading the fold in chunks (0 = all cores; the output is the same for any count)");
   bool admit_release = false;
   admit->add_flag("--release-compat", admit_release,
                   "write the fold as the release's build_round_records.py does (json.dumps defaults for every "
@@ -410,6 +413,7 @@ int main(int argc, char** argv) {
       cfg.thresholds.release_json_types = admit_release;
       cfg.verify_sources = !admit_no_verify;
       cfg.replace_unmarked = admit_force;
+      cfg.threads = admit_threads;
       require_fold("--fold", admit_fold);
       const auto s = admit_store(admit_src, admit_dst, admit_fold, cfg);
       std::printf("admitted %zu of %zu train records (mode %s): dropped %zu by stage, %zu failed-episode; %zu "

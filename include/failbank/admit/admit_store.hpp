@@ -17,12 +17,17 @@
 #include <filesystem>
 #include <optional>
 #include <string>
+#include <mutex>
+#include <thread>
 #include <unordered_set>
+#include <utility>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/derived_io.hpp"
+#include "failbank/admit/line_chunks.hpp"
 #include "failbank/admit/round.hpp"
 #include "failbank/records/episode_path.hpp"
 #include "failbank/records/output_guard.hpp"
@@ -70,6 +75,51 @@ inline void add_counts(BankCounts& to, const BankCounts& c) {
   to.weight_mass += c.weight_mass;
 }
 
+namespace detail {
+
+/// Blobs that passed their check, shared by admit's workers: each worker first asks its own
+/// set (no lock), then this one, and hashes a blob only when neither has it.
+struct SharedBlobsOk {
+  std::mutex mu;
+  std::unordered_set<std::string> ok;
+};
+
+/// One chunk of a fold file's lines, computed by a worker of admit_store: the lines it writes
+/// (each ending in '\n') and, for the train file, the counts of its records. The weight sums
+/// are kept as the per-record terms, added by the consumer in file order (the serial pass's
+/// sums, bit for bit).
+struct AdmitChunk {
+  std::string out;
+  std::size_t written = 0;
+  std::size_t line_numbers = 0;
+  AdmitStats stats;
+  BankCounts counts;  ///< its weight sums stay 0 (see mass)
+  std::vector<std::pair<double, double>> mass;  ///< (triggered_weight_mass, weight_mass) of each kept record
+  void clear() {
+    out.clear();
+    written = line_numbers = 0;
+    stats = {};
+    counts = {};
+    mass.clear();
+  }
+  void line(std::string_view text) {
+    out.append(text);
+    out += '\n';
+    ++written;
+  }
+};
+
+/// A worker's scratch (reused across its chunks).
+struct AdmitWorker {
+  records::DerivedRecord d;
+  CanonicalDerivedReader reader;
+  std::string spelled, target_text, plain_buf;
+  ErrorSite line_site;
+  std::unordered_set<std::string> blobs_ok, episodes_ok;
+  std::string last_episode_key, episode_key;
+};
+}  // namespace detail
+
 /// `fold` is a directory name under derived/folds/ ("offset_0").
 inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
                                      const AdmitConfig& cfg = {}) {
@@ -97,7 +147,11 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   const fs::path& wdir = work.path;
 
   const bool release = cfg.thresholds.release_json_types;
-  std::string plain_buf;  // records::python_dumps_plain's output, reused (never shrunk, so never zero-filled again)
+  const unsigned threads = cfg.threads ? cfg.threads : std::max(1u, std::thread::hardware_concurrency());
+  const std::size_t chunk_bytes = std::max<std::size_t>(cfg.chunk_bytes, 1);
+  // Workers 0 .. threads-1, and the consumer's serial re-run of a failed chunk (line_chunks.hpp).
+  std::vector<detail::AdmitWorker> workers(threads + 1);
+  AdmitStoreSummary out;
   // Top-level derived/ files (schema_version.txt …) and the other folds' files, byte for byte
   // (the release re-spells every .jsonl file of the fold instead).
   for (const auto& e : fs::directory_iterator(src / "derived"))
@@ -105,28 +159,46 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   for (const auto& e : fs::directory_iterator(in_dir)) {
     if (!e.is_regular_file() || e.path().filename() == "train.jsonl" || e.path().filename() == records::kWriterMarkerFile)
       continue;
+    const bool is_validation = e.path().filename() == "validation.jsonl";
     if (release && e.path().extension() == ".jsonl") {
+      const MappedFile in(e.path());
+      const std::string_view text = in.bytes();
+      const std::string file = e.path().string();
       AtomicLineWriter w(wdir / e.path().filename());
-      std::string spelled;
-      ErrorSite line_site{e.path().string(), "", ""};  // one site for every line (no allocation per line)
-      records::DerivedRecord scratch;
-      CanonicalDerivedReader reader;
-      for_each_line(e.path(), [&](std::string_view line, std::size_t n) {
-        // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
-        if (reader.read(line, scratch) && reader.python_spelled()) {
-          if (const auto plain = detail::plain_dumps(plain_buf, line)) {
-            w.line(*plain);
-            return;
-          }
-        }
-        spelled.clear();
-        detail::set_line_record(line_site, n);
-        records::append_python_dumps(spelled, line, {}, line_site);
-        w.line(spelled);
-      });
+      ordered_chunks<detail::AdmitChunk>(
+          line_chunk_count(text.size(), chunk_bytes), threads,
+          [&](unsigned wk, std::size_t i, detail::AdmitChunk& c, std::size_t first_line) {
+            detail::AdmitWorker& me = workers[wk];
+            c.clear();
+            me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
+            const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
+            c.line_numbers = visit_lines(text.substr(b, en - b), first_line ? first_line : 1, [&](std::string_view line, std::size_t n) {
+              // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
+              if (me.reader.read(line, me.d) && me.reader.python_spelled()) {
+                if (const auto plain = detail::plain_dumps(me.plain_buf, line)) {
+                  c.line(*plain);
+                  return;
+                }
+              }
+              me.spelled.clear();
+              detail::set_line_record(me.line_site, n);
+              records::append_python_dumps(me.spelled, line, {}, me.line_site);
+              c.line(me.spelled);
+            });
+          },
+          [&](std::size_t i, const detail::AdmitChunk& c) {
+            w.lines_block(c.out, c.written);
+            if (is_validation) out.validation_records += c.written;
+            in.release(line_chunk_start(text, chunk_bytes, i), line_chunk_start(text, chunk_bytes, i + 1));
+            return c.line_numbers;
+          });
       w.commit();
     } else {
       copy_file_atomic(e.path(), wdir / e.path().filename());
+      if (is_validation) {
+        const MappedFile in(e.path());
+        visit_lines(in.bytes(), 1, [&](std::string_view, std::size_t) { ++out.validation_records; });
+      }
     }
   }
   link_store_data(src, dst);
@@ -135,15 +207,20 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   const records::BlobStore src_blobs(src / "blobs");
   const bool check_blobs = cfg.verify_sources && fs::exists(src / "blobs");
   const bool check_episodes = cfg.verify_sources && fs::exists(src / "episodes");
-  std::unordered_set<std::string> blobs_ok, episodes_ok;
-  std::string last_episode_key;  // the records of one episode are consecutive: one lookup per episode
-  std::string episode_key;
-  auto verify_sources = [&](const records::DerivedRecord& d, std::size_t line_no) {
+  detail::SharedBlobsOk shared_blobs;
+  auto verify_sources = [&](detail::AdmitWorker& me, const records::DerivedRecord& d, std::size_t line_no) {
     // The field name is built only for a refusal (GCC 12 -O2 false -Warray-bounds on
     // literal + "." + k, hence appended in place).
     auto blob = [&](const records::BlobRef& r, std::string_view map, const std::string* key) {
       if (r.sha256.empty() && r.path.empty()) return;
-      if (blobs_ok.count(r.sha256)) return;
+      if (me.blobs_ok.count(r.sha256)) return;
+      {
+        std::lock_guard<std::mutex> lock(shared_blobs.mu);
+        if (shared_blobs.ok.count(r.sha256)) {
+          me.blobs_ok.insert(r.sha256);
+          return;
+        }
+      }
       const std::string why = src_blobs.check(r);
       if (!why.empty()) {
         std::string field(map);
@@ -154,7 +231,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
         throw format_error(ErrorSite{train_in.string(), d.record_id, field},
                            "line " + std::to_string(line_no) + ": " + why);
       }
-      blobs_ok.insert(r.sha256);
+      me.blobs_ok.insert(r.sha256);
+      std::lock_guard<std::mutex> lock(shared_blobs.mu);
+      shared_blobs.ok.insert(r.sha256);
     };
     if (check_blobs) {
       for (const auto& [k, r] : d.observation_refs) blob(r, records::keys::observation_refs, &k);
@@ -162,13 +241,14 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       if (d.nominal_action_chunk_ref) blob(*d.nominal_action_chunk_ref, records::keys::nominal_action_chunk_ref, nullptr);
     }
     if (!check_episodes) return;
+    std::string& episode_key = me.episode_key;
     episode_key.clear();
     if (d.bank_round) episode_key += *d.bank_round;
     episode_key += '/';
     episode_key += d.episode_id;
-    if (episode_key == last_episode_key) return;
+    if (episode_key == me.last_episode_key) return;
     const std::string& key = episode_key;
-    if (!episodes_ok.count(key)) {
+    if (!me.episodes_ok.count(key)) {
       const auto dir = records::source_episode_dir(src, d.episode_id, d.bank_round);
       if (!dir) return;
       const fs::path& ep = *dir;
@@ -178,77 +258,104 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
                            "line " + std::to_string(line_no) + " of " + train_in.string() +
                                ": the record's episode is gone from the source (no " +
                                (fs::is_directory(ep, ec) ? "COMPLETE" : "episode directory") + ")");
-      episodes_ok.insert(key);
+      me.episodes_ok.insert(key);
     }
-    last_episode_key = episode_key;
+    me.last_episode_key = episode_key;
   };
 
-  AdmitStoreSummary out;
   AdmitStats& st = out.stats;
   {
     AtomicLineWriter w(wdir / "train.jsonl");
     const std::string file = train_in.string();
-    records::DerivedRecord d;
-    std::string spelled, target_text;
-    ErrorSite line_site{file, "", ""};  // one site for every line (no allocation per line)
-    CanonicalDerivedReader reader;
-    for_each_line(train_in, [&](std::string_view line, std::size_t line_no) {
-      detail::set_line_record(line_site, line_no);
-      // A canonical line (what derive writes) through the fast parser; any other line (and
-      // every refusal, with its file, line and field) through the general one, which then
-      // also checks whether json.dumps keeps the line's numbers.
-      const bool canonical = reader.read(line, d);
-      bool general_spelled = false;
-      if (!canonical) parse_derived_record_into(line, line_site, d, release ? &general_spelled : nullptr);
-      verify_sources(d, line_no);
-      ++st.input;
-      const AdmissionInput in = admission_input(d, file);
-      if (!keep_record(in, cfg.thresholds)) {
-        if (in.stage == Stage::S3_emergency || in.stage == Stage::POST_crossing) ++st.dropped_stage;
-        else ++st.dropped_failure;
-        return;
-      }
-      const TargetAssignment a = assign_target(in, cfg.mode, cfg.thresholds);
-      d.teacher_target = a.target;
-      if (a.anchored) ++st.anchored;
-      if (a.real_delta) ++st.real_deltas;
-      count_eta(st, d);
-      ++st.kept;
-      // The release's self-check of the written round (§4.5 step 6) on the record as written,
-      // before it is written (the fused pass's check; reading the file back parsed every line twice).
-      const records::DerivedRecord& written = d;
-      verify_round(std::span<const records::DerivedRecord>(&written, 1), cfg, file);
-      add_counts(out.train_counts, count_bank(std::span<const records::DerivedRecord>(&written, 1), 0.0, cfg.thresholds));
-      if (!release) {
-        w.record(d);
-        return;
-      }
-      spelled.clear();
-      if (a.anchored) {
-        target_text = records::python_float_list(a.target);
-        const records::PythonDumpsSet set{records::keys::teacher_target, target_text};
-        records::append_python_dumps(spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), line_site);
-      } else {
-        // Only a written line's numbers are checked (most train lines are dropped).
-        if (canonical ? reader.python_spelled() : general_spelled) {
-          if (const auto plain = detail::plain_dumps(plain_buf, line)) {
-            w.line(*plain);
-            return;
+    const MappedFile in(train_in);
+    const std::string_view text = in.bytes();
+    ordered_chunks<detail::AdmitChunk>(
+        line_chunk_count(text.size(), chunk_bytes), threads,
+        [&](unsigned wk, std::size_t i, detail::AdmitChunk& c, std::size_t first_line) {
+          detail::AdmitWorker& me = workers[wk];
+          records::DerivedRecord& d = me.d;
+          c.clear();
+          me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
+          const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
+          c.line_numbers = visit_lines(text.substr(b, en - b), first_line ? first_line : 1, [&](std::string_view line, std::size_t line_no) {
+            detail::set_line_record(me.line_site, line_no);
+            // A canonical line (what derive writes) through the fast parser; any other line (and
+            // every refusal, with its file, line and field) through the general one, which then
+            // also checks whether json.dumps keeps the line's numbers.
+            const bool canonical = me.reader.read(line, d);
+            bool general_spelled = false;
+            if (!canonical) parse_derived_record_into(line, me.line_site, d, release ? &general_spelled : nullptr);
+            verify_sources(me, d, line_no);
+            ++c.stats.input;
+            const AdmissionInput in_rec = admission_input(d, file);
+            if (!keep_record(in_rec, cfg.thresholds)) {
+              if (in_rec.stage == Stage::S3_emergency || in_rec.stage == Stage::POST_crossing) ++c.stats.dropped_stage;
+              else ++c.stats.dropped_failure;
+              return;
+            }
+            const TargetAssignment a = assign_target(in_rec, cfg.mode, cfg.thresholds);
+            d.teacher_target = a.target;
+            if (a.anchored) ++c.stats.anchored;
+            if (a.real_delta) ++c.stats.real_deltas;
+            count_eta(c.stats, d);
+            ++c.stats.kept;
+            // The release's self-check of the written round (§4.5 step 6) on the record as written,
+            // before it is written (the fused pass's check; reading the file back parsed every line twice).
+            const records::DerivedRecord& written = d;
+            verify_round(std::span<const records::DerivedRecord>(&written, 1), cfg, file);
+            BankCounts one = count_bank(std::span<const records::DerivedRecord>(&written, 1), 0.0, cfg.thresholds);
+            c.mass.emplace_back(one.triggered_weight_mass, one.weight_mass);
+            one.triggered_weight_mass = one.weight_mass = 0.0;
+            add_counts(c.counts, one);
+            if (!release) {
+              me.spelled.clear();
+              append_derived_json(me.spelled, d);
+              c.line(me.spelled);
+              return;
+            }
+            me.spelled.clear();
+            if (a.anchored) {
+              me.target_text = records::python_float_list(a.target);
+              const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
+              records::append_python_dumps(me.spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), me.line_site);
+            } else {
+              // Only a written line's numbers are checked (most train lines are dropped).
+              if (canonical ? me.reader.python_spelled() : general_spelled) {
+                if (const auto plain = detail::plain_dumps(me.plain_buf, line)) {
+                  c.line(*plain);
+                  return;
+                }
+              }
+              // Numbers or strings json.dumps re-spells: the token-by-token path.
+              records::append_python_dumps(me.spelled, line, {}, me.line_site);
+            }
+            c.line(me.spelled);
+          });
+        },
+        [&](std::size_t i, const detail::AdmitChunk& c) {
+          // In file order: the chunk's lines, its counts, its weight terms one by one.
+          w.lines_block(c.out, c.written);
+          st.input += c.stats.input;
+          st.kept += c.stats.kept;
+          st.dropped_stage += c.stats.dropped_stage;
+          st.dropped_failure += c.stats.dropped_failure;
+          st.anchored += c.stats.anchored;
+          st.real_deltas += c.stats.real_deltas;
+          for (std::size_t k = 0; k < st.eta_buckets.size(); ++k) st.eta_buckets[k] += c.stats.eta_buckets[k];
+          add_counts(out.train_counts, c.counts);
+          for (const auto& [tm, wm] : c.mass) {
+            out.train_counts.triggered_weight_mass += tm;
+            out.train_counts.weight_mass += wm;
           }
-        }
-        // Numbers or strings json.dumps re-spells: the token-by-token path.
-        records::append_python_dumps(spelled, line, {}, line_site);
-      }
-      w.line(spelled);
-    });
+          in.release(line_chunk_start(text, chunk_bytes, i), line_chunk_start(text, chunk_bytes, i + 1));
+          return c.line_numbers;
+        });
     if (w.lines() != st.kept)
       throw format_error(ErrorSite{(wdir / "train.jsonl").string(), "", ""},
                          "self-check: wrote " + std::to_string(w.lines()) + " lines for " + std::to_string(st.kept) +
                              " admitted records");
     w.commit();
   }
-  if (fs::is_regular_file(wdir / "validation.jsonl"))
-    for_each_line(wdir / "validation.jsonl", [&](std::string_view, std::size_t) { ++out.validation_records; });
 
   if (auto w = eta_histogram_warning(st)) out.warnings.push_back(*w);
   nlohmann::json eta = nlohmann::json::object();

@@ -56,6 +56,18 @@ class AtomicLineWriter {
     if (buffer_.size() >= kFlushBytes) flush();
   }
 
+  /// `n` whole lines at once (`text` is their bytes, each line ending in '\n').
+  void lines_block(std::string_view text, std::size_t n) {
+    if (buffer_.size() + text.size() < kFlushBytes) {
+      buffer_.append(text);
+    } else {
+      flush();
+      if (!text.empty() && std::fwrite(text.data(), 1, text.size(), file_) != text.size())
+        throw io_error(ErrorSite{tmp_.string(), "", ""}, "write failed (disk full?)");
+    }
+    lines_ += n;
+  }
+
   void record(const records::DerivedRecord& d) {
     scratch_.clear();
     append_derived_json(scratch_, d);

@@ -28,6 +28,11 @@ struct AdmitConfig {
   /// e.g. one written before markers existed (`failbank admit --force`). A destination
   /// overlapping the source is still refused.
   bool replace_unmarked = false;
+  /// admit_store: threads reading the fold files in chunks (0 = std::thread::hardware_concurrency()).
+  /// The output bytes, counts and errors do not depend on it (admit/line_chunks.hpp).
+  unsigned threads = 0;
+  /// admit_store: bytes per chunk of a fold file (cut at line starts); tests make it small.
+  std::size_t chunk_bytes = std::size_t{4} << 20;
 };
 
 /// The stage of a derived record; an unknown string is a format_error naming record and field.
