@@ -14,6 +14,8 @@
 // target replaces executed_action in place, the fold's other files are copied, and no
 // admission.json is added. Same records and values as the default mode.
 #include <algorithm>
+#include <cstdint>
+#include <cstring>
 #include <filesystem>
 #include <optional>
 #include <string>
@@ -25,6 +27,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/admit/admit_scan.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/line_chunks.hpp"
@@ -77,11 +80,25 @@ inline void add_counts(BankCounts& to, const BankCounts& c) {
 
 namespace detail {
 
+/// A set of blob digests (lower-case hex, uniformly random) looked up by view: the hash is the
+/// digest's first 16 characters, not a pass over all 64.
+struct DigestHash {
+  using is_transparent = void;
+  std::size_t operator()(std::string_view s) const noexcept {
+    if (s.size() < 16) return std::hash<std::string_view>{}(s);
+    std::uint64_t a = 0, b = 0;
+    std::memcpy(&a, s.data(), 8);
+    std::memcpy(&b, s.data() + 8, 8);
+    return static_cast<std::size_t>((a ^ (b * 0x9E3779B97F4A7C15ULL)) * 0xBF58476D1CE4E5B9ULL ^ s.size());
+  }
+};
+using DigestSet = std::unordered_set<std::string, DigestHash, std::equal_to<>>;
+
 /// Blobs that passed their check, shared by admit's workers: each worker first asks its own
 /// set (no lock), then this one, and hashes a blob only when neither has it.
 struct SharedBlobsOk {
   std::mutex mu;
-  std::unordered_set<std::string> ok;
+  DigestSet ok;
 };
 
 /// One chunk of a fold file's lines, computed by a worker of admit_store: the lines it writes
@@ -113,9 +130,12 @@ struct AdmitChunk {
 struct AdmitWorker {
   records::DerivedRecord d;
   CanonicalDerivedReader reader;
+  ScannedDerived scanned;
+  CanonicalAdmitReader scanner;
   std::string spelled, target_text, plain_buf;
   ErrorSite line_site;
-  std::unordered_set<std::string> blobs_ok, episodes_ok;
+  DigestSet blobs_ok;
+  std::unordered_set<std::string> episodes_ok;
   std::string last_episode_key, episode_key;
 };
 }  // namespace detail
@@ -174,7 +194,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
             c.line_numbers = visit_lines(text.substr(b, en - b), first_line ? first_line : 1, [&](std::string_view line, std::size_t n) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
-              if (me.reader.read(line, me.d) && me.reader.python_spelled()) {
+              if (me.scanner.scan(line, me.scanned) && me.scanner.python_spelled()) {
                 if (const auto plain = detail::plain_dumps(me.plain_buf, line)) {
                   c.line(*plain);
                   return;
@@ -213,10 +233,10 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     // literal + "." + k, hence appended in place).
     auto blob = [&](const records::BlobRef& r, std::string_view map, const std::string* key) {
       if (r.sha256.empty() && r.path.empty()) return;
-      if (me.blobs_ok.count(r.sha256)) return;
+      if (me.blobs_ok.find(std::string_view(r.sha256)) != me.blobs_ok.end()) return;
       {
         std::lock_guard<std::mutex> lock(shared_blobs.mu);
-        if (shared_blobs.ok.count(r.sha256)) {
+        if (shared_blobs.ok.find(std::string_view(r.sha256)) != shared_blobs.ok.end()) {
           me.blobs_ok.insert(r.sha256);
           return;
         }
@@ -263,6 +283,108 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     me.last_episode_key = episode_key;
   };
 
+  // The scanned line's sources (the same checks as verify_sources); false where a check fails,
+  // and the caller then takes the full path, which refuses the line naming the field.
+  auto sources_ok = [&](detail::AdmitWorker& me, const ScannedDerived& s) {
+    if (check_blobs)
+      for (const ScannedBlob& b : s.blobs) {
+        if (b.sha256.empty() && b.path.empty()) continue;
+        if (me.blobs_ok.find(b.sha256) != me.blobs_ok.end()) continue;
+        {
+          std::lock_guard<std::mutex> lock(shared_blobs.mu);
+          if (shared_blobs.ok.find(b.sha256) != shared_blobs.ok.end()) {
+            me.blobs_ok.emplace(b.sha256);
+            continue;
+          }
+        }
+        records::BlobRef r;
+        r.sha256.assign(b.sha256);
+        r.path.assign(b.path);
+        r.nbytes = b.nbytes;
+        if (!src_blobs.check(r).empty()) return false;
+        me.blobs_ok.emplace(b.sha256);
+        std::lock_guard<std::mutex> lock(shared_blobs.mu);
+        shared_blobs.ok.emplace(b.sha256);
+      }
+    if (!check_episodes) return true;
+    std::string& episode_key = me.episode_key;
+    episode_key.clear();
+    if (s.bank_round) episode_key += *s.bank_round;
+    episode_key += '/';
+    episode_key += s.episode_id;
+    if (episode_key == me.last_episode_key) return true;
+    if (!me.episodes_ok.count(episode_key)) {
+      std::optional<std::string> round;
+      if (s.bank_round) round.emplace(*s.bank_round);
+      const auto dir = records::source_episode_dir(src, std::string(s.episode_id), round);
+      if (!dir) return true;
+      std::error_code ec;
+      if (!fs::is_regular_file(*dir / records::kCompleteFile, ec)) return false;
+      me.episodes_ok.insert(episode_key);
+    }
+    me.last_episode_key = episode_key;
+    return true;
+  };
+  // Stage 2b on a scanned line: what the full path below does, from the scanned fields. False
+  // (nothing counted, nothing written) where the full path must run: an unknown stage, a source
+  // check that fails.
+  auto admit_scanned = [&](detail::AdmitWorker& me, detail::AdmitChunk& c, std::string_view line,
+                           const std::string& file) {
+    const ScannedDerived& s = me.scanned;
+    const auto stage = parse_stage(s.curriculum_stage);
+    if (!stage || !sources_ok(me, s)) return false;
+    ++c.stats.input;
+    const AdmissionInput in_rec{*stage, s.eventual_success, s.formal_triggered, s.nominal_action, s.teacher_target};
+    if (!keep_record(in_rec, cfg.thresholds)) {
+      if (*stage == Stage::S3_emergency || *stage == Stage::POST_crossing) ++c.stats.dropped_stage;
+      else ++c.stats.dropped_failure;
+      return true;
+    }
+    const TargetAssignment a = assign_target(in_rec, cfg.mode, cfg.thresholds);
+    if (a.anchored) ++c.stats.anchored;
+    if (a.real_delta) ++c.stats.real_deltas;
+    if (s.triggered)
+      if (const auto b = eta_bucket_index(s.bucket)) ++c.stats.eta_buckets[*b];
+    ++c.stats.kept;
+    // verify_round and count_bank of the record as written (its target assigned).
+    detail::verify_admitted(*stage, s.eventual_success, s.triggered, s.nominal_action, a.target, cfg, file, s.record_id);
+    BankCounts one;
+    one.records = 1;
+    one.by_stage[static_cast<std::size_t>(*stage)] += 1;
+    if (s.triggered) {
+      ++one.triggered;
+      one.triggered_weight_mass += s.weight;
+      if (residual_norm(s.nominal_action, a.target, cfg.thresholds.max_translation) > cfg.thresholds.target_identity_eps)
+        ++one.corrected_targets;
+    }
+    if (s.quiet) ++one.quiet;
+    if (!s.eventual_success) ++one.from_failed_episodes;
+    one.weight_mass += s.triggered ? s.weight : 0.0;  // record_weight with λ_q = 0
+    c.mass.emplace_back(one.triggered_weight_mass, one.weight_mass);
+    one.triggered_weight_mass = one.weight_mass = 0.0;
+    add_counts(c.counts, one);
+    me.spelled.clear();
+    if (!release) {
+      // The paper spelling is written from the whole record (read only for the written lines).
+      if (!me.reader.read(line, me.d)) parse_derived_record_into(line, me.line_site, me.d);
+      me.d.teacher_target = a.target;
+      append_derived_json(me.spelled, me.d);
+    } else if (a.anchored) {
+      me.target_text = records::python_float_list(a.target);
+      const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
+      records::append_python_dumps(me.spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), me.line_site);
+    } else {
+      if (me.scanner.python_spelled())
+        if (const auto plain = detail::plain_dumps(me.plain_buf, line)) {
+          c.line(*plain);
+          return true;
+        }
+      records::append_python_dumps(me.spelled, line, {}, me.line_site);
+    }
+    c.line(me.spelled);
+    return true;
+  };
+
   AdmitStats& st = out.stats;
   {
     AtomicLineWriter w(wdir / "train.jsonl");
@@ -279,6 +401,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
           const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
           c.line_numbers = visit_lines(text.substr(b, en - b), first_line ? first_line : 1, [&](std::string_view line, std::size_t line_no) {
             detail::set_line_record(me.line_site, line_no);
+            if (me.scanner.scan(line, me.scanned) && admit_scanned(me, c, line, file)) return;
             // A canonical line (what derive writes) through the fast parser; any other line (and
             // every refusal, with its file, line and field) through the general one, which then
             // also checks whether json.dumps keeps the line's numbers.

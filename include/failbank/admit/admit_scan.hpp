@@ -1,0 +1,303 @@
+#pragma once
+// admit's fast path over a canonical derived line: the grammar of CanonicalDerivedParser
+// (admit/derived_parse.hpp), matched byte for byte, so it accepts exactly the lines that parser
+// accepts, but it keeps only what Stage 2b reads (stage, success, the two triggered flags,
+// nominal and target, η and its bucket, ids, and the blob references for the source check), as
+// views into the line, and converts only those numbers. Every other number is checked the way
+// the full parser checks it (JSON grammar, finite: a token without exponent of at most 24 bytes
+// is always a finite normal double, any other one is converted) and noted, so whether json.dumps
+// keeps the line's numbers is decided, converting them then, only for a line that is written.
+// Admit writes ~45 % of the lines it reads; the full parse copied ~50 strings and converted
+// ~45 numbers of every line.
+//
+// Contract (tests/admit/admit_scan.test.cpp): scan(line) == true exactly when
+// CanonicalDerivedReader::read(line) == true, and the fields equal that record's; a line it
+// declines goes to the full parsers, which give every refusal with its file, line and field.
+#include <charconv>
+#include <cstdint>
+#include <cstring>
+#include <optional>
+#include <string_view>
+#include <vector>
+
+#include "failbank/admit/derived_parse.hpp"
+#include "failbank/records/canonical_raw_step.hpp"
+#include "failbank/records/python_float.hpp"
+#include "failbank/records/schema.hpp"
+
+namespace failbank::admit {
+
+/// One blob reference of a scanned line, as views (what the source check reads).
+struct ScannedBlob {
+  std::string_view key;  ///< its map key (empty for nominal_action_chunk_ref)
+  std::string_view sha256, path;
+  std::int64_t nbytes = 0;
+  bool in_raw_map = false;  ///< raw_observation_refs (else observation_refs, or the chunk ref)
+  bool chunk = false;       ///< nominal_action_chunk_ref
+};
+
+/// What Stage 2b reads of a derived line (views valid while the line is).
+struct ScannedDerived {
+  std::string_view record_id, episode_id, curriculum_stage, bucket;
+  std::optional<std::string_view> bank_round;
+  bool eventual_success = false, formal_triggered = false, triggered = false, quiet = false;
+  Action nominal_action = Action::Zero();
+  Action teacher_target = Action::Zero();
+  double weight = 0.0;
+  std::vector<ScannedBlob> blobs;  ///< nominal_action_chunk_ref (if not null), observation_refs, raw_observation_refs
+};
+
+namespace detail {
+
+/// The number tokens of a scanned line; a value is converted when the scan needed it, else on
+/// the spelling check.
+struct LazyNumberTokens {
+  struct Token {
+    const char* text;
+    std::uint32_t size;
+    bool has_value;
+    double value;
+  };
+  std::vector<Token> tokens;
+  bool minus_zero_int = false;
+  const char* line_end = nullptr;
+  void clear(const char* end) {
+    tokens.clear();
+    minus_zero_int = false;
+    line_end = end;
+  }
+  /// NumberTokens::python_spelled on the same tokens (values converted as finite() converts).
+  bool python_spelled() const {
+    if (minus_zero_int) return false;
+    auto& floats = records::detail::FloatReprCache::local();
+    for (const Token& t : tokens) {
+      const std::string_view text(t.text, t.size);
+      if (text.find_first_of(".eE") == std::string_view::npos) {
+        if (text == "-0") return false;
+        continue;
+      }
+      double v = t.value;
+      if (!t.has_value) {
+        const char* p = t.text;
+        if (!records::detail::decimal_to_double(p, t.text + t.size, v) || p != t.text + t.size) {
+          const auto r = std::from_chars(t.text, t.text + t.size, v);
+          if (r.ec != std::errc()) return false;  // (checked finite by the scan; never here)
+        }
+      }
+      if (!floats.spells(v, text, static_cast<std::size_t>(line_end - t.text))) return false;
+    }
+    return true;
+  }
+};
+
+class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
+ public:
+  CanonicalAdmitScanner(std::string_view line, LazyNumberTokens& numbers) : CanonicalStepParser(line), numbers_(numbers) {
+    numbers_.clear(line.data() + line.size());
+  }
+  bool scan(ScannedDerived& s) {
+    try {
+      record(s);
+      return true;
+    } catch (const NotCanonical&) {
+      return false;
+    }
+  }
+
+ private:
+  double py_number() {
+    const char* start = p_;
+    const double v = finite();
+    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(p_ - start), true, v});
+    return v;
+  }
+  /// A number whose value admit does not read: the full parser's checks without the conversion.
+  void lazy_number() {
+    const char* start = p_;
+    scan_number();
+    const auto n = static_cast<std::size_t>(p_ - start);
+    if (n > 24 || std::memchr(start, 'e', n) || std::memchr(start, 'E', n)) {
+      p_ = start;
+      const double v = finite();  // misses where the full parser's finite() misses
+      numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), true, v});
+      return;
+    }
+    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), false, 0.0});
+  }
+  void lazy_opt_number() {
+    if (!null()) lazy_number();
+  }
+  void py_integer() {
+    if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;
+    integer();
+  }
+  std::int64_t py_integer_value() {
+    if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;
+    return integer();
+  }
+  template <int N>
+  void py_vec(Eigen::Matrix<double, N, 1>& v) {
+    ch('[');
+    for (int i = 0; i < N; ++i) {
+      if (i) ch(',');
+      v(i) = py_number();
+    }
+    ch(']');
+  }
+  template <int N>
+  void lazy_vec() {
+    ch('[');
+    for (int i = 0; i < N; ++i) {
+      if (i) ch(',');
+      lazy_number();
+    }
+    ch(']');
+  }
+  void blob(ScannedBlob& b) {
+    namespace K = records::keys;
+    first_key(K::dtype); plain_string();
+    next_key(K::kind); plain_string();
+    next_key(K::nbytes); b.nbytes = py_integer_value();
+    next_key(K::path); b.path = plain_string();
+    next_key(K::sha256); b.sha256 = plain_string();
+    next_key(K::shape);
+    ch('[');
+    if (!at(']')) {
+      for (;;) {
+        py_integer();
+        if (!at(',')) break;
+        ++p_;
+      }
+    }
+    ch(']');
+    ch('}');
+  }
+  void blobs(std::vector<ScannedBlob>& out, bool raw) {
+    ch('{');
+    if (at('}')) {
+      ++p_;
+      return;
+    }
+    std::string_view prev;
+    for (bool first = true;; first = false) {
+      const std::string_view k = plain_string();
+      if (!first && !key_before(prev, k)) miss();
+      prev = k;
+      ch(':');
+      ScannedBlob& b = out.emplace_back();
+      b.key = k;
+      b.in_raw_map = raw;
+      blob(b);
+      if (at(',')) {
+        ++p_;
+        continue;
+      }
+      ch('}');
+      return;
+    }
+  }
+  void window() {
+    namespace K = records::keys;
+    first_key(K::any_cost); boolean();
+    next_key(K::available_steps); py_integer();
+    next_key(K::horizon); py_integer();
+    next_key(K::margin_delta); lazy_opt_number();
+    next_key(K::min_barrier); lazy_opt_number();
+    next_key(K::progress_delta); lazy_number();
+    next_key(K::trigger_count); py_integer();
+    ch('}');
+  }
+  void record(ScannedDerived& s) {
+    namespace K = records::keys;
+    s.blobs.clear();
+    first_key(K::aftermath);
+    first_key(K::available_steps); py_integer();
+    next_key(K::k); py_integer();
+    next_key(K::progress_delta); lazy_number();
+    next_key(K::recovery); boolean();
+    next_key(K::repeated_trigger_rate); lazy_number();
+    next_key(K::stalled); boolean();
+    ch('}');
+    ch(',');
+    if (end_ - p_ > 13 && p_[1] == 'b') {  // "bank_round": after the merge
+      key(K::bank_round);
+      if (null()) s.bank_round.reset();
+      else s.bank_round = plain_string();
+      ch(',');
+    } else {
+      s.bank_round.reset();
+    }
+    key(K::curriculum_stage); s.curriculum_stage = plain_string();
+    next_key(K::episode_id); s.episode_id = plain_string();
+    next_key(K::eventual_success); s.eventual_success = boolean();
+    next_key(K::teacher_target); py_vec<kActionDim>(s.teacher_target);
+    next_key(K::formal_projection);
+    first_key(K::active_constraints); py_integer();
+    next_key(K::min_barrier); lazy_opt_number();
+    next_key(K::status); plain_string();
+    next_key(K::translation); lazy_vec<3>();
+    next_key(K::triggered); s.formal_triggered = boolean();
+    ch('}');
+    next_key(K::infer_call_index);
+    if (!null()) py_integer();
+    next_key(K::nominal_action); py_vec<kActionDim>(s.nominal_action);
+    next_key(K::nominal_action_chunk_ref);
+    if (!null()) {
+      ScannedBlob& b = s.blobs.emplace_back();
+      b.chunk = true;
+      blob(b);
+    }
+    next_key(K::observation_refs); blobs(s.blobs, false);
+    next_key(K::offset); plain_string();
+    next_key(K::outcomes);
+    first_key(K::H1); window();
+    next_key(K::H2); window();
+    next_key(K::H4); window();
+    ch('}');
+    next_key(K::quiet); s.quiet = boolean();
+    next_key(K::raw_observation_refs); blobs(s.blobs, true);
+    next_key(K::record_id); s.record_id = plain_string();
+    next_key(K::risk_threshold); lazy_number();
+    next_key(K::schema_version);
+    if (plain_string() != records::kDerivedSchemaVersion) miss();
+    next_key(K::step_index); py_integer();
+    next_key(K::steps_to_first_risk);
+    if (!null()) py_integer();
+    next_key(K::teacher);
+    first_key(K::bucket); s.bucket = plain_string();
+    next_key(K::formula_version); plain_string();
+    next_key(K::forward_min_barrier_h1); lazy_opt_number();
+    next_key(K::forward_safety); lazy_number();
+    next_key(K::gate); boolean();
+    next_key(K::progress_preservation); lazy_number();
+    next_key(K::recovery);
+    if (at('t') || at('f')) boolean();
+    else lazy_number();
+    next_key(K::score); lazy_number();
+    next_key(K::uses_critic_prediction); boolean();
+    next_key(K::weight); s.weight = py_number();
+    ch('}');
+    next_key(K::triggered); s.triggered = boolean();
+    ch('}');
+    if (p_ != end_) miss();
+  }
+
+  LazyNumberTokens& numbers_;
+};
+
+}  // namespace detail
+
+/// Scans canonical derived lines one after another, keeping its scratch between lines.
+class CanonicalAdmitReader {
+ public:
+  /// True: `s` holds the line's fields (see the header comment). False: not canonical; the
+  /// caller runs the full parsers. Never throws on bad input.
+  bool scan(std::string_view line, ScannedDerived& s) { return detail::CanonicalAdmitScanner(line, numbers_).scan(s); }
+  /// After a successful scan (while its line is alive): whether json.dumps keeps every number.
+  bool python_spelled() const { return numbers_.python_spelled(); }
+
+ private:
+  detail::LazyNumberTokens numbers_;
+};
+
+}  // namespace failbank::admit
