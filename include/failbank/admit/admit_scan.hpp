@@ -114,9 +114,27 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
   /// A number whose value admit does not read: the full parser's checks without the conversion.
   void lazy_number() {
     const char* start = p_;
-    scan_number();
+    // scan_number's grammar, noting an exponent.
+    if (at('-')) ++p_;
+    if (p_ >= end_) miss();
+    if (*p_ == '0') ++p_;
+    else if (*p_ >= '1' && *p_ <= '9') {
+      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+    } else miss();
+    if (at('.')) {
+      ++p_;
+      if (p_ >= end_ || *p_ < '0' || *p_ > '9') miss();
+      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+    }
+    const bool exponent = at('e') || at('E');
+    if (exponent) {
+      ++p_;
+      if (at('+') || at('-')) ++p_;
+      if (p_ >= end_ || *p_ < '0' || *p_ > '9') miss();
+      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+    }
     const auto n = static_cast<std::size_t>(p_ - start);
-    if (n > 24 || std::memchr(start, 'e', n) || std::memchr(start, 'E', n)) {
+    if (exponent || n > 24) {
       p_ = start;
       const double v = finite();  // misses where the full parser's finite() misses
       numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), true, v});

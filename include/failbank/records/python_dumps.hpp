@@ -14,10 +14,15 @@
 #include <charconv>
 #include <cmath>
 #include <cstddef>
+#include <cstdint>
 #include <cstring>
 #include <span>
 #include <string>
 #include <string_view>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include <nlohmann/json.hpp>
 
@@ -239,6 +244,54 @@ inline std::size_t python_dumps_plain(char* out, std::string_view line) {
   char* o = out;
   const char* p = line.data();
   const char* const end = p + line.size();
+#if defined(__SSE2__)
+  // 64 bytes at a time while the line has no escape, no whitespace outside strings and only
+  // printable ASCII below DEL (a canonical line; the loop below does any other): with no
+  // backslash, a byte is inside a string iff an odd number of quotes precede it (the prefix XOR
+  // of the quote bits), so the structural ',' and ':' are found without walking the strings,
+  // and the segments between them are copied 16 bytes at a time. Reads stay below `end` (a
+  // block is taken only with 16 bytes after it), and writes stay inside `out` (1.5 bytes per
+  // byte read, plus 16).
+  {
+    const char* base = p;
+    bool in_string = false;
+    auto bits = [](__m128i m) { return static_cast<std::uint64_t>(static_cast<unsigned>(_mm_movemask_epi8(m))); };
+    while (end - base >= 64 + 16) {
+      std::uint64_t quote = 0, sep = 0, odd = 0, space = 0;
+      for (int k = 0; k < 4; ++k) {
+        const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + 16 * k));
+        quote |= bits(_mm_cmpeq_epi8(v, _mm_set1_epi8('"'))) << (16 * k);
+        sep |= bits(_mm_or_si128(_mm_cmpeq_epi8(v, _mm_set1_epi8(',')), _mm_cmpeq_epi8(v, _mm_set1_epi8(':')))) << (16 * k);
+        // '\\', DEL, control bytes and >= 0x80 (negative as signed bytes), anywhere: leave the fast loop.
+        odd |= bits(_mm_or_si128(_mm_or_si128(_mm_cmpeq_epi8(v, _mm_set1_epi8('\\')), _mm_cmpeq_epi8(v, _mm_set1_epi8(0x7f))),
+                                 _mm_cmplt_epi8(v, _mm_set1_epi8(0x20))))
+               << (16 * k);
+        space |= bits(_mm_cmpeq_epi8(v, _mm_set1_epi8(' '))) << (16 * k);
+      }
+      std::uint64_t inside = quote;
+      inside ^= inside << 1;
+      inside ^= inside << 2;
+      inside ^= inside << 4;
+      inside ^= inside << 8;
+      inside ^= inside << 16;
+      inside ^= inside << 32;
+      if (in_string) inside = ~inside;
+      // A space outside strings (json.dumps drops it), or any odd byte: the loop below from p.
+      if (odd | (space & ~inside)) break;
+      for (std::uint64_t s = sep & ~inside; s; s &= s - 1) {
+        const char* at = base + __builtin_ctzll(s);
+        const auto n = static_cast<std::size_t>(at + 1 - p);  // the segment and its separator
+        for (std::size_t i = 0; i < n; i += 16)
+          _mm_storeu_si128(reinterpret_cast<__m128i*>(o + i), _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + i)));
+        o += n;
+        *o++ = ' ';
+        p = at + 1;
+      }
+      in_string = (inside >> 63) != 0;
+      base += 64;
+    }
+  }
+#endif
   while (p < end) {
     const char c = *p;
     if (c == '"') {
