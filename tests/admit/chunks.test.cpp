@@ -234,6 +234,8 @@ TEST_CASE("the admit scan accepts exactly the canonical lines and reads their fi
       }
       ++accepted;
       REQUIRE(scanner.python_spelled() == reader.python_spelled());
+      scanner.values(s);
+      REQUIRE(scanner.python_spelled() == reader.python_spelled());  // (values() memoised, same verdict)
       REQUIRE(s.record_id == d.record_id);
       REQUIRE(s.episode_id == d.episode_id);
       REQUIRE(s.curriculum_stage == d.curriculum_stage);

@@ -10,9 +10,11 @@
 // Admit writes ~45 % of the lines it reads; the full parse copied ~50 strings and converted
 // ~45 numbers of every line.
 //
-// Contract (tests/admit/admit_scan.test.cpp): scan(line) == true exactly when
-// CanonicalDerivedReader::read(line) == true, and the fields equal that record's; a line it
-// declines goes to the full parsers, which give every refusal with its file, line and field.
+// Contract (tests/admit/chunks.test.cpp): scan(line) == true exactly when
+// CanonicalDerivedReader::read(line) == true, and the fields equal that record's (nominal,
+// target and η once values() converted them: most lines are dropped by their stage or outcome
+// alone); a line it declines goes to the full parsers, which give every refusal with its file,
+// line and field.
 #include <charconv>
 #include <cstdint>
 #include <cstring>
@@ -43,7 +45,7 @@ struct ScannedDerived {
   bool eventual_success = false, formal_triggered = false, triggered = false, quiet = false;
   Action nominal_action = Action::Zero();
   Action teacher_target = Action::Zero();
-  double weight = 0.0;
+  double weight = 0.0;  ///< nominal_action, teacher_target and weight: set by CanonicalAdmitReader::values
   std::vector<ScannedBlob> blobs;  ///< nominal_action_chunk_ref (if not null), observation_refs, raw_observation_refs
 };
 
@@ -55,12 +57,14 @@ struct LazyNumberTokens {
   struct Token {
     const char* text;
     std::uint32_t size;
+    bool is_float;  ///< has a fraction or an exponent
     bool has_value;
     double value;
   };
   std::vector<Token> tokens;
   bool minus_zero_int = false;
   const char* line_end = nullptr;
+  std::size_t nominal = 0, target = 0, weight = 0;  ///< token indexes of the values admit may read
   void clear(const char* end) {
     tokens.clear();
     minus_zero_int = false;
@@ -72,29 +76,59 @@ struct LazyNumberTokens {
     auto& floats = records::detail::FloatReprCache::local();
     for (const Token& t : tokens) {
       const std::string_view text(t.text, t.size);
-      if (text.find_first_of(".eE") == std::string_view::npos) {
+      if (!t.is_float) {
         if (text == "-0") return false;
         continue;
       }
-      double v = t.value;
-      if (!t.has_value) {
-        const char* p = t.text;
-        if (!records::detail::decimal_to_double(p, t.text + t.size, v) || p != t.text + t.size) {
-          const auto r = std::from_chars(t.text, t.text + t.size, v);
-          if (r.ec != std::errc()) return false;  // (checked finite by the scan; never here)
-        }
-      }
+      const double v = t.has_value ? t.value : value_of(t);
       if (!floats.spells(v, text, static_cast<std::size_t>(line_end - t.text))) return false;
     }
     return true;
   }
+  /// The token's double, as CanonicalStepParser::finite converts it (the scan checked it is finite).
+  static double value_of(const Token& t) {
+    double v = 0.0;
+    const char* p = t.text;
+    if (records::detail::decimal_to_double(p, t.text + t.size, v) && p == t.text + t.size) return v;
+    std::from_chars(t.text, t.text + t.size, v);
+    return v;
+  }
+  static bool float_text(const char* p, std::size_t n) {
+    for (std::size_t i = 0; i < n; ++i)
+      if (p[i] == '.' || p[i] == 'e' || p[i] == 'E') return true;
+    return false;
+  }
 };
+
+/// The first byte at or after `p` that is not an ASCII digit (or `end`), eight bytes at a time
+/// (a float's 17 digits are 2 steps, not 17). SWAR: a byte is a digit iff its high nibble is 3
+/// and adding 6 keeps it 3; a carry out of a non-digit byte only reaches the bytes after it.
+inline const char* skip_digits(const char* p, const char* end) {
+  constexpr std::uint64_t hi = 0xF0F0F0F0F0F0F0F0ULL, threes = 0x3030303030303030ULL, low7 = 0x7F7F7F7F7F7F7F7FULL;
+  while (end - p >= 8) {
+    std::uint64_t w = 0;
+    std::memcpy(&w, p, 8);
+    const std::uint64_t m = ((w & hi) ^ threes) | (((w + 0x0606060606060606ULL) & hi) ^ threes);  // 0 bytes: digits
+    if (m == 0) {
+      p += 8;
+      continue;
+    }
+    const std::uint64_t nonzero = (((m & low7) + low7) | m) & ~low7;  // bit 7 of each non-digit byte
+    return p + (__builtin_ctzll(nonzero) >> 3);
+  }
+  while (p < end && *p >= '0' && *p <= '9') ++p;
+  return p;
+}
 
 class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
  public:
-  CanonicalAdmitScanner(std::string_view line, LazyNumberTokens& numbers) : CanonicalStepParser(line), numbers_(numbers) {
+  /// With `prefix`, the line is the start of `line` up to a '\n' (or its end), and length()
+  /// says where it ended.
+  CanonicalAdmitScanner(std::string_view line, LazyNumberTokens& numbers, bool prefix = false)
+      : CanonicalStepParser(line), numbers_(numbers), start_(line.data()), prefix_(prefix) {
     numbers_.clear(line.data() + line.size());
   }
+  std::size_t length() const { return static_cast<std::size_t>(p_ - start_); }
   bool scan(ScannedDerived& s) {
     try {
       record(s);
@@ -105,11 +139,10 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
   }
 
  private:
-  double py_number() {
-    const char* start = p_;
-    const double v = finite();
-    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(p_ - start), true, v});
-    return v;
+  /// A number whose value admit may read: noted with its token index, converted on demand.
+  std::size_t value_number() {
+    lazy_number();
+    return numbers_.tokens.size() - 1;
   }
   /// A number whose value admit does not read: the full parser's checks without the conversion.
   void lazy_number() {
@@ -119,12 +152,13 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     if (p_ >= end_) miss();
     if (*p_ == '0') ++p_;
     else if (*p_ >= '1' && *p_ <= '9') {
-      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+      p_ = skip_digits(p_ + 1, end_);
     } else miss();
-    if (at('.')) {
+    const bool fraction = at('.');
+    if (fraction) {
       ++p_;
       if (p_ >= end_ || *p_ < '0' || *p_ > '9') miss();
-      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+      p_ = skip_digits(p_ + 1, end_);
     }
     const bool exponent = at('e') || at('E');
     if (exponent) {
@@ -137,10 +171,10 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     if (exponent || n > 24) {
       p_ = start;
       const double v = finite();  // misses where the full parser's finite() misses
-      numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), true, v});
+      numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), LazyNumberTokens::float_text(start, n), true, v});
       return;
     }
-    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), false, 0.0});
+    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), fraction, false, 0.0});
   }
   void lazy_opt_number() {
     if (!null()) lazy_number();
@@ -153,14 +187,15 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;
     return integer();
   }
-  template <int N>
-  void py_vec(Eigen::Matrix<double, N, 1>& v) {
+  std::size_t value_vec7() {
     ch('[');
-    for (int i = 0; i < N; ++i) {
+    const std::size_t first = numbers_.tokens.size();
+    for (int i = 0; i < kActionDim; ++i) {
       if (i) ch(',');
-      v(i) = py_number();
+      lazy_number();
     }
     ch(']');
+    return first;
   }
   template <int N>
   void lazy_vec() {
@@ -177,7 +212,16 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     next_key(K::kind); plain_string();
     next_key(K::nbytes); b.nbytes = py_integer_value();
     next_key(K::path); b.path = plain_string();
-    next_key(K::sha256); b.sha256 = plain_string();
+    next_key(K::sha256);
+    // The digest is (in every store) the path's bytes after "xx/": equal bytes are a plain
+    // string as the path is, so only its closing quote is looked at.
+    if (b.path.size() >= 67 && end_ - p_ >= 66 && p_[0] == '"' && p_[65] == '"' &&
+        std::memcmp(p_ + 1, b.path.data() + 3, 64) == 0) {
+      b.sha256 = std::string_view(p_ + 1, 64);
+      p_ += 66;
+    } else {
+      b.sha256 = plain_string();
+    }
     next_key(K::shape);
     ch('[');
     if (!at(']')) {
@@ -248,7 +292,7 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     key(K::curriculum_stage); s.curriculum_stage = plain_string();
     next_key(K::episode_id); s.episode_id = plain_string();
     next_key(K::eventual_success); s.eventual_success = boolean();
-    next_key(K::teacher_target); py_vec<kActionDim>(s.teacher_target);
+    next_key(K::teacher_target); numbers_.target = value_vec7();
     next_key(K::formal_projection);
     first_key(K::active_constraints); py_integer();
     next_key(K::min_barrier); lazy_opt_number();
@@ -258,7 +302,7 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     ch('}');
     next_key(K::infer_call_index);
     if (!null()) py_integer();
-    next_key(K::nominal_action); py_vec<kActionDim>(s.nominal_action);
+    next_key(K::nominal_action); numbers_.nominal = value_vec7();
     next_key(K::nominal_action_chunk_ref);
     if (!null()) {
       ScannedBlob& b = s.blobs.emplace_back();
@@ -293,14 +337,16 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     else lazy_number();
     next_key(K::score); lazy_number();
     next_key(K::uses_critic_prediction); boolean();
-    next_key(K::weight); s.weight = py_number();
+    next_key(K::weight); numbers_.weight = value_number();
     ch('}');
     next_key(K::triggered); s.triggered = boolean();
     ch('}');
-    if (p_ != end_) miss();
+    if (p_ != end_ && !(prefix_ && *p_ == '\n')) miss();
   }
 
   LazyNumberTokens& numbers_;
+  const char* start_;
+  bool prefix_;
 };
 
 }  // namespace detail
@@ -311,8 +357,35 @@ class CanonicalAdmitReader {
   /// True: `s` holds the line's fields (see the header comment). False: not canonical; the
   /// caller runs the full parsers. Never throws on bad input.
   bool scan(std::string_view line, ScannedDerived& s) { return detail::CanonicalAdmitScanner(line, numbers_).scan(s); }
+  /// scan() of the first line of `text` (up to its first '\n'), without looking for that '\n'
+  /// first: a canonical line holds no '\n' (no whitespace, no control byte in a string), so the
+  /// scan of the rest of the text stops at the line's end exactly where the scan of the line
+  /// alone would, and fails where that one fails. `length` is the line's length when true.
+  bool scan_line(std::string_view text, ScannedDerived& s, std::size_t& length) {
+    detail::CanonicalAdmitScanner sc(text, numbers_, true);
+    if (!sc.scan(s)) return false;
+    length = sc.length();
+    return true;
+  }
   /// After a successful scan (while its line is alive): whether json.dumps keeps every number.
   bool python_spelled() const { return numbers_.python_spelled(); }
+  /// After a successful scan: convert nominal_action, teacher_target and weight into `s` (the
+  /// values CanonicalDerivedReader gives; only admit's kept candidates need them).
+  void values(ScannedDerived& s) {
+    auto get = [&](std::size_t i) {
+      auto& t = numbers_.tokens[i];
+      if (!t.has_value) {
+        t.value = detail::LazyNumberTokens::value_of(t);
+        t.has_value = true;
+      }
+      return t.value;
+    };
+    for (int i = 0; i < kActionDim; ++i) {
+      s.nominal_action(i) = get(numbers_.nominal + static_cast<std::size_t>(i));
+      s.teacher_target(i) = get(numbers_.target + static_cast<std::size_t>(i));
+    }
+    s.weight = get(numbers_.weight);
+  }
 
  private:
   detail::LazyNumberTokens numbers_;

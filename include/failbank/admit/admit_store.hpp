@@ -17,6 +17,7 @@
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
+#include <memory>
 #include <optional>
 #include <string>
 #include <mutex>
@@ -105,24 +106,58 @@ struct SharedBlobsOk {
 /// (each ending in '\n') and, for the train file, the counts of its records. The weight sums
 /// are kept as the per-record terms, added by the consumer in file order (the serial pass's
 /// sums, bit for bit).
+/// A growable byte buffer whose spare room is written in place (a std::string would zero-fill it).
+struct LineBytes {
+  std::unique_ptr<char[]> data;
+  std::size_t size = 0, cap = 0;
+  char* room(std::size_t n) {
+    if (size + n > cap) {
+      const std::size_t c = std::max(size + n, 2 * cap + 4096);
+      std::unique_ptr<char[]> d(new char[c]);
+      if (size) std::memcpy(d.get(), data.get(), size);
+      data = std::move(d);
+      cap = c;
+    }
+    return data.get() + size;
+  }
+  void append(std::string_view t) {
+    std::memcpy(room(t.size()), t.data(), t.size());
+    size += t.size();
+  }
+  std::string_view view() const { return {data.get(), size}; }
+};
+
 struct AdmitChunk {
-  std::string out;
+  LineBytes out;
   std::size_t written = 0;
   std::size_t line_numbers = 0;
   AdmitStats stats;
   BankCounts counts;  ///< its weight sums stay 0 (see mass)
   std::vector<std::pair<double, double>> mass;  ///< (triggered_weight_mass, weight_mass) of each kept record
   void clear() {
-    out.clear();
+    out.size = 0;
     written = line_numbers = 0;
     stats = {};
     counts = {};
     mass.clear();
   }
   void line(std::string_view text) {
-    out.append(text);
-    out += '\n';
+    char* o = out.room(text.size() + 1);
+    std::memcpy(o, text.data(), text.size());
+    o[text.size()] = '\n';
+    out.size += text.size() + 1;
     ++written;
+  }
+  /// records::python_dumps_plain of `line` written in place as the next line; false (nothing
+  /// written) where it stops.
+  bool plain_line(std::string_view line) {
+    char* o = out.room(line.size() + line.size() / 2 + 17);
+    const std::size_t n = records::python_dumps_plain(o, line);
+    if (n == static_cast<std::size_t>(-1)) return false;
+    o[n] = '\n';
+    out.size += n + 1;
+    ++written;
+    return true;
   }
 };
 
@@ -138,6 +173,33 @@ struct AdmitWorker {
   std::unordered_set<std::string> episodes_ok;
   std::string last_episode_key, episode_key;
 };
+
+/// The lines of `text`, numbered as visit_lines numbers them: a line the scan accepts is cut by
+/// the scan itself (CanonicalAdmitReader::scan_line; no separate search for its '\n'), and goes
+/// to scanned(line, n, true); any other line, cut at its '\n', to scanned(line, n, false).
+template <class Visit>
+std::size_t scan_lines(std::string_view text, std::size_t first_line, AdmitWorker& me, Visit&& visit) {
+  std::size_t n = first_line, pos = 0;
+  while (pos < text.size()) {
+    if (text[pos] == '\n') {
+      ++n;
+      ++pos;
+      continue;
+    }
+    const std::string_view rest = text.substr(pos);
+    std::size_t len = 0;
+    if (me.scanner.scan_line(rest, me.scanned, len)) {
+      visit(rest.substr(0, len), n, true);
+    } else {
+      const void* hit = std::memchr(rest.data(), '\n', rest.size());
+      len = hit ? static_cast<std::size_t>(static_cast<const char*>(hit) - rest.data()) : rest.size();
+      visit(rest.substr(0, len), n, false);
+    }
+    ++n;
+    pos += len + 1;
+  }
+  return n - first_line;
+}
 }  // namespace detail
 
 /// `fold` is a directory name under derived/folds/ ("offset_0").
@@ -192,14 +254,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             c.clear();
             me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
             const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
-            c.line_numbers = visit_lines(text.substr(b, en - b), first_line ? first_line : 1, [&](std::string_view line, std::size_t n) {
+            c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
-              if (me.scanner.scan(line, me.scanned) && me.scanner.python_spelled()) {
-                if (const auto plain = detail::plain_dumps(me.plain_buf, line)) {
-                  c.line(*plain);
-                  return;
-                }
-              }
+              if (scanned && me.scanner.python_spelled() && c.plain_line(line)) return;
               me.spelled.clear();
               detail::set_line_record(me.line_site, n);
               records::append_python_dumps(me.spelled, line, {}, me.line_site);
@@ -207,7 +264,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             });
           },
           [&](std::size_t i, const detail::AdmitChunk& c) {
-            w.lines_block(c.out, c.written);
+            w.lines_block(c.out.view(), c.written);
             if (is_validation) out.validation_records += c.written;
             in.release(line_chunk_start(text, chunk_bytes, i), line_chunk_start(text, chunk_bytes, i + 1));
             return c.line_numbers;
@@ -334,6 +391,17 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     const auto stage = parse_stage(s.curriculum_stage);
     if (!stage || !sources_ok(me, s)) return false;
     ++c.stats.input;
+    // keep_record's decisions that need no number (most lines): a dropped stage, a failed
+    // episode's record other than a triggered S1_early one.
+    if (*stage == Stage::S3_emergency || *stage == Stage::POST_crossing) {
+      ++c.stats.dropped_stage;
+      return true;
+    }
+    if (!s.eventual_success && !(*stage == Stage::S1_early && s.formal_triggered)) {
+      ++c.stats.dropped_failure;
+      return true;
+    }
+    me.scanner.values(me.scanned);
     const AdmissionInput in_rec{*stage, s.eventual_success, s.formal_triggered, s.nominal_action, s.teacher_target};
     if (!keep_record(in_rec, cfg.thresholds)) {
       if (*stage == Stage::S3_emergency || *stage == Stage::POST_crossing) ++c.stats.dropped_stage;
@@ -374,11 +442,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
       records::append_python_dumps(me.spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), me.line_site);
     } else {
-      if (me.scanner.python_spelled())
-        if (const auto plain = detail::plain_dumps(me.plain_buf, line)) {
-          c.line(*plain);
-          return true;
-        }
+      if (me.scanner.python_spelled() && c.plain_line(line)) return true;
       records::append_python_dumps(me.spelled, line, {}, me.line_site);
     }
     c.line(me.spelled);
@@ -399,9 +463,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
           c.clear();
           me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
           const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
-          c.line_numbers = visit_lines(text.substr(b, en - b), first_line ? first_line : 1, [&](std::string_view line, std::size_t line_no) {
+          c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
             detail::set_line_record(me.line_site, line_no);
-            if (me.scanner.scan(line, me.scanned) && admit_scanned(me, c, line, file)) return;
+            if (scanned && admit_scanned(me, c, line, file)) return;
             // A canonical line (what derive writes) through the fast parser; any other line (and
             // every refusal, with its file, line and field) through the general one, which then
             // also checks whether json.dumps keeps the line's numbers.
@@ -457,7 +521,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
         },
         [&](std::size_t i, const detail::AdmitChunk& c) {
           // In file order: the chunk's lines, its counts, its weight terms one by one.
-          w.lines_block(c.out, c.written);
+          w.lines_block(c.out.view(), c.written);
           st.input += c.stats.input;
           st.kept += c.stats.kept;
           st.dropped_stage += c.stats.dropped_stage;

@@ -21,6 +21,7 @@
 #include <condition_variable>
 #include <cstddef>
 #include <cstring>
+#include <cstdlib>
 #include <exception>
 #include <filesystem>
 #include <mutex>
@@ -66,7 +67,7 @@ class MappedFile {
   /// Done with bytes [begin, end): unmap the whole pages inside it (the page cache keeps them;
   /// only this process's resident set shrinks, so a pass over a large file stays small).
   void release(std::size_t begin, std::size_t end) const noexcept {
-    if (!map_) return;
+    if (!map_ || std::getenv("FB_NO_RELEASE")) return;
     const auto page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
     const std::size_t b = (begin + page - 1) / page * page, e = std::min(end, size_) / page * page;
     if (b < e) ::madvise(const_cast<char*>(map_) + b, e - b, MADV_DONTNEED);
