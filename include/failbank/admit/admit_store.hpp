@@ -254,6 +254,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             c.clear();
             me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
             const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
+          in.prefault(b, en);
             c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
               if (scanned && me.scanner.python_spelled() && c.plain_line(line)) return;
@@ -463,6 +464,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
           c.clear();
           me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
           const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
+          in.prefault(b, en);
           c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
             detail::set_line_record(me.line_site, line_no);
             if (scanned && admit_scanned(me, c, line, file)) return;

@@ -21,7 +21,6 @@
 #include <condition_variable>
 #include <cstddef>
 #include <cstring>
-#include <cstdlib>
 #include <exception>
 #include <filesystem>
 #include <mutex>
@@ -64,10 +63,23 @@ class MappedFile {
     if (map_) ::munmap(const_cast<char*>(map_), size_);
   }
   std::string_view bytes() const noexcept { return map_ ? std::string_view(map_, size_) : std::string_view(owned_); }
+  /// About to read bytes [begin, end): map their pages in one call (MADV_POPULATE_READ, Linux
+  /// 5.14) instead of one page fault per 16 pages; a no-op where the kernel lacks it.
+  void prefault(std::size_t begin, std::size_t end) const noexcept {
+#if defined(MADV_POPULATE_READ)
+    if (!map_) return;
+    const auto page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
+    const std::size_t b = begin / page * page, e = std::min(end, size_);
+    if (b < e) ::madvise(const_cast<char*>(map_) + b, e - b, MADV_POPULATE_READ);
+#else
+    (void)begin;
+    (void)end;
+#endif
+  }
   /// Done with bytes [begin, end): unmap the whole pages inside it (the page cache keeps them;
   /// only this process's resident set shrinks, so a pass over a large file stays small).
   void release(std::size_t begin, std::size_t end) const noexcept {
-    if (!map_ || std::getenv("FB_NO_RELEASE")) return;
+    if (!map_) return;
     const auto page = static_cast<std::size_t>(::sysconf(_SC_PAGESIZE));
     const std::size_t b = (begin + page - 1) / page * page, e = std::min(end, size_) / page * page;
     if (b < e) ::madvise(const_cast<char*>(map_) + b, e - b, MADV_DONTNEED);

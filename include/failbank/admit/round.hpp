@@ -32,7 +32,7 @@ struct AdmitConfig {
   /// The output bytes, counts and errors do not depend on it (admit/line_chunks.hpp).
   unsigned threads = 0;
   /// admit_store: bytes per chunk of a fold file (cut at line starts); tests make it small.
-  std::size_t chunk_bytes = std::size_t{4} << 20;
+  std::size_t chunk_bytes = std::size_t{1} << 20;
 };
 
 /// The stage of a derived record; an unknown string is a format_error naming record and field.

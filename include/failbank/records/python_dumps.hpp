@@ -250,13 +250,13 @@ inline std::size_t python_dumps_plain(char* out, std::string_view line) {
   // backslash, a byte is inside a string iff an odd number of quotes precede it (the prefix XOR
   // of the quote bits), so the structural ',' and ':' are found without walking the strings,
   // and the segments between them are copied 16 bytes at a time. Reads stay below `end` (a
-  // block is taken only with 16 bytes after it), and writes stay inside `out` (1.5 bytes per
+  // block is taken only with 32 bytes after it), and writes stay inside `out` (1.5 bytes per
   // byte read, plus 16).
   {
     const char* base = p;
     bool in_string = false;
     auto bits = [](__m128i m) { return static_cast<std::uint64_t>(static_cast<unsigned>(_mm_movemask_epi8(m))); };
-    while (end - base >= 64 + 16) {
+    while (end - base >= 64 + 32) {
       std::uint64_t quote = 0, sep = 0, odd = 0, space = 0;
       for (int k = 0; k < 4; ++k) {
         const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + 16 * k));
@@ -281,7 +281,11 @@ inline std::size_t python_dumps_plain(char* out, std::string_view line) {
       for (std::uint64_t s = sep & ~inside; s; s &= s - 1) {
         const char* at = base + __builtin_ctzll(s);
         const auto n = static_cast<std::size_t>(at + 1 - p);  // the segment and its separator
-        for (std::size_t i = 0; i < n; i += 16)
+        // 32 bytes unconditionally (keys and numbers are shorter: no branch on the length),
+        // 16 more at a time for a long string.
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(o), _mm_loadu_si128(reinterpret_cast<const __m128i*>(p)));
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(o + 16), _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + 16)));
+        for (std::size_t i = 32; i < n; i += 16)
           _mm_storeu_si128(reinterpret_cast<__m128i*>(o + i), _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + i)));
         o += n;
         *o++ = ' ';
