@@ -18,6 +18,7 @@
 #include <charconv>
 #include <cstdint>
 #include <cstring>
+#include <memory>
 #include <optional>
 #include <string_view>
 #include <vector>
@@ -61,7 +62,29 @@ struct LazyNumberTokens {
     bool has_value;
     double value;
   };
-  std::vector<Token> tokens;
+  /// A vector of tokens whose push is inlined (std::vector's emplace_back was an out-of-line
+  /// call per number, 3 % of admit).
+  struct Tokens {
+    std::unique_ptr<Token[]> data;
+    std::size_t n = 0, cap = 0;
+    void clear() { n = 0; }
+    void push_back(const Token& t) {
+      if (n == cap) grow();
+      data[n++] = t;
+    }
+    [[gnu::noinline]] void grow() {
+      const std::size_t c = cap ? 2 * cap : 256;
+      std::unique_ptr<Token[]> d(new Token[c]);
+      for (std::size_t i = 0; i < n; ++i) d[i] = data[i];
+      data = std::move(d);
+      cap = c;
+    }
+    std::size_t size() const { return n; }
+    Token& operator[](std::size_t i) { return data[i]; }
+    const Token* begin() const { return data.get(); }
+    const Token* end() const { return data.get() + n; }
+  };
+  Tokens tokens;
   bool minus_zero_int = false;
   const char* line_end = nullptr;
   std::size_t nominal = 0, target = 0, weight = 0;  ///< token indexes of the values admit may read
@@ -179,13 +202,30 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
   void lazy_opt_number() {
     if (!null()) lazy_number();
   }
-  void py_integer() {
-    if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;
-    integer();
-  }
+  void py_integer() { py_integer_value(); }
+  /// CanonicalStepParser::integer (JSON integer grammar, int64 range), digits taken in place
+  /// for up to 18 of them (no overflow possible), from_chars beyond.
   std::int64_t py_integer_value() {
     if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;
-    return integer();
+    const char* start = p_;
+    const bool neg = at('-');
+    if (neg) ++p_;
+    if (p_ >= end_) miss();
+    std::int64_t v = 0;
+    if (*p_ == '0') {
+      ++p_;
+    } else if (*p_ >= '1' && *p_ <= '9') {
+      const char* d = p_;
+      while (p_ < end_ && *p_ >= '0' && *p_ <= '9' && p_ - d < 18) v = v * 10 + (*p_++ - '0');
+      if (p_ < end_ && *p_ >= '0' && *p_ <= '9') {  // 19 digits or more: the general way
+        p_ = start;
+        return integer();
+      }
+    } else {
+      miss();
+    }
+    if (at('.') || at('e') || at('E')) miss();  // a float where an integer belongs
+    return neg ? -v : v;
   }
   std::size_t value_vec7() {
     ch('[');
