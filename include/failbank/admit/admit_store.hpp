@@ -4,8 +4,14 @@
 // rewritten; validation.jsonl and every other file of the fold are copied byte for byte; the
 // other derived/ files are copied; blobs/ and episodes/ of the source are symlinked. Every admitted
 // record is self-checked (verify_round: the release's read-back check of the written round) as it
-// is written, each line is parsed once. The release's `--seed` is unused there and has no
-// counterpart here.
+// is written. The release's `--seed` is unused there and has no counterpart here.
+//
+// The fold files are mapped and read in chunks by cfg.threads workers (admit/line_chunks.hpp),
+// the results taken in file order, so the bytes, the counts and the first refusal (file, line,
+// field) are the serial pass's for any thread count. A canonical line (what derive writes) is
+// scanned once (admit/admit_scan.hpp: the fields Stage 2b reads, as views; a written line's
+// numbers checked for json.dumps only then); any other line, and every refusal, goes through
+// the full parsers.
 //
 // With cfg.thresholds.release_json_types (`failbank admit --release-compat`) the fold is written
 // as the release writes it (pipeline/build_round_records.py): every .jsonl file of the fold, train
