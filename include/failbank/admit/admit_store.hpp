@@ -273,7 +273,8 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
           [&](std::size_t i, const detail::AdmitChunk& c) {
             w.lines_block(c.out.view(), c.written);
             if (is_validation) out.validation_records += c.written;
-            in.release(line_chunk_start(text, chunk_bytes, i), line_chunk_start(text, chunk_bytes, i + 1));
+            in.release(line_chunk_start(text, chunk_bytes, i) >= (std::size_t{1} << 20) ? line_chunk_start(text, chunk_bytes, i) - (std::size_t{1} << 20) : 0,
+                       line_chunk_start(text, chunk_bytes, i + 1));
             return c.line_numbers;
           });
       w.commit();
@@ -542,7 +543,9 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             out.train_counts.triggered_weight_mass += tm;
             out.train_counts.weight_mass += wm;
           }
-          in.release(line_chunk_start(text, chunk_bytes, i), line_chunk_start(text, chunk_bytes, i + 1));
+          // From 1 MiB back: pages a worker's fault-around mapped again behind the last release.
+          const std::size_t done = line_chunk_start(text, chunk_bytes, i);
+          in.release(done >= (std::size_t{1} << 20) ? done - (std::size_t{1} << 20) : 0, line_chunk_start(text, chunk_bytes, i + 1));
           return c.line_numbers;
         });
     if (w.lines() != st.kept)

@@ -48,7 +48,6 @@ class MappedFile {
       void* m = ::mmap(nullptr, size_, PROT_READ, MAP_PRIVATE, fd, 0);
       if (m != MAP_FAILED) {
         map_ = static_cast<const char*>(m);
-        ::madvise(m, size_, MADV_SEQUENTIAL);
       }
     }
     ::close(fd);
