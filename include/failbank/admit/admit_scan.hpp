@@ -1,0 +1,434 @@
+#pragma once
+// admit's fast path over a canonical derived line: the grammar of CanonicalDerivedParser
+// (admit/derived_parse.hpp), matched byte for byte, so it accepts exactly the lines that parser
+// accepts, but it keeps only what Stage 2b reads (stage, success, the two triggered flags,
+// nominal and target, η and its bucket, ids, and the blob references for the source check), as
+// views into the line, and converts only those numbers. Every other number is checked the way
+// the full parser checks it (JSON grammar, finite: a token without exponent of at most 24 bytes
+// is always a finite normal double, any other one is converted) and noted, so whether json.dumps
+// keeps the line's numbers is decided, converting them then, only for a line that is written.
+// Admit writes ~45 % of the lines it reads; the full parse copied ~50 strings and converted
+// ~45 numbers of every line.
+//
+// Contract (tests/admit/chunks.test.cpp): scan(line) == true exactly when
+// CanonicalDerivedReader::read(line) == true, and the fields equal that record's (nominal,
+// target and η once values() converted them: most lines are dropped by their stage or outcome
+// alone); a line it declines goes to the full parsers, which give every refusal with its file,
+// line and field.
+#include <charconv>
+#include <cstdint>
+#include <cstring>
+#include <memory>
+#include <optional>
+#include <string_view>
+#include <vector>
+
+#include "failbank/admit/derived_parse.hpp"
+#include "failbank/records/canonical_raw_step.hpp"
+#include "failbank/records/python_float.hpp"
+#include "failbank/records/schema.hpp"
+
+namespace failbank::admit {
+
+/// One blob reference of a scanned line, as views (what the source check reads).
+struct ScannedBlob {
+  std::string_view key;  ///< its map key (empty for nominal_action_chunk_ref)
+  std::string_view sha256, path;
+  std::int64_t nbytes = 0;
+  bool in_raw_map = false;  ///< raw_observation_refs (else observation_refs, or the chunk ref)
+  bool chunk = false;       ///< nominal_action_chunk_ref
+};
+
+/// What Stage 2b reads of a derived line (views valid while the line is).
+struct ScannedDerived {
+  std::string_view record_id, episode_id, curriculum_stage, bucket;
+  std::optional<std::string_view> bank_round;
+  bool eventual_success = false, formal_triggered = false, triggered = false, quiet = false;
+  Action nominal_action = Action::Zero();
+  Action teacher_target = Action::Zero();
+  double weight = 0.0;  ///< nominal_action, teacher_target and weight: set by CanonicalAdmitReader::values
+  std::vector<ScannedBlob> blobs;  ///< nominal_action_chunk_ref (if not null), observation_refs, raw_observation_refs
+};
+
+namespace detail {
+
+/// The number tokens of a scanned line; a value is converted when the scan needed it, else on
+/// the spelling check.
+struct LazyNumberTokens {
+  struct Token {
+    const char* text;
+    std::uint32_t size;
+    bool is_float;  ///< has a fraction or an exponent
+    bool has_value;
+    double value;
+  };
+  /// A vector of tokens whose push is inlined (std::vector's emplace_back was an out-of-line
+  /// call per number, 3 % of admit).
+  struct Tokens {
+    std::unique_ptr<Token[]> data;
+    std::size_t n = 0, cap = 0;
+    void clear() { n = 0; }
+    void push_back(const Token& t) {
+      if (n == cap) grow();
+      data[n++] = t;
+    }
+    [[gnu::noinline]] void grow() {
+      const std::size_t c = cap ? 2 * cap : 256;
+      std::unique_ptr<Token[]> d(new Token[c]);
+      for (std::size_t i = 0; i < n; ++i) d[i] = data[i];
+      data = std::move(d);
+      cap = c;
+    }
+    std::size_t size() const { return n; }
+    Token& operator[](std::size_t i) { return data[i]; }
+    const Token* begin() const { return data.get(); }
+    const Token* end() const { return data.get() + n; }
+  };
+  Tokens tokens;
+  bool minus_zero_int = false;
+  const char* line_end = nullptr;
+  std::size_t nominal = 0, target = 0, weight = 0;  ///< token indexes of the values admit may read
+  void clear(const char* end) {
+    tokens.clear();
+    minus_zero_int = false;
+    line_end = end;
+  }
+  /// NumberTokens::python_spelled on the same tokens (values converted as finite() converts).
+  bool python_spelled() const {
+    if (minus_zero_int) return false;
+    auto& floats = records::detail::FloatReprCache::local();
+    for (const Token& t : tokens) {
+      const std::string_view text(t.text, t.size);
+      if (!t.is_float) {
+        if (text == "-0") return false;
+        continue;
+      }
+      const double v = t.has_value ? t.value : value_of(t);
+      if (!floats.spells(v, text, static_cast<std::size_t>(line_end - t.text))) return false;
+    }
+    return true;
+  }
+  /// The token's double, as CanonicalStepParser::finite converts it (the scan checked it is finite).
+  static double value_of(const Token& t) {
+    double v = 0.0;
+    const char* p = t.text;
+    if (records::detail::decimal_to_double(p, t.text + t.size, v) && p == t.text + t.size) return v;
+    std::from_chars(t.text, t.text + t.size, v);
+    return v;
+  }
+  static bool float_text(const char* p, std::size_t n) {
+    for (std::size_t i = 0; i < n; ++i)
+      if (p[i] == '.' || p[i] == 'e' || p[i] == 'E') return true;
+    return false;
+  }
+};
+
+/// The first byte at or after `p` that is not an ASCII digit (or `end`), eight bytes at a time
+/// (a float's 17 digits are 2 steps, not 17). SWAR: a byte is a digit iff its high nibble is 3
+/// and adding 6 keeps it 3; a carry out of a non-digit byte only reaches the bytes after it.
+inline const char* skip_digits(const char* p, const char* end) {
+  constexpr std::uint64_t hi = 0xF0F0F0F0F0F0F0F0ULL, threes = 0x3030303030303030ULL, low7 = 0x7F7F7F7F7F7F7F7FULL;
+  while (end - p >= 8) {
+    std::uint64_t w = 0;
+    std::memcpy(&w, p, 8);
+    const std::uint64_t m = ((w & hi) ^ threes) | (((w + 0x0606060606060606ULL) & hi) ^ threes);  // 0 bytes: digits
+    if (m == 0) {
+      p += 8;
+      continue;
+    }
+    const std::uint64_t nonzero = (((m & low7) + low7) | m) & ~low7;  // bit 7 of each non-digit byte
+    return p + (__builtin_ctzll(nonzero) >> 3);
+  }
+  while (p < end && *p >= '0' && *p <= '9') ++p;
+  return p;
+}
+
+class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
+ public:
+  /// With `prefix`, the line is the start of `line` up to a '\n' (or its end), and length()
+  /// says where it ended.
+  CanonicalAdmitScanner(std::string_view line, LazyNumberTokens& numbers, bool prefix = false)
+      : CanonicalStepParser(line), numbers_(numbers), start_(line.data()), prefix_(prefix) {
+    numbers_.clear(line.data() + line.size());
+  }
+  std::size_t length() const { return static_cast<std::size_t>(p_ - start_); }
+  bool scan(ScannedDerived& s) {
+    try {
+      record(s);
+      return true;
+    } catch (const NotCanonical&) {
+      return false;
+    }
+  }
+
+ private:
+  /// A number whose value admit may read: noted with its token index, converted on demand.
+  std::size_t value_number() {
+    lazy_number();
+    return numbers_.tokens.size() - 1;
+  }
+  /// A number whose value admit does not read: the full parser's checks without the conversion.
+  void lazy_number() {
+    const char* start = p_;
+    // scan_number's grammar, noting an exponent.
+    if (at('-')) ++p_;
+    if (p_ >= end_) miss();
+    if (*p_ == '0') ++p_;
+    else if (*p_ >= '1' && *p_ <= '9') {
+      p_ = skip_digits(p_ + 1, end_);
+    } else miss();
+    const bool fraction = at('.');
+    if (fraction) {
+      ++p_;
+      if (p_ >= end_ || *p_ < '0' || *p_ > '9') miss();
+      p_ = skip_digits(p_ + 1, end_);
+    }
+    const bool exponent = at('e') || at('E');
+    if (exponent) {
+      ++p_;
+      if (at('+') || at('-')) ++p_;
+      if (p_ >= end_ || *p_ < '0' || *p_ > '9') miss();
+      while (p_ < end_ && *p_ >= '0' && *p_ <= '9') ++p_;
+    }
+    const auto n = static_cast<std::size_t>(p_ - start);
+    if (exponent || n > 24) {
+      p_ = start;
+      const double v = finite();  // misses where the full parser's finite() misses
+      numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), LazyNumberTokens::float_text(start, n), true, v});
+      return;
+    }
+    numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), fraction, false, 0.0});
+  }
+  void lazy_opt_number() {
+    if (!null()) lazy_number();
+  }
+  void py_integer() { py_integer_value(); }
+  /// CanonicalStepParser::integer (JSON integer grammar, int64 range), digits taken in place
+  /// for up to 18 of them (no overflow possible), from_chars beyond.
+  std::int64_t py_integer_value() {
+    if (end_ - p_ >= 2 && p_[0] == '-' && p_[1] == '0') numbers_.minus_zero_int = true;
+    const char* start = p_;
+    const bool neg = at('-');
+    if (neg) ++p_;
+    if (p_ >= end_) miss();
+    std::int64_t v = 0;
+    if (*p_ == '0') {
+      ++p_;
+    } else if (*p_ >= '1' && *p_ <= '9') {
+      const char* d = p_;
+      while (p_ < end_ && *p_ >= '0' && *p_ <= '9' && p_ - d < 18) v = v * 10 + (*p_++ - '0');
+      if (p_ < end_ && *p_ >= '0' && *p_ <= '9') {  // 19 digits or more: the general way
+        p_ = start;
+        return integer();
+      }
+    } else {
+      miss();
+    }
+    if (at('.') || at('e') || at('E')) miss();  // a float where an integer belongs
+    return neg ? -v : v;
+  }
+  std::size_t value_vec7() {
+    ch('[');
+    const std::size_t first = numbers_.tokens.size();
+    for (int i = 0; i < kActionDim; ++i) {
+      if (i) ch(',');
+      lazy_number();
+    }
+    ch(']');
+    return first;
+  }
+  template <int N>
+  void lazy_vec() {
+    ch('[');
+    for (int i = 0; i < N; ++i) {
+      if (i) ch(',');
+      lazy_number();
+    }
+    ch(']');
+  }
+  void blob(ScannedBlob& b) {
+    namespace K = records::keys;
+    first_key(K::dtype); plain_string();
+    next_key(K::kind); plain_string();
+    next_key(K::nbytes); b.nbytes = py_integer_value();
+    next_key(K::path); b.path = plain_string();
+    next_key(K::sha256);
+    // The digest is (in every store) the path's bytes after "xx/": equal bytes are a plain
+    // string as the path is, so only its closing quote is looked at.
+    if (b.path.size() >= 67 && end_ - p_ >= 66 && p_[0] == '"' && p_[65] == '"' &&
+        std::memcmp(p_ + 1, b.path.data() + 3, 64) == 0) {
+      b.sha256 = std::string_view(p_ + 1, 64);
+      p_ += 66;
+    } else {
+      b.sha256 = plain_string();
+    }
+    next_key(K::shape);
+    ch('[');
+    if (!at(']')) {
+      for (;;) {
+        py_integer();
+        if (!at(',')) break;
+        ++p_;
+      }
+    }
+    ch(']');
+    ch('}');
+  }
+  void blobs(std::vector<ScannedBlob>& out, bool raw) {
+    ch('{');
+    if (at('}')) {
+      ++p_;
+      return;
+    }
+    std::string_view prev;
+    for (bool first = true;; first = false) {
+      const std::string_view k = plain_string();
+      if (!first && !key_before(prev, k)) miss();
+      prev = k;
+      ch(':');
+      ScannedBlob& b = out.emplace_back();
+      b.key = k;
+      b.in_raw_map = raw;
+      blob(b);
+      if (at(',')) {
+        ++p_;
+        continue;
+      }
+      ch('}');
+      return;
+    }
+  }
+  void window() {
+    namespace K = records::keys;
+    first_key(K::any_cost); boolean();
+    next_key(K::available_steps); py_integer();
+    next_key(K::horizon); py_integer();
+    next_key(K::margin_delta); lazy_opt_number();
+    next_key(K::min_barrier); lazy_opt_number();
+    next_key(K::progress_delta); lazy_number();
+    next_key(K::trigger_count); py_integer();
+    ch('}');
+  }
+  void record(ScannedDerived& s) {
+    namespace K = records::keys;
+    s.blobs.clear();
+    first_key(K::aftermath);
+    first_key(K::available_steps); py_integer();
+    next_key(K::k); py_integer();
+    next_key(K::progress_delta); lazy_number();
+    next_key(K::recovery); boolean();
+    next_key(K::repeated_trigger_rate); lazy_number();
+    next_key(K::stalled); boolean();
+    ch('}');
+    ch(',');
+    if (end_ - p_ > 13 && p_[1] == 'b') {  // "bank_round": after the merge
+      key(K::bank_round);
+      if (null()) s.bank_round.reset();
+      else s.bank_round = plain_string();
+      ch(',');
+    } else {
+      s.bank_round.reset();
+    }
+    key(K::curriculum_stage); s.curriculum_stage = plain_string();
+    next_key(K::episode_id); s.episode_id = plain_string();
+    next_key(K::eventual_success); s.eventual_success = boolean();
+    next_key(K::teacher_target); numbers_.target = value_vec7();
+    next_key(K::formal_projection);
+    first_key(K::active_constraints); py_integer();
+    next_key(K::min_barrier); lazy_opt_number();
+    next_key(K::status); plain_string();
+    next_key(K::translation); lazy_vec<3>();
+    next_key(K::triggered); s.formal_triggered = boolean();
+    ch('}');
+    next_key(K::infer_call_index);
+    if (!null()) py_integer();
+    next_key(K::nominal_action); numbers_.nominal = value_vec7();
+    next_key(K::nominal_action_chunk_ref);
+    if (!null()) {
+      ScannedBlob& b = s.blobs.emplace_back();
+      b.chunk = true;
+      blob(b);
+    }
+    next_key(K::observation_refs); blobs(s.blobs, false);
+    next_key(K::offset); plain_string();
+    next_key(K::outcomes);
+    first_key(K::H1); window();
+    next_key(K::H2); window();
+    next_key(K::H4); window();
+    ch('}');
+    next_key(K::quiet); s.quiet = boolean();
+    next_key(K::raw_observation_refs); blobs(s.blobs, true);
+    next_key(K::record_id); s.record_id = plain_string();
+    next_key(K::risk_threshold); lazy_number();
+    next_key(K::schema_version);
+    if (plain_string() != records::kDerivedSchemaVersion) miss();
+    next_key(K::step_index); py_integer();
+    next_key(K::steps_to_first_risk);
+    if (!null()) py_integer();
+    next_key(K::teacher);
+    first_key(K::bucket); s.bucket = plain_string();
+    next_key(K::formula_version); plain_string();
+    next_key(K::forward_min_barrier_h1); lazy_opt_number();
+    next_key(K::forward_safety); lazy_number();
+    next_key(K::gate); boolean();
+    next_key(K::progress_preservation); lazy_number();
+    next_key(K::recovery);
+    if (at('t') || at('f')) boolean();
+    else lazy_number();
+    next_key(K::score); lazy_number();
+    next_key(K::uses_critic_prediction); boolean();
+    next_key(K::weight); numbers_.weight = value_number();
+    ch('}');
+    next_key(K::triggered); s.triggered = boolean();
+    ch('}');
+    if (p_ != end_ && !(prefix_ && *p_ == '\n')) miss();
+  }
+
+  LazyNumberTokens& numbers_;
+  const char* start_;
+  bool prefix_;
+};
+
+}  // namespace detail
+
+/// Scans canonical derived lines one after another, keeping its scratch between lines.
+class CanonicalAdmitReader {
+ public:
+  /// True: `s` holds the line's fields (see the header comment). False: not canonical; the
+  /// caller runs the full parsers. Never throws on bad input.
+  bool scan(std::string_view line, ScannedDerived& s) { return detail::CanonicalAdmitScanner(line, numbers_).scan(s); }
+  /// scan() of the first line of `text` (up to its first '\n'), without looking for that '\n'
+  /// first: a canonical line holds no '\n' (no whitespace, no control byte in a string), so the
+  /// scan of the rest of the text stops at the line's end exactly where the scan of the line
+  /// alone would, and fails where that one fails. `length` is the line's length when true.
+  bool scan_line(std::string_view text, ScannedDerived& s, std::size_t& length) {
+    detail::CanonicalAdmitScanner sc(text, numbers_, true);
+    if (!sc.scan(s)) return false;
+    length = sc.length();
+    return true;
+  }
+  /// After a successful scan (while its line is alive): whether json.dumps keeps every number.
+  bool python_spelled() const { return numbers_.python_spelled(); }
+  /// After a successful scan: convert nominal_action, teacher_target and weight into `s` (the
+  /// values CanonicalDerivedReader gives; only admit's kept candidates need them).
+  void values(ScannedDerived& s) {
+    auto get = [&](std::size_t i) {
+      auto& t = numbers_.tokens[i];
+      if (!t.has_value) {
+        t.value = detail::LazyNumberTokens::value_of(t);
+        t.has_value = true;
+      }
+      return t.value;
+    };
+    for (int i = 0; i < kActionDim; ++i) {
+      s.nominal_action(i) = get(numbers_.nominal + static_cast<std::size_t>(i));
+      s.teacher_target(i) = get(numbers_.target + static_cast<std::size_t>(i));
+    }
+    s.weight = get(numbers_.weight);
+  }
+
+ private:
+  detail::LazyNumberTokens numbers_;
+};
+
+}  // namespace failbank::admit
