@@ -80,13 +80,28 @@ function(_failbank_apply_flags target kind)
   endif()
 endfunction()
 
-# failbank_own_target(<target> test|program|benchmark): warnings, optimisation level and the
-# kind's precompiled header for one of our own targets.
+# Sanitizer builds: ASan + UBSan code takes 2-3x the compile time at -O1 that it takes at -O0
+# (benchmarks/build/RESULTS.md, session 8), but the arena loops, geometry sampling and training run
+# many times slower at -O0 (an arena-loop test: 292 s against ~15 s). Targets marked
+# SANITIZE_LIGHT (tests and tools whose tests do little arithmetic: stores, admit, bank, CLI) are
+# therefore compiled at FAILBANK_SANITIZE_LIGHT_OPT there; the rest keep the build type's level.
+set(FAILBANK_SANITIZE_LIGHT_OPT "-O0" CACHE STRING
+    "Optimisation flags of SANITIZE_LIGHT targets in FAILBANK_SANITIZE builds (empty: the build type's)")
+
+# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT]): warnings, optimisation
+# level and the kind's precompiled header for one of our own targets.
 function(failbank_own_target target kind)
+  cmake_parse_arguments(ARG "SANITIZE_LIGHT" "" "" ${ARGN})
   _failbank_apply_flags(${target} ${kind})
+  set(_light_opt "")
+  if(ARG_SANITIZE_LIGHT AND FAILBANK_SANITIZE AND NOT FAILBANK_SANITIZE_LIGHT_OPT STREQUAL "")
+    separate_arguments(_light_opt UNIX_COMMAND "${FAILBANK_SANITIZE_LIGHT_OPT}")
+    target_compile_options(${target} PRIVATE ${_light_opt})
+  endif()
   get_target_property(_opts ${target} COMPILE_OPTIONS)
-  # A target with its own -m flags (e.g. -march=native) cannot use the shared PCH.
-  if(FAILBANK_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=")
+  # A target with its own -m flags (e.g. -march=native) cannot use the shared PCH, nor one with
+  # another optimisation level than the PCH's (GCC refuses a PCH whose __OPTIMIZE__ differs).
+  if(FAILBANK_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=" AND NOT _light_opt)
     _failbank_pch_target(${kind} _pch)
     target_precompile_headers(${target} REUSE_FROM ${_pch})
   endif()

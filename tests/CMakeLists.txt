@@ -16,8 +16,10 @@ target_compile_options(failbank_catch_main PRIVATE $<$<CONFIG:Release>:${_failba
 # same heavy headers then parse and instantiate them once (benchmarks/build/RESULTS.md). Their
 # file-local helpers must then have distinct names; FAILBANK_UNITY_TESTS=OFF turns it off.
 option(FAILBANK_UNITY_TESTS "Unity-build the test executables marked UNITY" ON)
+# SANITIZE_LIGHT: its tests do little arithmetic, so sanitizer builds compile it at
+# FAILBANK_SANITIZE_LIGHT_OPT (cmake/failbankBuildSpeed.cmake).
 function(failbank_add_test name)
-  cmake_parse_arguments(ARG "UNITY" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "UNITY;SANITIZE_LIGHT" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   if(ARG_UNITY AND FAILBANK_UNITY_TESTS)
     set_target_properties(${name} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
@@ -26,7 +28,11 @@ function(failbank_add_test name)
   target_compile_definitions(${name} PRIVATE
     FAILBANK_TEST_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     FAILBANK_PYTHON="/usr/bin/python3")
-  failbank_own_target(${name} test)
+  if(ARG_SANITIZE_LIGHT)
+    failbank_own_target(${name} test SANITIZE_LIGHT)
+  else()
+    failbank_own_target(${name} test)
+  endif()
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST
     PROPERTIES ENVIRONMENT "FAILBANK_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
 endfunction()

@@ -4,12 +4,12 @@ find_package(CLI11 CONFIG REQUIRED)
 add_executable(failbank_cli failbank.cpp)
 set_target_properties(failbank_cli PROPERTIES OUTPUT_NAME failbank)
 target_link_libraries(failbank_cli PRIVATE failbank::failbank CLI11::CLI11)
-failbank_own_target(failbank_cli program)
+failbank_own_target(failbank_cli program SANITIZE_LIGHT)  # its tests run small stores
 
 # A tiny synthetic-store generator for the CLI smoke test (and for trying the tool by hand).
 add_executable(failbank_make_synthetic_store make_synthetic_store.cpp)
 target_link_libraries(failbank_make_synthetic_store PRIVATE failbank::failbank CLI11::CLI11)
-failbank_own_target(failbank_make_synthetic_store program)
+failbank_own_target(failbank_make_synthetic_store program SANITIZE_LIGHT)
 
 if(FAILBANK_BUILD_TESTS)
   add_test(NAME tools.cli_smoke

@@ -1,7 +1,7 @@
 # Every tests/loop/*.test.cpp joins one executable (files may be added without editing this).
 file(GLOB _loop_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/*.test.cpp")
 if(_loop_tests)
-  failbank_add_test(test_loop UNITY SOURCES ${_loop_tests})
+  failbank_add_test(test_loop UNITY SANITIZE_LIGHT SOURCES ${_loop_tests})
 endif()
 # The loop on the real arena stages (MuJoCo), linked to failbank::arena; tiny_arena.hpp holds
 # their shared fixtures: the accept / reject / resume paths, the evaluation's CC_init glue, the
