@@ -20,8 +20,13 @@ fi
 launcher=()
 command -v ccache >/dev/null 2>&1 && launcher=(-DCMAKE_CXX_COMPILER_LAUNCHER=ccache)
 cmake -S tests/fuzz -B build-fuzz -DCMAKE_CXX_COMPILER="$CXX_FUZZ" -DCMAKE_BUILD_TYPE=RelWithDebInfo "${launcher[@]}" >/dev/null
-build_targets=()
-for t in "${targets[@]}"; do build_targets+=("fuzz_$t"); done
+# Every target: `all` (the five fuzz_* programs), so make compiles them side by side; CMake's
+# top-level Makefile is .NOTPARALLEL, so `--target a b c` would build them one after another.
+build_targets=(all)
+if [ $# -gt 0 ]; then
+  build_targets=()
+  for t in "${targets[@]}"; do build_targets+=("fuzz_$t"); done
+fi
 cmake --build build-fuzz -j"${FUZZ_JOBS:-$(nproc 2>/dev/null || echo 1)}" --target "${build_targets[@]}"
 
 export ASAN_OPTIONS=${ASAN_OPTIONS:-detect_leaks=1:allocator_may_return_null=0}
