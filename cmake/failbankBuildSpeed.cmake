@@ -14,9 +14,9 @@
 #   instead of CMake's -O3: GCC's back end is most of the time of the heavy translation units, and
 #   -O2 keeps the arena's numbers bit-identical (no fast-math, no FMA contraction at the baseline
 #   x86-64 ISA). Tests are optimised at FAILBANK_TEST_OPT (-O1 by default): a test checks
-#   behaviour, not speed, and -O1 compiles the test units ~25 % faster (benchmarks/build/RESULTS.md,
-#   session 8); the programs users run, and the examples the tests run, stay at -O2. Benchmarks
-#   keep -O3, the level their published figures were measured at.
+#   behaviour, not speed, and -O1 takes 16-46 % less compile CPU on most test units
+#   (benchmarks/build/RESULTS.md, session 8); the programs users run, and the examples the tests
+#   run, stay at -O2. Benchmarks keep -O3, the level their published figures were measured at.
 option(FAILBANK_CCACHE "Compile our own targets through ccache when it is installed" ON)
 option(FAILBANK_PCH "Precompiled headers for our own targets" ON)
 set(FAILBANK_PROGRAM_OPT "-O2" CACHE STRING
