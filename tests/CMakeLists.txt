@@ -75,5 +75,3 @@ endif()
 set_tests_properties(cmake_import.configure PROPERTIES FIXTURES_SETUP cmake_import_cfg)
 set_tests_properties(cmake_import.build PROPERTIES FIXTURES_REQUIRED cmake_import_cfg FIXTURES_SETUP cmake_import_bld)
 set_tests_properties(cmake_import.run PROPERTIES FIXTURES_REQUIRED cmake_import_bld)
-# Started first: on a fresh build ctest has no timings yet, and this chain is the longest.
-set_tests_properties(cmake_import.configure cmake_import.build PROPERTIES COST 1000)
