@@ -76,7 +76,10 @@ int main(int argc, char** argv) {
     Joints q = q_start;
     for (int t = 0; t < steps / 3; ++t) q += dt * nominal_of(q);
     const Chain::Frames f = chain.forward(q);
-    auto jitter = [&] { return Vec3(rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02)); };
+    auto jitter = [&] {  // z, y, x: GCC's argument order when this example's figures were taken, for every compiler
+      const double z = rng.uniform(-0.02, 0.02), y = rng.uniform(-0.02, 0.02), x = rng.uniform(-0.02, 0.02);
+      return Vec3(x, y, z);
+    };
     obstacles.push_back({"ball_elbow", shield::Ellipsoid::sphere(f.origin[4] + jitter(), 0.06)});
     obstacles.push_back({"ball_tool", shield::Ellipsoid::sphere(f.origin[7] + jitter(), 0.05)});
     obstacles.push_back({"ball_wrist", shield::Ellipsoid::sphere(0.5 * (f.origin[5] + f.origin[6]) + Vec3(0, 0, 0.08) + jitter(), 0.04)});

@@ -419,7 +419,9 @@ inline std::vector<eval::CellResult> evaluate_bank_arms(const std::vector<EvalPl
   for (const auto& a : arms)
     if (a.accepted()) todo.emplace_back(a.name, a.adapter);
   std::map<std::string, std::vector<eval::CellResult>> by_arm;
-  for (const auto& [name, policy] : todo) {
+  for (const auto& entry : todo) {  // not a structured binding: a lambda captures `name` (clang 14 lacks P1091)
+    const std::string& name = entry.first;
+    const std::string& policy = entry.second;
     const auto file = out / "eval" / (name + ".json");
     const auto it = std::find_if(arms.begin(), arms.end(), [&](const BankArm& a) { return a.name == name; });
     if (it != arms.end() && !it->same_adapter_as.empty() && by_arm.count(it->same_adapter_as)) {

@@ -62,7 +62,10 @@ inline ControlBank sft0_bank(std::span<const records::DerivedRecord> bank, doubl
 /// A direction uniform on the unit sphere (normalised standard normal; redrawn if degenerate).
 inline Vec3 random_direction(Rng& rng) {
   for (;;) {
-    Vec3 v(rng.normal(), rng.normal(), rng.normal());
+    // z, y, x: the order GCC's right-to-left argument evaluation gave when the controls were
+    // fixed, written out for every compiler (argument evaluation order is unspecified).
+    const double z = rng.normal(), y = rng.normal(), x = rng.normal();
+    const Vec3 v(x, y, z);
     const double n = v.norm();
     if (n > 1e-12) return v / n;
   }

@@ -143,7 +143,8 @@ inline void pack_obs_into(const ObsDict& obs, msgpack::sbuffer& buf) {
   buf.clear();
   msgpack::packer<msgpack::sbuffer> pk(&buf);
   pk.pack_map(static_cast<std::uint32_t>(obs.size()));
-  for (const auto& [k, v] : obs) {
+  for (const auto& entry : obs) {  // not a structured binding: clang 14 cannot capture one (P1091)
+    const std::string& k = entry.first;
     detail::pack_key(pk, k);
     std::visit(
         [&](const auto& x) {
@@ -154,7 +155,7 @@ inline void pack_obs_into(const ObsDict& obs, msgpack::sbuffer& buf) {
           else if constexpr (std::is_same_v<T, std::int64_t>) pk.pack_int64(x);
           else if constexpr (std::is_same_v<T, bool>) { if (x) pk.pack_true(); else pk.pack_false(); }
         },
-        v);
+        entry.second);
   }
 }
 

@@ -25,10 +25,18 @@ template <int N>
 void random_cbf_qp(Rng& rng, int m, CbfQpProblem<N>& p, const CbfQpInstanceOptions& o = {}) {
   p.clear();
   p.bound = o.bound;
-  p.u = Vec3(rng.uniform(-o.u_range, o.u_range), rng.uniform(-o.u_range, o.u_range), rng.uniform(-o.u_range, o.u_range));
+  // Coordinates are drawn z, y, x: the order GCC's right-to-left argument evaluation gave when the
+  // 10^4-instance sets (and the results the tests pin on them) were made, written out so that
+  // every compiler draws the same instances (argument evaluation order is unspecified,
+  // [expr.call]/8).
+  const auto draw_zyx = [](auto&& draw) {
+    const double z = draw(), y = draw(), x = draw();
+    return Vec3(x, y, z);
+  };
+  p.u = draw_zyx([&] { return rng.uniform(-o.u_range, o.u_range); });
   for (int j = 0; j < m && j < N; ++j) {
-    Vec3 n(rng.normal(), rng.normal(), rng.normal());
-    while (n.squaredNorm() < 1e-12) n = Vec3(rng.normal(), rng.normal(), rng.normal());
+    Vec3 n = draw_zyx([&] { return rng.normal(); });
+    while (n.squaredNorm() < 1e-12) n = draw_zyx([&] { return rng.normal(); });
     const double scale = o.scale_min == o.scale_max ? o.scale_min : rng.uniform(o.scale_min, o.scale_max);
     const double h = rng.uniform(o.h_min, o.h_max);
     p.add(n.normalized() * scale, -o.alpha * h * scale);

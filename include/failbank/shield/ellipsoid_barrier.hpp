@@ -31,13 +31,13 @@ struct EllipsoidQuadraticBarrier {
     };
     if (!all_finite(c)) fail("center", "must be finite");
     if (!p.allFinite()) fail("shape", "must be finite");
-    const double scale = p.cwiseAbs().maxCoeff();
-    if (!(scale > 0.0) || !((p - p.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * scale))
+    const double magnitude = p.cwiseAbs().maxCoeff();
+    if (!(magnitude > 0.0) || !((p - p.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * magnitude))
       fail("shape", "must be symmetric and non-zero");
     const Mat3 sym = 0.5 * (p + p.transpose());
     const Eigen::LLT<Mat3> llt(sym);
     // A Cholesky factor exists for positive definite P; also refuse P that is PD only in rounding.
-    if (llt.info() != Eigen::Success || !(llt.matrixL().toDenseMatrix().diagonal().minCoeff() > 1e-9 * std::sqrt(scale)))
+    if (llt.info() != Eigen::Success || !(llt.matrixL().toDenseMatrix().diagonal().minCoeff() > 1e-9 * std::sqrt(magnitude)))
       fail("shape", "must be positive definite");
     Mat3 inv = llt.solve(Mat3::Identity());
     inv = 0.5 * (inv + inv.transpose());

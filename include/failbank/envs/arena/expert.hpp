@@ -41,8 +41,12 @@ class ScriptedExpert {
   void reset(Rng& rng) {
     phase_ = Phase::approach;
     phase_steps_ = 0;
-    grasp_offset_ = Vec3(rng.normal(0.0, options_.grasp_jitter), rng.normal(0.0, options_.grasp_jitter), 0.0);
-    release_offset_ = Vec3(rng.normal(0.0, options_.release_jitter), rng.normal(0.0, options_.release_jitter), 0.0);
+    // y before x, in the order GCC's right-to-left argument evaluation gave when the expert's
+    // demonstrations were fixed, written out for every compiler (an argument evaluation order is unspecified ([expr.call]/8)).
+    const double grasp_y = rng.normal(0.0, options_.grasp_jitter);
+    grasp_offset_ = Vec3(rng.normal(0.0, options_.grasp_jitter), grasp_y, 0.0);
+    const double release_y = rng.normal(0.0, options_.release_jitter);
+    release_offset_ = Vec3(rng.normal(0.0, options_.release_jitter), release_y, 0.0);
     carry_height_ = rng.uniform(options_.carry_lo, options_.carry_hi);
   }
 

@@ -46,11 +46,16 @@ inline Layout sample_layout(const TaskSpec& task, Level level, int offset) {
           (static_cast<std::uint64_t>(static_cast<int>(level) + 1) * 0xC2B2AE3D27D4EB4Full) ^
           (static_cast<std::uint64_t>(offset) * 0x165667B19E3779F9ull));
   Layout lay;
-  lay.object.position = Vec3(task.object_region.x() + rng.uniform(-0.03, 0.03),
-                             task.object_region.y() + rng.uniform(-0.03, 0.03), task.radii.z() + 0.0005);
+  // Each y is drawn before its x: the order GCC's right-to-left argument evaluation gave when the
+  // suite's layouts were fixed, written out so that every compiler draws the same suite (an
+  // argument evaluation order is unspecified ([expr.call]/8)).
+  const double object_dy = rng.uniform(-0.03, 0.03);
+  const double object_dx = rng.uniform(-0.03, 0.03);
+  lay.object.position = Vec3(task.object_region.x() + object_dx, task.object_region.y() + object_dy, task.radii.z() + 0.0005);
   lay.object.yaw = rng.uniform(-0.6, 0.6);
-  lay.container = Vec3(task.container_region.x() + rng.uniform(-0.03, 0.03),
-                       task.container_region.y() + rng.uniform(-0.03, 0.03), 0.0);
+  const double container_dy = rng.uniform(-0.03, 0.03);
+  const double container_dx = rng.uniform(-0.03, 0.03);
+  lay.container = Vec3(task.container_region.x() + container_dx, task.container_region.y() + container_dy, 0.0);
   const auto obstacles = level_obstacles(task, level);
   if (obstacles.empty()) return lay;
 
