@@ -43,8 +43,8 @@ std::pair<fs::path, fs::path> mfc_rounds(const fs::path& base, std::size_t episo
 
 TEST_CASE("merge refuses every output that overlaps a round or was not written by merge", "[bank][merge][fail_closed]") {
   const auto base = failbank::test::fresh_dir("merge-fc");
-  const auto rounds = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
-  const fs::path r1 = rounds.first, r2 = rounds.second;
+  const auto made = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
+  const fs::path r1 = made.first, r2 = made.second;
   // merge --out P --round r1=P/inner (the issue's 184-file loss): out contains the round.
   const fs::path p = base / "P";
   fs::create_directories(p);
@@ -85,8 +85,8 @@ TEST_CASE("merge refuses every output that overlaps a round or was not written b
 
 TEST_CASE("merge fails when a record's episode is gone from its round", "[bank][merge][fail_closed]") {
   const auto base = failbank::test::fresh_dir("merge-fc-episode");
-  const auto rounds = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
-  const fs::path r1 = rounds.first, r2 = rounds.second;
+  const auto made = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
+  const fs::path r1 = made.first, r2 = made.second;
   const auto first = admit::read_derived(bank::bank_fold_dir(r1, "offset_0") / "train.jsonl").front();
   const fs::path ep = records::StoreLayout{base / "store1"}.episode_dir(first.episode_id);
   fs::remove_all(ep);
@@ -100,8 +100,8 @@ TEST_CASE("merge fails when a record's episode is gone from its round", "[bank][
 
 TEST_CASE("merge fails when a bank given as a round has lost a record's episode", "[bank][merge][fail_closed]") {
   const auto base = failbank::test::fresh_dir("merge-fc-bank-round");
-  const auto rounds = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
-  const fs::path r1 = rounds.first, r2 = rounds.second;
+  const auto made = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
+  const fs::path r1 = made.first, r2 = made.second;
   const fs::path bank1 = base / "bank1";
   bank::merge_bank({{"r1", r1}, {"r2", r2}}, bank1);
   // A bank of a bank whose episodes are all there merges (and a bank whose rounds had no
@@ -127,8 +127,8 @@ TEST_CASE("merge fails when a bank given as a round has lost a record's episode"
 TEST_CASE("merge: a bank written before markers is refused with a clear message; --force replaces it",
           "[bank][merge][fail_closed]") {
   const auto base = failbank::test::fresh_dir("merge-fc-legacy");
-  const auto rounds = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
-  const fs::path r1 = rounds.first, r2 = rounds.second;
+  const auto made = mfc_rounds(base, 12, 70);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
+  const fs::path r1 = made.first, r2 = made.second;
   const fs::path out = base / "bank";
   bank::merge_bank({{"r1", r1}, {"r2", r2}}, out);
   fs::remove(out / records::kWriterMarkerFile);
@@ -149,8 +149,8 @@ TEST_CASE("merge: a bank written before markers is refused with a clear message;
 TEST_CASE("merge killed at every syscall leaves the old bank or the new one, never a mix",
           "[bank][merge][fail_closed][crash]") {
   const auto base = failbank::test::fresh_dir("merge-fc-kill");
-  const auto rounds = mfc_rounds(base, 2, 12);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
-  const fs::path r1 = rounds.first, r2 = rounds.second;
+  const auto made = mfc_rounds(base, 2, 12);  // not a structured binding: lambdas capture r1, r2 (clang 14 lacks P1091)
+  const fs::path r1 = made.first, r2 = made.second;
   const fs::path out = base / "bank";
   bank::MergeOptions mo;
   mo.threads = 1;
