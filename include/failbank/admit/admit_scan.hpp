@@ -15,11 +15,13 @@
 // target and η once values() converted them: most lines are dropped by their stage or outcome
 // alone); a line it declines goes to the full parsers, which give every refusal with its file,
 // line and field.
+#include <array>
 #include <charconv>
 #include <cstdint>
 #include <cstring>
 #include <memory>
 #include <optional>
+#include <string>
 #include <string_view>
 #include <vector>
 
@@ -39,6 +41,36 @@ struct ScannedBlob {
   bool chunk = false;       ///< nominal_action_chunk_ref
 };
 
+namespace detail {
+/// A blob-reference member (nominal_action_chunk_ref, observation_refs or raw_observation_refs)
+/// the scan has accepted, kept by its exact bytes (BlobSpanMemo). Its blobs' views are kept as
+/// offsets into `bytes`, so a later line with the same bytes gets views into its own bytes.
+struct BlobSpanEntry {
+  struct Blob {
+    std::uint32_t key_at, key_size, sha_at, sha_size, path_at, path_size;
+    std::int64_t nbytes;
+    bool in_raw_map, chunk;
+  };
+  std::string bytes;
+  std::vector<Blob> blobs;
+  bool minus_zero_int = false;  ///< the member holds an integer "-0" (json.dumps re-spells it)
+  /// Set by the caller once every blob of the member passed its source check (admit_store):
+  /// equal bytes are equal references, so they need not be looked up again.
+  bool sources_ok = false;
+  /// records::python_dumps_plain of `bytes`: 0 not yet computed, 1 in `dumps`, 2 it stops there.
+  int dumps_state = 0;
+  std::string dumps;
+};
+}  // namespace detail
+
+/// A blob-reference member of a scanned line: where it is in the line, and its memo entry
+/// (nullptr for a member too short to keep: null, {}).
+struct ScannedSpan {
+  std::size_t begin = 0, size = 0;
+  detail::BlobSpanEntry* memo = nullptr;
+  std::size_t first_blob = 0, blob_count = 0;  ///< its blobs in ScannedDerived::blobs
+};
+
 /// What Stage 2b reads of a derived line (views valid while the line is).
 struct ScannedDerived {
   std::string_view record_id, episode_id, curriculum_stage, bucket;
@@ -48,6 +80,10 @@ struct ScannedDerived {
   Action teacher_target = Action::Zero();
   double weight = 0.0;  ///< nominal_action, teacher_target and weight: set by CanonicalAdmitReader::values
   std::vector<ScannedBlob> blobs;  ///< nominal_action_chunk_ref (if not null), observation_refs, raw_observation_refs
+  /// The blob-reference members in line order (chunk ref if not null, observation_refs,
+  /// raw_observation_refs); entries valid until the next scan with the same reader.
+  std::array<ScannedSpan, 3> spans{};
+  std::size_t span_count = 0;
 };
 
 namespace detail {
@@ -94,20 +130,78 @@ struct LazyNumberTokens {
     line_end = end;
   }
   /// NumberTokens::python_spelled on the same tokens (values converted as finite() converts).
+  /// Whether a float token is its value's repr is a function of its bytes alone, so the
+  /// verdict is memoised by the bytes (FloatTextVerdicts): a derived line repeats ~45 % of its
+  /// float tokens (the executed action in the nominal and the translation, the barriers) and
+  /// ~17 % more come from recent lines, and a hit costs neither the conversion nor the repr.
   bool python_spelled() const {
     if (minus_zero_int) return false;
     auto& floats = records::detail::FloatReprCache::local();
+    auto& verdicts = FloatTextVerdicts::local();
     for (const Token& t : tokens) {
       const std::string_view text(t.text, t.size);
       if (!t.is_float) {
         if (text == "-0") return false;
         continue;
       }
+      const auto readable = static_cast<std::size_t>(line_end - t.text);
+      if (t.size <= FloatTextVerdicts::kMaxBytes && readable >= FloatTextVerdicts::kReadBytes) {
+        FloatTextVerdicts::Entry& e = verdicts.entry(t.text, t.size);
+        if (e.known) {
+          if (!e.spelled) return false;
+          continue;
+        }
+        const double v = t.has_value ? t.value : value_of(t);
+        e.spelled = floats.spells(v, text, readable);
+        e.known = true;
+        if (!e.spelled) return false;
+        continue;
+      }
       const double v = t.has_value ? t.value : value_of(t);
-      if (!floats.spells(v, text, static_cast<std::size_t>(line_end - t.text))) return false;
+      if (!floats.spells(v, text, readable)) return false;
     }
     return true;
   }
+  /// A per-thread memo of "this float token is its value's Python repr", direct-mapped on the
+  /// token's bytes (up to 24; the entry holds all of them, so a hit is the same text).
+  class FloatTextVerdicts {
+   public:
+    static constexpr std::size_t kMaxBytes = 24;
+    static constexpr std::size_t kReadBytes = 24;  ///< bytes read at the token (the line must have them)
+    struct Entry {
+      std::uint64_t w[3] = {0, 0, 0};
+      std::uint32_t size = 0;
+      bool known = false, spelled = false;
+    };
+    /// The entry for the n <= 24 bytes at p (24 readable); a fresh (unknown) one if another
+    /// text held the slot.
+    Entry& entry(const char* p, std::size_t n) {
+      std::uint64_t w[3];
+      std::memcpy(w, p, 24);
+      for (std::size_t i = 0; i < 3; ++i) {
+        const std::size_t have = n > 8 * i ? n - 8 * i : 0;
+        if (have < 8) w[i] &= have == 0 ? 0 : (~std::uint64_t{0} >> (64 - 8 * have));
+      }
+      const std::uint64_t h = (w[0] * 0x9E3779B97F4A7C15ULL) ^ (w[1] * 0xC2B2AE3D27D4EB4FULL) ^ (w[2] * 0x165667B19E3779F9ULL) ^ n;
+      Entry& e = table_[(h * 0xBF58476D1CE4E5B9ULL) >> (64 - kBits)];
+      if (!(e.known && e.size == n && e.w[0] == w[0] && e.w[1] == w[1] && e.w[2] == w[2])) {
+        e.w[0] = w[0];
+        e.w[1] = w[1];
+        e.w[2] = w[2];
+        e.size = static_cast<std::uint32_t>(n);
+        e.known = false;
+      }
+      return e;
+    }
+    static FloatTextVerdicts& local() {
+      thread_local FloatTextVerdicts v;
+      return v;
+    }
+
+   private:
+    static constexpr int kBits = 12;
+    std::array<Entry, std::size_t{1} << kBits> table_{};
+  };
   /// The token's double, as CanonicalStepParser::finite converts it (the scan checked it is finite).
   static double value_of(const Token& t) {
     double v = 0.0;
@@ -143,12 +237,69 @@ inline const char* skip_digits(const char* p, const char* end) {
   return p;
 }
 
+/// The blob-reference members one reader has accepted, by their exact bytes: kWays entries per
+/// member, replaced in turn. Steps between two policy calls repeat the call's model inputs and
+/// action-chunk reference byte for byte (and the synthetic store cycles a few sets per
+/// episode); such a member is ~2.5 KB of a ~4.3 KB derived line. The grammar of a member's
+/// value depends on its bytes only, so bytes equal to an accepted member are accepted, consume
+/// exactly those bytes, and hold the same references.
+class BlobSpanMemo {
+ public:
+  static constexpr std::size_t kWays = 8;
+  static constexpr std::size_t kMinBytes = 16;  ///< shorter members (null, {}) are not kept
+  /// The entry of `member` whose bytes start at p (with `end` the end of what may be read).
+  BlobSpanEntry* find(std::size_t member, const char* p, const char* end) {
+    Table& t = tables_[member];
+    const auto avail = static_cast<std::size_t>(end - p);
+    // Entries 0 .. used-1 are kept; the last one found (or kept) is tried first.
+    for (std::size_t k = 0; k < t.used; ++k) {
+      const std::size_t i = (t.last + k) % t.used;
+      BlobSpanEntry& e = t.entries[i];
+      if (e.bytes.size() <= avail && std::memcmp(e.bytes.data(), p, e.bytes.size()) == 0) {
+        t.last = i;
+        return &e;
+      }
+    }
+    return nullptr;
+  }
+  /// Keep `bytes` (an accepted member) with its blobs (views into `bytes`).
+  BlobSpanEntry& insert(std::size_t member, std::string_view bytes, const ScannedBlob* blobs, std::size_t n,
+                        bool minus_zero_int) {
+    Table& t = tables_[member];
+    const std::size_t at = t.used < kWays ? t.used++ : t.next;
+    t.next = (at + 1) % kWays;
+    t.last = at;
+    BlobSpanEntry& e = t.entries[at];
+    e.bytes.assign(bytes.data(), bytes.size());
+    e.blobs.clear();
+    auto off = [&](std::string_view v) { return static_cast<std::uint32_t>(v.data() - bytes.data()); };
+    auto size = [](std::string_view v) { return static_cast<std::uint32_t>(v.size()); };
+    for (std::size_t i = 0; i < n; ++i) {
+      const ScannedBlob& b = blobs[i];
+      e.blobs.push_back({b.key.empty() ? 0 : off(b.key), size(b.key), off(b.sha256), size(b.sha256), off(b.path),
+                         size(b.path), b.nbytes, b.in_raw_map, b.chunk});
+    }
+    e.minus_zero_int = minus_zero_int;
+    e.sources_ok = false;
+    e.dumps_state = 0;
+    return e;
+  }
+
+ private:
+  struct Table {
+    std::array<BlobSpanEntry, kWays> entries;
+    std::size_t used = 0, next = 0, last = 0;
+  };
+  std::array<Table, 3> tables_;
+};
+
 class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
  public:
   /// With `prefix`, the line is the start of `line` up to a '\n' (or its end), and length()
   /// says where it ended.
-  CanonicalAdmitScanner(std::string_view line, LazyNumberTokens& numbers, bool prefix = false)
-      : CanonicalStepParser(line), numbers_(numbers), start_(line.data()), prefix_(prefix) {
+  CanonicalAdmitScanner(std::string_view line, LazyNumberTokens& numbers, BlobSpanMemo* memo = nullptr,
+                        bool prefix = false)
+      : CanonicalStepParser(line), numbers_(numbers), memo_(memo), start_(line.data()), prefix_(prefix) {
     numbers_.clear(line.data() + line.size());
   }
   std::size_t length() const { return static_cast<std::size_t>(p_ - start_); }
@@ -298,6 +449,50 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
       return;
     }
   }
+  /// Blob-reference member `member` (0 chunk ref, 1 observation_refs, 2 raw_observation_refs)
+  /// at p_: taken from the memo when its bytes are there, else scanned (and kept).
+  void blob_member(std::size_t member, ScannedDerived& s) {
+    const char* start = p_;
+    const std::size_t first = s.blobs.size();
+    ScannedSpan& sp = s.spans[s.span_count++];
+    sp.begin = static_cast<std::size_t>(start - start_);
+    sp.first_blob = first;
+    if (memo_) {
+      if (BlobSpanEntry* e = memo_->find(member, p_, end_)) {
+        for (const BlobSpanEntry::Blob& b : e->blobs) {
+          ScannedBlob& o = s.blobs.emplace_back();
+          o.key = std::string_view(start + b.key_at, b.key_size);
+          o.sha256 = std::string_view(start + b.sha_at, b.sha_size);
+          o.path = std::string_view(start + b.path_at, b.path_size);
+          o.nbytes = b.nbytes;
+          o.in_raw_map = b.in_raw_map;
+          o.chunk = b.chunk;
+        }
+        if (e->minus_zero_int) numbers_.minus_zero_int = true;
+        p_ += e->bytes.size();
+        sp.size = e->bytes.size();
+        sp.memo = e;
+        sp.blob_count = e->blobs.size();
+        return;
+      }
+    }
+    const bool minus_zero_before = numbers_.minus_zero_int;
+    numbers_.minus_zero_int = false;
+    if (member == 0) {
+      ScannedBlob& b = s.blobs.emplace_back();
+      b.chunk = true;
+      blob(b);
+    } else {
+      blobs(s.blobs, member == 2);
+    }
+    const bool minus_zero = numbers_.minus_zero_int;
+    numbers_.minus_zero_int = minus_zero_before || minus_zero;
+    sp.size = static_cast<std::size_t>(p_ - start);
+    sp.blob_count = s.blobs.size() - first;
+    sp.memo = memo_ && sp.size >= BlobSpanMemo::kMinBytes
+                  ? &memo_->insert(member, std::string_view(start, sp.size), s.blobs.data() + first, sp.blob_count, minus_zero)
+                  : nullptr;
+  }
   void window() {
     namespace K = records::keys;
     first_key(K::any_cost); boolean();
@@ -312,6 +507,7 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
   void record(ScannedDerived& s) {
     namespace K = records::keys;
     s.blobs.clear();
+    s.span_count = 0;
     first_key(K::aftermath);
     first_key(K::available_steps); py_integer();
     next_key(K::k); py_integer();
@@ -344,12 +540,8 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     if (!null()) py_integer();
     next_key(K::nominal_action); numbers_.nominal = value_vec7();
     next_key(K::nominal_action_chunk_ref);
-    if (!null()) {
-      ScannedBlob& b = s.blobs.emplace_back();
-      b.chunk = true;
-      blob(b);
-    }
-    next_key(K::observation_refs); blobs(s.blobs, false);
+    if (!null()) blob_member(0, s);
+    next_key(K::observation_refs); blob_member(1, s);
     next_key(K::offset); plain_string();
     next_key(K::outcomes);
     first_key(K::H1); window();
@@ -357,7 +549,7 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
     next_key(K::H4); window();
     ch('}');
     next_key(K::quiet); s.quiet = boolean();
-    next_key(K::raw_observation_refs); blobs(s.blobs, true);
+    next_key(K::raw_observation_refs); blob_member(2, s);
     next_key(K::record_id); s.record_id = plain_string();
     next_key(K::risk_threshold); lazy_number();
     next_key(K::schema_version);
@@ -385,6 +577,7 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
   }
 
   LazyNumberTokens& numbers_;
+  BlobSpanMemo* memo_;
   const char* start_;
   bool prefix_;
 };
@@ -396,13 +589,13 @@ class CanonicalAdmitReader {
  public:
   /// True: `s` holds the line's fields (see the header comment). False: not canonical; the
   /// caller runs the full parsers. Never throws on bad input.
-  bool scan(std::string_view line, ScannedDerived& s) { return detail::CanonicalAdmitScanner(line, numbers_).scan(s); }
+  bool scan(std::string_view line, ScannedDerived& s) { return detail::CanonicalAdmitScanner(line, numbers_, &memo_).scan(s); }
   /// scan() of the first line of `text` (up to its first '\n'), without looking for that '\n'
   /// first: a canonical line holds no '\n' (no whitespace, no control byte in a string), so the
   /// scan of the rest of the text stops at the line's end exactly where the scan of the line
   /// alone would, and fails where that one fails. `length` is the line's length when true.
   bool scan_line(std::string_view text, ScannedDerived& s, std::size_t& length) {
-    detail::CanonicalAdmitScanner sc(text, numbers_, true);
+    detail::CanonicalAdmitScanner sc(text, numbers_, &memo_, true);
     if (!sc.scan(s)) return false;
     length = sc.length();
     return true;
@@ -429,6 +622,7 @@ class CanonicalAdmitReader {
 
  private:
   detail::LazyNumberTokens numbers_;
+  detail::BlobSpanMemo memo_;
 };
 
 }  // namespace failbank::admit

@@ -154,6 +154,45 @@ struct AdmitChunk {
     out.size += text.size() + 1;
     ++written;
   }
+  /// plain_line of a scanned line whose blob-reference members are kept by the scan's memo:
+  /// the parts between the members through python_dumps_plain, each member's json.dumps bytes
+  /// from its memo entry (computed once per entry). The same bytes as plain_line(line): the
+  /// parts are cut outside strings, and json.dumps by copying spells each part on its own.
+  bool plain_line(std::string_view line, const ScannedDerived& s) {
+    constexpr std::size_t npos = static_cast<std::size_t>(-1);
+    char* const o = out.room(line.size() + line.size() / 2 + 16 * (s.span_count + 1) + 17);
+    char* w = o;
+    std::size_t pos = 0;
+    for (std::size_t k = 0; k < s.span_count; ++k) {
+      const ScannedSpan& sp = s.spans[k];
+      BlobSpanEntry* e = sp.memo;
+      if (!e) continue;
+      if (e->dumps_state == 0) {
+        e->dumps.resize(e->bytes.size() + e->bytes.size() / 2 + 16);
+        const std::size_t n = records::python_dumps_plain(e->dumps.data(), e->bytes);
+        if (n == npos) {
+          e->dumps_state = 2;
+        } else {
+          e->dumps.resize(n);
+          e->dumps_state = 1;
+        }
+      }
+      if (e->dumps_state != 1) return false;
+      const std::size_t n = records::python_dumps_plain(w, line.substr(pos, sp.begin - pos));
+      if (n == npos) return false;
+      w += n;
+      std::memcpy(w, e->dumps.data(), e->dumps.size());
+      w += e->dumps.size();
+      pos = sp.begin + sp.size;
+    }
+    const std::size_t n = records::python_dumps_plain(w, line.substr(pos));
+    if (n == npos) return false;
+    w += n;
+    *w++ = '\n';
+    out.size += static_cast<std::size_t>(w - o);
+    ++written;
+    return true;
+  }
   /// records::python_dumps_plain of `line` written in place as the next line; false (nothing
   /// written) where it stops.
   bool plain_line(std::string_view line) {
@@ -263,7 +302,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
           in.prefault(b, en);
             c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
-              if (scanned && me.scanner.python_spelled() && c.plain_line(line)) return;
+              if (scanned && me.scanner.python_spelled() && c.plain_line(line, me.scanned)) return;
               me.spelled.clear();
               detail::set_line_record(me.line_site, n);
               records::append_python_dumps(me.spelled, line, {}, me.line_site);
@@ -352,7 +391,13 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   // and the caller then takes the full path, which refuses the line naming the field.
   auto sources_ok = [&](detail::AdmitWorker& me, const ScannedDerived& s) {
     if (check_blobs)
-      for (const ScannedBlob& b : s.blobs) {
+      for (std::size_t k = 0; k < s.span_count; ++k) {
+        // A member whose exact bytes passed before (admit_scan.hpp BlobSpanMemo) holds the
+        // same references: they were checked then.
+        const ScannedSpan& sp = s.spans[k];
+        if (sp.memo && sp.memo->sources_ok) continue;
+        for (std::size_t j = sp.first_blob; j < sp.first_blob + sp.blob_count; ++j) {
+        const ScannedBlob& b = s.blobs[j];
         if (b.sha256.empty() && b.path.empty()) continue;
         if (me.blobs_ok.find(b.sha256) != me.blobs_ok.end()) continue;
         {
@@ -370,6 +415,8 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
         me.blobs_ok.emplace(b.sha256);
         std::lock_guard<std::mutex> lock(shared_blobs.mu);
         shared_blobs.ok.emplace(b.sha256);
+        }
+        if (sp.memo) sp.memo->sources_ok = true;
       }
     if (!check_episodes) return true;
     std::string& episode_key = me.episode_key;
@@ -450,7 +497,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
       records::append_python_dumps(me.spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), me.line_site);
     } else {
-      if (me.scanner.python_spelled() && c.plain_line(line)) return true;
+      if (me.scanner.python_spelled() && c.plain_line(line, me.scanned)) return true;
       records::append_python_dumps(me.spelled, line, {}, me.line_site);
     }
     c.line(me.spelled);
