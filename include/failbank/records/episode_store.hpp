@@ -312,6 +312,7 @@ struct ReaderScratch {
   detail::ByteBuffer file;
   std::vector<std::size_t> line_ends;
   RawStep step;  ///< parse target when steps are verified but not kept
+  StepSpanMemo span_memo;  ///< load_view's, cleared for every episode
 };
 
 /// One verified episode as step views over its verified raw_steps.jsonl bytes (step_view.hpp),
@@ -645,12 +646,14 @@ class StoreReader {
     ep.steps.reserve(lines);
     BlobsSeen seen;
     SpansSeen spans_ok;
+    StepSpanMemo& memo = scratch.span_memo;  // views into this episode's steps_text
+    memo.clear();
     std::size_t start = 0;
     for (std::size_t row = 0; row < lines; ++row) {
       const std::string_view line(steps_text.data() + start, ends[row] - start);
       start = ends[row] + 1;
       StepView& v = ep.steps.emplace_back();
-      if (!parse_step_view(line, v)) {
+      if (!parse_step_view(line, v, memo)) {
         RawStep& s = ep.fallback.emplace_back();
         if (!try_parse_canonical_raw_step(line, s))
           s = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
@@ -668,10 +671,18 @@ class StoreReader {
         if (v.full) {
           why = verify_step_blobs(*v.full, seen);
         } else {
-          why = verify_span_once(v.text.raw_observation_refs, keys::raw_observation_refs, true, seen, spans_ok);
-          if (why.empty()) why = verify_span_once(v.text.model_input_refs, keys::model_input_refs, true, seen, spans_ok);
-          if (why.empty())
-            why = verify_span_once(v.text.nominal_action_chunk_ref, keys::nominal_action_chunk_ref, false, seen, spans_ok);
+          // A member the view parser found in its memo (bytes equal to an earlier line's) whose
+          // blobs passed then holds the same references: nothing to check again.
+          auto member = [&](std::size_t m, std::string_view span, std::string_view field, bool is_map) {
+            StepSpanMemo::Entry* e = memo.hit[m];
+            if (e && e->blobs_verified) return std::string();
+            std::string w = verify_span_once(span, field, is_map, seen, spans_ok);
+            if (w.empty() && e) e->blobs_verified = true;
+            return w;
+          };
+          why = member(2, v.text.raw_observation_refs, keys::raw_observation_refs, true);
+          if (why.empty()) why = member(0, v.text.model_input_refs, keys::model_input_refs, true);
+          if (why.empty()) why = member(1, v.text.nominal_action_chunk_ref, keys::nominal_action_chunk_ref, false);
         }
         if (!why.empty()) {
           reason = "row " + std::to_string(row) + ": " + why;

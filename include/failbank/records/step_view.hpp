@@ -27,6 +27,7 @@
 // accepts. Floats there are checked by grammar and, where they could be out of range (an exponent
 // or a long literal), by the same conversion the canonical parser runs.
 #include <algorithm>
+#include <array>
 #include <charconv>
 #include <cstdint>
 #include <cstring>
@@ -92,11 +93,67 @@ inline StepView view_of(const RawStep& s) {
   return v;
 }
 
+/// The blob-reference members (model_input_refs, nominal_action_chunk_ref,
+/// raw_observation_refs) the view parser has accepted in one episode, by their bytes (views
+/// into the episode's raw_steps.jsonl, so valid while it is): steps between two policy calls
+/// repeat the call's model inputs and action-chunk reference byte for byte, and the grammar of
+/// a member depends on its bytes only, so equal bytes are accepted and consumed to the same end
+/// without being scanned again (~2.5 KB of a ~6 KB line). kWays entries per member, replaced
+/// in turn. The reader also marks an entry once its blobs passed the blob check.
+struct StepSpanMemo {
+  static constexpr std::size_t kMembers = 3;  ///< 0 model_input_refs, 1 nominal_action_chunk_ref, 2 raw_observation_refs
+  static constexpr std::size_t kWays = 8;
+  static constexpr std::size_t kMinBytes = 16;  ///< shorter members ({}) are not kept
+  struct Entry {
+    std::string_view text;
+    bool blobs_verified = false;
+  };
+  /// After parse_step_view on the fast path: each member's entry (found or just kept), or null.
+  std::array<Entry*, kMembers> hit{};
+
+  void clear() {
+    for (auto& t : tables_) t.used = t.next = t.last = 0;
+    hit = {};
+  }
+  Entry* find(std::size_t member, const char* p, const char* end) {
+    Table& t = tables_[member];
+    const auto avail = static_cast<std::size_t>(end - p);
+    for (std::size_t k = 0; k < t.used; ++k) {
+      const std::size_t i = (t.last + k) % t.used;
+      Entry& e = t.entries[i];
+      if (e.text.size() <= avail && std::memcmp(e.text.data(), p, e.text.size()) == 0) {
+        t.last = i;
+        return &e;
+      }
+    }
+    return nullptr;
+  }
+  Entry* insert(std::size_t member, std::string_view text) {
+    if (text.size() < kMinBytes) return nullptr;
+    Table& t = tables_[member];
+    const std::size_t at = t.used < kWays ? t.used++ : t.next;
+    t.next = (at + 1) % kWays;
+    t.last = at;
+    t.entries[at] = Entry{text, false};
+    return &t.entries[at];
+  }
+
+ private:
+  struct Table {
+    std::array<Entry, kWays> entries{};
+    std::size_t used = 0, next = 0, last = 0;
+  };
+  std::array<Table, kMembers> tables_{};
+};
+
 namespace detail {
 
 class StepViewParser : public CanonicalStepParser {
  public:
-  explicit StepViewParser(std::string_view line) : CanonicalStepParser(line), floats_(FloatReprCache::local()) {}
+  explicit StepViewParser(std::string_view line, StepSpanMemo* memo = nullptr)
+      : CanonicalStepParser(line), floats_(FloatReprCache::local()), memo_(memo) {
+    if (memo_) memo_->hit = {};
+  }
 
   bool parse(StepView& v) {
     try {
@@ -188,6 +245,24 @@ class StepViewParser : public CanonicalStepParser {
     }
   }
   std::string_view since(const char* start) const { return {start, static_cast<std::size_t>(p_ - start)}; }
+  /// Blob-reference member `member` at p_ (StepSpanMemo): skipped when its bytes are an
+  /// accepted member's, else scanned by `scan` and kept.
+  template <class Scan>
+  std::string_view member_span(std::size_t member, Scan&& scan) {
+    const char* s = p_;
+    if (!memo_) {
+      scan();
+      return since(s);
+    }
+    if (StepSpanMemo::Entry* e = memo_->find(member, p_, end_)) {
+      p_ += e->text.size();
+      memo_->hit[member] = e;
+      return since(s);
+    }
+    scan();
+    memo_->hit[member] = memo_->insert(member, since(s));
+    return since(s);
+  }
 
   /// Skip the next bytes if they repeat `seen`, the text of a value this line already passed
   /// through a rule at least as strict as the one the caller would apply now (a span_vec is a
@@ -371,11 +446,7 @@ class StepViewParser : public CanonicalStepParser {
     ch('}');
     next_key(keys::infer_call_index); v.infer_call_index = fast_integer();
     next_key(keys::model_input_refs);
-    {
-      const char* s = p_;
-      span_blob_map();
-      v.text.model_input_refs = since(s);
-    }
+    v.text.model_input_refs = member_span(0, [&] { span_blob_map(); });
     next_key(keys::nominal_action);
     {
       const char* s = p_;
@@ -384,11 +455,7 @@ class StepViewParser : public CanonicalStepParser {
       v.text.nominal_action = since(s);
     }
     next_key(keys::nominal_action_chunk_ref);
-    {
-      const char* s = p_;
-      span_blob();  // (first_key takes the '{')
-      v.text.nominal_action_chunk_ref = since(s);
-    }
+    v.text.nominal_action_chunk_ref = member_span(1, [&] { span_blob(); });  // (first_key takes the '{')
     next_key(keys::object_positions);
     {
       ch('{');
@@ -425,11 +492,7 @@ class StepViewParser : public CanonicalStepParser {
     }
     ch(']');
     next_key(keys::raw_observation_refs);
-    {
-      const char* s = p_;
-      span_blob_map();
-      v.text.raw_observation_refs = since(s);
-    }
+    v.text.raw_observation_refs = member_span(2, [&] { span_blob_map(); });
     next_key(keys::recorder_diagnostics); skip_flat_object();
     next_key(keys::reward); skip_finite();
     next_key(keys::runtime_info);
@@ -451,6 +514,7 @@ class StepViewParser : public CanonicalStepParser {
   }
 
   FloatReprCache& floats_;
+  StepSpanMemo* memo_;
   std::string_view min_barrier_text_, translation_text_;  ///< formal_projection's, for repeats()
 };
 
@@ -460,5 +524,11 @@ class StepViewParser : public CanonicalStepParser {
 /// record byte for byte. Returns false on anything that is not provably canonical (the caller
 /// parses the line in full instead); never throws on bad input. `v`'s views point into `line`.
 inline bool parse_step_view(std::string_view line, StepView& v) { return detail::StepViewParser(line).parse(v); }
+/// The same, skipping blob-reference members whose bytes `memo` holds (an episode's earlier
+/// lines; StepSpanMemo) and keeping the new ones. The result and `v` are those of the call
+/// without a memo.
+inline bool parse_step_view(std::string_view line, StepView& v, StepSpanMemo& memo) {
+  return detail::StepViewParser(line, &memo).parse(v);
+}
 
 }  // namespace failbank::records
