@@ -42,6 +42,7 @@ class BlockFile {
   std::uint64_t reserve(std::size_t n) {
     const std::uint64_t at = size_;
     size_ += n;
+    ahead_.before(fd_, size_);  // disk blocks ahead of the writes (records::detail::WriteAhead)
     return at;
   }
 
@@ -66,6 +67,7 @@ class BlockFile {
 
   /// Close (fsync first if durable) and rename into place.
   void commit(bool durable = false) {
+    ahead_.trim(fd_, size_);
     if (durable) records::detail::fsync_fd(fd_, tmp_);
     const int fd = fd_;
     fd_ = -1;
@@ -84,6 +86,7 @@ class BlockFile {
   std::filesystem::path path_, tmp_;
   int fd_ = -1;
   std::uint64_t size_ = 0;
+  records::detail::WriteAhead ahead_;
 };
 
 }  // namespace failbank::admit

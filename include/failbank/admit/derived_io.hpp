@@ -62,8 +62,10 @@ class AtomicLineWriter {
       buffer_.append(text);
     } else {
       flush();
+      ahead_.before(fileno(file_), written_ + text.size());
       if (!text.empty() && std::fwrite(text.data(), 1, text.size(), file_) != text.size())
         throw io_error(ErrorSite{tmp_.string(), "", ""}, "write failed (disk full?)");
+      written_ += text.size();
     }
     lines_ += n;
   }
@@ -80,6 +82,8 @@ class AtomicLineWriter {
   /// Flush, fsync (if durable), close and rename into place.
   void commit(bool durable = false) {
     flush();  // on failure file_ stays set, so the destructor removes the temp file
+    if (std::fflush(file_) != 0) records::detail::throw_io(tmp_, "write failed (disk full?)", errno);
+    ahead_.trim(fileno(file_), written_);
     if (durable && (std::fflush(file_) != 0 || ::fsync(fileno(file_)) != 0))
       records::detail::throw_io(tmp_, "fsync failed", errno);
     std::error_code ec;
@@ -100,14 +104,19 @@ class AtomicLineWriter {
  private:
   static constexpr std::size_t kFlushBytes = 1 << 20;
   void flush() {
-    if (!buffer_.empty() && std::fwrite(buffer_.data(), 1, buffer_.size(), file_) != buffer_.size())
+    if (buffer_.empty()) return;
+    ahead_.before(fileno(file_), written_ + buffer_.size());
+    if (std::fwrite(buffer_.data(), 1, buffer_.size(), file_) != buffer_.size())
       throw io_error(ErrorSite{tmp_.string(), "", ""}, "write failed (disk full?)");
+    written_ += buffer_.size();
     buffer_.clear();
   }
   fs::path path_, tmp_;
   std::FILE* file_ = nullptr;
   std::string buffer_, scratch_;
   std::size_t lines_ = 0;
+  std::uint64_t written_ = 0;  ///< bytes handed to file_
+  records::detail::WriteAhead ahead_;
 };
 
 /// Visit every line of a JSONL file (1-based line numbers; blank lines are skipped; a last line

@@ -125,6 +125,47 @@ inline void write_all(int fd, std::string_view bytes, const fs::path& p) {
   }
 }
 
+/// Disk blocks reserved ahead of a file written front to back (fallocate with
+/// FALLOC_FL_KEEP_SIZE: the length stays that of the bytes written). ext4's delayed allocation
+/// otherwise reserves every 4 KB block on its own inside write(2): writing 311 MB in 1 MB blocks
+/// here took 0.065 s of system time plain and 0.043 s with the blocks reserved ahead
+/// (benchmarks/admit/RESULTS.md, issue 13 session 9). Only the allocation changes, never a byte;
+/// where the file system cannot (EOPNOTSUPP, ENOSPC, not Linux) the writes go on as before.
+class WriteAhead {
+ public:
+  /// Bytes [0, end) are about to be written: reserve past `end` if not reserved yet (doubling
+  /// steps, 1 to 64 MiB, so a small file reserves little).
+  void before(int fd, std::uint64_t end) noexcept {
+#if defined(__linux__) && defined(FALLOC_FL_KEEP_SIZE)
+    if (off_ || end <= reserved_) return;
+    const std::uint64_t step = std::clamp<std::uint64_t>(end, std::uint64_t{1} << 20, std::uint64_t{64} << 20);
+    const std::uint64_t want = end + step;
+    if (::fallocate(fd, FALLOC_FL_KEEP_SIZE, static_cast<off_t>(reserved_), static_cast<off_t>(want - reserved_)) != 0) {
+      off_ = true;
+      return;
+    }
+    reserved_ = want;
+#else
+    (void)fd;
+    (void)end;
+#endif
+  }
+  /// The file is complete at `size` bytes: give back the blocks reserved past it (ftruncate to
+  /// its own length frees them). A failure there leaves the bytes as they are (only the spare
+  /// blocks stay allocated), so it is not an error.
+  void trim(int fd, std::uint64_t size) noexcept {
+    if (reserved_ > size) {
+      const int rc = ::ftruncate(fd, static_cast<off_t>(size));
+      (void)rc;
+    }
+    reserved_ = 0;
+  }
+
+ private:
+  std::uint64_t reserved_ = 0;
+  bool off_ = false;
+};
+
 inline void fsync_fd(int fd, const fs::path& p) {
   if (::fsync(fd) != 0) throw_io(p, "fsync failed", errno);
 }
