@@ -25,6 +25,10 @@
 #include <string_view>
 #include <vector>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include "failbank/admit/derived_parse.hpp"
 #include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/python_float.hpp"
@@ -217,6 +221,18 @@ struct LazyNumberTokens {
   }
 };
 
+#if defined(__SSE2__)
+/// Bit i set iff q[i] is an ASCII digit, for the 32 bytes at q (all readable).
+inline std::uint32_t digit_mask32(const char* q) {
+  const __m128i lo = _mm_set1_epi8('0' - 1), hi = _mm_set1_epi8('9' + 1);
+  auto half = [&](const char* x) {
+    const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(x));
+    return static_cast<std::uint32_t>(_mm_movemask_epi8(_mm_and_si128(_mm_cmpgt_epi8(v, lo), _mm_cmplt_epi8(v, hi))));
+  };
+  return half(q) | (half(q + 16) << 16);
+}
+#endif
+
 /// The first byte at or after `p` that is not an ASCII digit (or `end`), eight bytes at a time
 /// (a float's 17 digits are 2 steps, not 17). SWAR: a byte is a digit iff its high nibble is 3
 /// and adding 6 keeps it 3; a carry out of a non-digit byte only reaches the bytes after it.
@@ -320,6 +336,35 @@ class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {
   }
   /// A number whose value admit does not read: the full parser's checks without the conversion.
   void lazy_number() {
+#if defined(__SSE2__)
+    // The usual token (-?digits(.digits)?, no exponent, at most 24 bytes, 33 bytes readable) from
+    // one 32-byte digit mask: the digit runs are its trailing ones, not a loop per 8 digits. Any
+    // other token (an exponent, a leading zero before a digit, a run reaching the mask's end)
+    // takes the byte-wise grammar below from the same place, which accepts or misses as before.
+    if (end_ - p_ >= 33) {
+      const char* start = p_;
+      const char* q = p_ + (*p_ == '-' ? 1 : 0);
+      const std::uint32_t nondigit = ~digit_mask32(q);
+      const auto int_len = static_cast<unsigned>(nondigit ? __builtin_ctz(nondigit) : 32);
+      if (int_len >= 1 && int_len < 24 && !(q[0] == '0' && int_len > 1)) {
+        const char* r = q + int_len;
+        bool fraction = false, ok = true;
+        if (*r == '.') {
+          const std::uint32_t after = nondigit >> (int_len + 1);  // int_len + 1 <= 24
+          const auto frac_len = static_cast<unsigned>(after ? __builtin_ctz(after) : 32);
+          ok = frac_len >= 1 && int_len + 1 + frac_len < 32;
+          r += 1 + frac_len;
+          fraction = true;
+        }
+        const auto n = static_cast<std::size_t>(r - start);
+        if (ok && *r != 'e' && *r != 'E' && n <= 24) {
+          p_ = r;
+          numbers_.tokens.push_back({start, static_cast<std::uint32_t>(n), fraction, false, 0.0});
+          return;
+        }
+      }
+    }
+#endif
     const char* start = p_;
     // scan_number's grammar, noting an exponent.
     if (at('-')) ++p_;

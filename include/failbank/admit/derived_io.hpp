@@ -58,7 +58,9 @@ class AtomicLineWriter {
 
   /// `n` whole lines at once (`text` is their bytes, each line ending in '\n').
   void lines_block(std::string_view text, std::size_t n) {
-    if (buffer_.size() + text.size() < kFlushBytes) {
+    // A small block joins the buffer; a large one (admit's chunks) is written from where it is
+    // (copying it into the buffer first was a memcpy of every written byte).
+    if (text.size() < kDirectBytes && buffer_.size() + text.size() < kFlushBytes) {
       buffer_.append(text);
     } else {
       flush();
@@ -103,6 +105,7 @@ class AtomicLineWriter {
 
  private:
   static constexpr std::size_t kFlushBytes = 1 << 20;
+  static constexpr std::size_t kDirectBytes = 1 << 16;
   void flush() {
     if (buffer_.empty()) return;
     ahead_.before(fileno(file_), written_ + buffer_.size());
