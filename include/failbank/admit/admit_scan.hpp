@@ -14,7 +14,10 @@
 // CanonicalDerivedReader::read(line) == true, and the fields equal that record's (nominal,
 // target and η once values() converted them: most lines are dropped by their stage or outcome
 // alone); a line it declines goes to the full parsers, which give every refusal with its file,
-// line and field.
+// line and field. A reader keeps the blob-reference members it accepted (BlobSpanMemo) and the
+// float-repr verdicts of the tokens it checked (LazyNumberTokens::FloatTextVerdicts), both by
+// exact bytes, so a later line gets the same answer without the work
+// (tests/admit/span_memo.test.cpp: the same results as a fresh reader, byte edits included).
 #include <array>
 #include <charconv>
 #include <cstdint>

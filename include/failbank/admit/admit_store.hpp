@@ -11,7 +11,9 @@
 // field) are the serial pass's for any thread count. A canonical line (what derive writes) is
 // scanned once (admit/admit_scan.hpp: the fields Stage 2b reads, as views; a written line's
 // numbers checked for json.dumps only then); any other line, and every refusal, goes through
-// the full parsers.
+// the full parsers. A blob-reference member whose bytes a worker's scan already accepted
+// (admit_scan.hpp BlobSpanMemo) is neither scanned, nor source-checked, nor json.dumps-copied
+// again: its references and its json.dumps bytes are those of the first time.
 //
 // With cfg.thresholds.release_json_types (`failbank admit --release-compat`) the fold is written
 // as the release writes it (pipeline/build_round_records.py): every .jsonl file of the fold, train
@@ -397,24 +399,24 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
         const ScannedSpan& sp = s.spans[k];
         if (sp.memo && sp.memo->sources_ok) continue;
         for (std::size_t j = sp.first_blob; j < sp.first_blob + sp.blob_count; ++j) {
-        const ScannedBlob& b = s.blobs[j];
-        if (b.sha256.empty() && b.path.empty()) continue;
-        if (me.blobs_ok.find(b.sha256) != me.blobs_ok.end()) continue;
-        {
-          std::lock_guard<std::mutex> lock(shared_blobs.mu);
-          if (shared_blobs.ok.find(b.sha256) != shared_blobs.ok.end()) {
-            me.blobs_ok.emplace(b.sha256);
-            continue;
+          const ScannedBlob& b = s.blobs[j];
+          if (b.sha256.empty() && b.path.empty()) continue;
+          if (me.blobs_ok.find(b.sha256) != me.blobs_ok.end()) continue;
+          {
+            std::lock_guard<std::mutex> lock(shared_blobs.mu);
+            if (shared_blobs.ok.find(b.sha256) != shared_blobs.ok.end()) {
+              me.blobs_ok.emplace(b.sha256);
+              continue;
+            }
           }
-        }
-        records::BlobRef r;
-        r.sha256.assign(b.sha256);
-        r.path.assign(b.path);
-        r.nbytes = b.nbytes;
-        if (!src_blobs.check(r).empty()) return false;
-        me.blobs_ok.emplace(b.sha256);
-        std::lock_guard<std::mutex> lock(shared_blobs.mu);
-        shared_blobs.ok.emplace(b.sha256);
+          records::BlobRef r;
+          r.sha256.assign(b.sha256);
+          r.path.assign(b.path);
+          r.nbytes = b.nbytes;
+          if (!src_blobs.check(r).empty()) return false;
+          me.blobs_ok.emplace(b.sha256);
+          std::lock_guard<std::mutex> lock(shared_blobs.mu);
+          shared_blobs.ok.emplace(b.sha256);
         }
         if (sp.memo) sp.memo->sources_ok = true;
       }
