@@ -75,3 +75,9 @@ endif()
 set_tests_properties(cmake_import.configure PROPERTIES FIXTURES_SETUP cmake_import_cfg)
 set_tests_properties(cmake_import.build PROPERTIES FIXTURES_REQUIRED cmake_import_cfg FIXTURES_SETUP cmake_import_bld)
 set_tests_properties(cmake_import.run PROPERTIES FIXTURES_REQUIRED cmake_import_bld)
+# Labelled package: the consumer is built without sanitizers and by the default compiler in every
+# flavour, so .ci/run's sanitizer flavour leaves it to the first one (it was 87 s of that run).
+set_tests_properties(cmake_import.configure cmake_import.build cmake_import.run PROPERTIES LABELS package)
+if(FAILBANK_INSTALL)
+  set_tests_properties(cmake_import.install PROPERTIES LABELS package)
+endif()

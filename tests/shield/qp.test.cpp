@@ -39,18 +39,24 @@ bool jointly_feasible(const Problem& p, const Vec3& v, double tol) {
   return true;
 }
 
-}  // namespace
+// The 10⁴-instance set (seed 20261214, the benchmark distribution plus two harder kinds), drawn
+// in full by every caller so that a range of it is the same instances whichever range is checked.
+struct QpSweepCounts {
+  int infeasible = 0, active = 0, compared_with_sequential = 0, failures = 0;
+};
 
-TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle on 10000 random instances",
-          "[shield][qp]") {
+// Solves trials [first, last) of the set with ActiveSetQp3 and, when `with_oracle`, checks each
+// against KKT to 1e-9 and the brute-force oracle (the expensive part: up to 2¹⁶ active sets per
+// instance, hence the set is checked in four test cases that ctest can run side by side).
+QpSweepCounts qp_oracle_sweep(int first, int last, bool with_oracle) {
   Rng rng(20261214);
   Qp qp;
   Oracle oracle;
   Problem p;
   Solution s, o;
   SequentialProjection seq;
-  int infeasible = 0, active = 0, compared_with_sequential = 0, failures = 0;
-  for (int trial = 0; trial < 10000; ++trial) {
+  QpSweepCounts c;
+  for (int trial = 0; trial < last; ++trial) {
     const int m = 1 + static_cast<int>(rng.uniform_index(16));
     CbfQpInstanceOptions opt;  // the benchmark distribution
     const int kind = trial % 10;
@@ -63,25 +69,31 @@ TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle
       opt.h_min = -0.2;
     }
     random_cbf_qp(rng, m, p, opt);
+    if (trial < first) continue;
     const QpStatus st = qp.solve(p, s);
-    const QpStatus so = oracle.solve(p, o);
-    infeasible += st == QpStatus::infeasible ? 1 : 0;
-    active += s.active_count > 0 ? 1 : 0;
-    const std::string why = kkt_failure(p, s, 1e-9);
-    // Feasible: the projection is unique and well conditioned, so both solvers agree to 1e-9.
-    // Infeasible: δ must match the oracle's LP value to 1e-9, KKT of the relaxed problem at our δ
-    // proves optimality there, and the oracle's point (feasible for the relaxation to 1e-9) must
-    // not be closer to u. The points themselves are not compared: at δ* the relaxed set shrinks to
-    // a point whose position is ill conditioned in δ for thin polytopes.
-    bool ok = why.empty() && st == so && std::abs(s.violation - o.violation) <= 1e-9;
-    if (st == QpStatus::infeasible) {
-      ok = ok && s.violation > 0.0 && (s.v - p.u).norm() <= (o.v - p.u).norm() + 1e-9;
-      for (int j = 0; j < p.count && ok; ++j) {
-        const Vec3& g = p.normal[static_cast<std::size_t>(j)];
-        ok = g.dot(o.v) >= p.rhs[static_cast<std::size_t>(j)] - s.violation * g.norm() - 1e-9 * std::max(1.0, g.norm());
+    c.infeasible += st == QpStatus::infeasible ? 1 : 0;
+    c.active += s.active_count > 0 ? 1 : 0;
+    bool ok = true;
+    std::string why;
+    QpStatus so = st;
+    if (with_oracle) {
+      so = oracle.solve(p, o);
+      why = kkt_failure(p, s, 1e-9);
+      // Feasible: the projection is unique and well conditioned, so both solvers agree to 1e-9.
+      // Infeasible: δ must match the oracle's LP value to 1e-9, KKT of the relaxed problem at our δ
+      // proves optimality there, and the oracle's point (feasible for the relaxation to 1e-9) must
+      // not be closer to u. The points themselves are not compared: at δ* the relaxed set shrinks to
+      // a point whose position is ill conditioned in δ for thin polytopes.
+      ok = why.empty() && st == so && std::abs(s.violation - o.violation) <= 1e-9;
+      if (st == QpStatus::infeasible) {
+        ok = ok && s.violation > 0.0 && (s.v - p.u).norm() <= (o.v - p.u).norm() + 1e-9;
+        for (int j = 0; j < p.count && ok; ++j) {
+          const Vec3& g = p.normal[static_cast<std::size_t>(j)];
+          ok = g.dot(o.v) >= p.rhs[static_cast<std::size_t>(j)] - s.violation * g.norm() - 1e-9 * std::max(1.0, g.norm());
+        }
+      } else {
+        ok = ok && (s.v - o.v).norm() <= 1e-9;
       }
-    } else {
-      ok = ok && (s.v - o.v).norm() <= 1e-9;
     }
     // Never worse than the release's sequential pass when that pass happens to be jointly feasible.
     std::array<BarrierValue, kQpMax> values{};
@@ -92,20 +104,43 @@ TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle
     CbfConfig cfg;
     const ProjectionResult sr = seq.project(p.u, std::span<const BarrierValue>(values.data(), static_cast<std::size_t>(m)), cfg);
     if (st == QpStatus::optimal && jointly_feasible(p, sr.translation, 1e-12)) {
-      ++compared_with_sequential;
+      ++c.compared_with_sequential;
       ok = ok && (s.v - p.u).norm() <= (sr.translation - p.u).norm() + 1e-12;
     }
-    if (!ok && ++failures <= 5) {
+    if (!ok && ++c.failures <= 5) {
       FAIL_CHECK("trial " << trial << " m " << m << " status " << to_string(st) << "/" << to_string(so)
                           << " v " << s.v.transpose() << " oracle " << o.v.transpose() << " violation " << s.violation
                           << "/" << o.violation << " kkt: " << why);
     }
   }
-  REQUIRE(failures == 0);
-  // The sample must exercise every branch it claims to test.
-  REQUIRE(infeasible >= 50);
-  REQUIRE(active >= 5000);
-  REQUIRE(compared_with_sequential >= 3000);
+  return c;
+}
+
+}  // namespace
+
+TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle on instances 0-2499 of 10000",
+          "[shield][qp]") {
+  REQUIRE(qp_oracle_sweep(0, 2500, true).failures == 0);
+}
+TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle on instances 2500-4999 of 10000",
+          "[shield][qp]") {
+  REQUIRE(qp_oracle_sweep(2500, 5000, true).failures == 0);
+}
+TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle on instances 5000-7499 of 10000",
+          "[shield][qp]") {
+  REQUIRE(qp_oracle_sweep(5000, 7500, true).failures == 0);
+}
+TEST_CASE("Exact projection meets KKT to 1e-9 and matches the brute force oracle on instances 7500-9999 of 10000",
+          "[shield][qp]") {
+  REQUIRE(qp_oracle_sweep(7500, 10000, true).failures == 0);
+}
+
+TEST_CASE("The 10000-instance QP set exercises every branch the oracle sweep claims to test", "[shield][qp]") {
+  const QpSweepCounts c = qp_oracle_sweep(0, 10000, false);
+  REQUIRE(c.failures == 0);  // never worse than the sequential pass where that pass is feasible
+  REQUIRE(c.infeasible >= 50);
+  REQUIRE(c.active >= 5000);
+  REQUIRE(c.compared_with_sequential >= 3000);
 }
 
 TEST_CASE("Exact projection with one active constraint is the closed form", "[shield][qp]") {
