@@ -292,7 +292,7 @@ json paired_eval(const std::vector<Ep>& a_run, const std::vector<Ep>& b_run, std
 
 std::uint64_t id_hash(const std::string& s) {  // FNV-1a: a content order for the per-group cap
   std::uint64_t h = 1469598103934665603ULL;
-  for (unsigned char c : s) h = (h ^ c) * 1099511628211ULL;
+  for (const char c : s) h = (h ^ static_cast<unsigned char>(c)) * 1099511628211ULL;
   return h;
 }
 
