@@ -33,6 +33,7 @@
 #endif
 
 #include "failbank/admit/derived_parse.hpp"
+#include "failbank/records/byte_memo.hpp"
 #include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/python_float.hpp"
 #include "failbank/records/schema.hpp"
@@ -267,28 +268,11 @@ class BlobSpanMemo {
   static constexpr std::size_t kWays = 8;
   static constexpr std::size_t kMinBytes = 16;  ///< shorter members (null, {}) are not kept
   /// The entry of `member` whose bytes start at p (with `end` the end of what may be read).
-  BlobSpanEntry* find(std::size_t member, const char* p, const char* end) {
-    Table& t = tables_[member];
-    const auto avail = static_cast<std::size_t>(end - p);
-    // Entries 0 .. used-1 are kept; the last one found (or kept) is tried first.
-    for (std::size_t k = 0; k < t.used; ++k) {
-      const std::size_t i = (t.last + k) % t.used;
-      BlobSpanEntry& e = t.entries[i];
-      if (e.bytes.size() <= avail && std::memcmp(e.bytes.data(), p, e.bytes.size()) == 0) {
-        t.last = i;
-        return &e;
-      }
-    }
-    return nullptr;
-  }
+  BlobSpanEntry* find(std::size_t member, const char* p, const char* end) { return rings_.find(member, p, end); }
   /// Keep `bytes` (an accepted member) with its blobs (views into `bytes`).
   BlobSpanEntry& insert(std::size_t member, std::string_view bytes, const ScannedBlob* blobs, std::size_t n,
                         bool minus_zero_int) {
-    Table& t = tables_[member];
-    const std::size_t at = t.used < kWays ? t.used++ : t.next;
-    t.next = (at + 1) % kWays;
-    t.last = at;
-    BlobSpanEntry& e = t.entries[at];
+    BlobSpanEntry& e = rings_.slot(member);
     e.bytes.assign(bytes.data(), bytes.size());
     e.blobs.clear();
     auto off = [&](std::string_view v) { return static_cast<std::uint32_t>(v.data() - bytes.data()); };
@@ -305,11 +289,7 @@ class BlobSpanMemo {
   }
 
  private:
-  struct Table {
-    std::array<BlobSpanEntry, kWays> entries;
-    std::size_t used = 0, next = 0, last = 0;
-  };
-  std::array<Table, 3> tables_;
+  records::detail::ByteMemoRings<BlobSpanEntry, &BlobSpanEntry::bytes, 3, kWays> rings_;
 };
 
 class CanonicalAdmitScanner : public records::detail::CanonicalStepParser {

@@ -34,6 +34,7 @@
 #include <optional>
 #include <string_view>
 
+#include "failbank/records/byte_memo.hpp"
 #include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/python_float.hpp"
 #include "failbank/records/schema.hpp"
@@ -112,38 +113,19 @@ struct StepSpanMemo {
   std::array<Entry*, kMembers> hit{};
 
   void clear() {
-    for (auto& t : tables_) t.used = t.next = t.last = 0;
+    rings_.clear();
     hit = {};
   }
-  Entry* find(std::size_t member, const char* p, const char* end) {
-    Table& t = tables_[member];
-    const auto avail = static_cast<std::size_t>(end - p);
-    for (std::size_t k = 0; k < t.used; ++k) {
-      const std::size_t i = (t.last + k) % t.used;
-      Entry& e = t.entries[i];
-      if (e.text.size() <= avail && std::memcmp(e.text.data(), p, e.text.size()) == 0) {
-        t.last = i;
-        return &e;
-      }
-    }
-    return nullptr;
-  }
+  Entry* find(std::size_t member, const char* p, const char* end) { return rings_.find(member, p, end); }
   Entry* insert(std::size_t member, std::string_view text) {
     if (text.size() < kMinBytes) return nullptr;
-    Table& t = tables_[member];
-    const std::size_t at = t.used < kWays ? t.used++ : t.next;
-    t.next = (at + 1) % kWays;
-    t.last = at;
-    t.entries[at] = Entry{text, false};
-    return &t.entries[at];
+    Entry& e = rings_.slot(member);
+    e = Entry{text, false};
+    return &e;
   }
 
  private:
-  struct Table {
-    std::array<Entry, kWays> entries{};
-    std::size_t used = 0, next = 0, last = 0;
-  };
-  std::array<Table, kMembers> tables_{};
+  detail::ByteMemoRings<Entry, &Entry::text, kMembers, kWays> rings_;
 };
 
 namespace detail {
