@@ -63,9 +63,10 @@ add_test(NAME cmake_import.configure
   COMMAND ${CMAKE_COMMAND} -S "${CMAKE_CURRENT_SOURCE_DIR}/cmake_import"
           -B "${CMAKE_CURRENT_BINARY_DIR}/cmake_import"
           -G "${CMAKE_GENERATOR}" -DCMAKE_BUILD_TYPE=Release ${_failbank_import_where}
-          # The consumer is compiled at the tests' level, not CMake's -O3: it proves the package
-          # and the public headers, and its build was the suite's longest test (73 s).
-          "-DCMAKE_CXX_FLAGS_RELEASE=${FAILBANK_TEST_OPT} -DNDEBUG" --fresh)
+          # The consumer is compiled at -O0, not CMake's -O3: it proves the package and the public
+          # headers, its run takes a fraction of a second, and its build was the suite's longest
+          # test (73 s at -O3, 54 s at -O1).
+          "-DCMAKE_CXX_FLAGS_RELEASE=-O0 -DNDEBUG" --fresh)
 add_test(NAME cmake_import.build
   COMMAND ${CMAKE_COMMAND} --build "${CMAKE_CURRENT_BINARY_DIR}/cmake_import")
 add_test(NAME cmake_import.run COMMAND "${CMAKE_CURRENT_BINARY_DIR}/cmake_import/consumer")

@@ -41,6 +41,7 @@
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/line_chunks.hpp"
 #include "failbank/admit/round.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/episode_path.hpp"
 #include "failbank/records/output_guard.hpp"
 #include "failbank/records/python_dumps.hpp"
@@ -250,8 +251,10 @@ std::size_t scan_lines(std::string_view text, std::size_t first_line, AdmitWorke
 }  // namespace detail
 
 /// `fold` is a directory name under derived/folds/ ("offset_0").
-inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
-                                     const AdmitConfig& cfg = {}) {
+FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
+                                     const AdmitConfig& cfg = {})
+#if FAILBANK_DEFINITIONS
+{
   cfg.thresholds.validate();
   records::require_plain_name("fold", fold);
   const fs::path in_dir = detail::fold_path(src, fold);
@@ -630,5 +633,8 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   work.armed = false;
   return out;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::admit

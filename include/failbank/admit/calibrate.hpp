@@ -33,6 +33,7 @@
 #include "failbank/admit/derive.hpp"
 #include "failbank/admit/staging.hpp"
 #include "failbank/admit/thresholds.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/episode_store.hpp"
 
 namespace failbank::admit {
@@ -92,7 +93,9 @@ inline nlohmann::json quantiles_json(const Quantiles& q) {
 /// (control steps), settle_offset (steps), margin_safe (m), margin_safe_unitless (barrier
 /// scale), barrier_scale ("episode" | "metric" | "unitless"), missing_pairs_inside_risk. A
 /// calibration JSON is accepted too (its "thresholds" member is used). Unknown keys are refused.
-inline Thresholds thresholds_from_json(const nlohmann::json& j_in, Thresholds base = {}, const std::string& file = {}) {
+FAILBANK_DECL Thresholds thresholds_from_json(const nlohmann::json& j_in, Thresholds base = {}, const std::string& file = {})
+#if FAILBANK_DEFINITIONS
+{
   const nlohmann::json& j = j_in.contains("thresholds") && j_in["thresholds"].is_object() ? j_in["thresholds"] : j_in;
   auto fail = [&](const std::string& field, const std::string& what) {
     throw format_error(ErrorSite{file, "", field}, what);
@@ -140,17 +143,27 @@ inline Thresholds thresholds_from_json(const nlohmann::json& j_in, Thresholds ba
   }
   return base;
 }
+#else
+;
+#endif
 
-inline nlohmann::json thresholds_json(const Thresholds& th) {
+FAILBANK_DECL nlohmann::json thresholds_json(const Thresholds& th)
+#if FAILBANK_DEFINITIONS
+{
   return {{"risk_threshold", th.risk_threshold},
           {"risk_threshold_unit", "the unit of runtime_info.cost_pair_min_distance (the env's distance; m in the arena)"},
           {"stage_bins", {{"early", th.bins.early}, {"mid", th.bins.mid}, {"emergency", th.bins.emergency}}},
           {"stage_bins_unit", "control steps of lead before the first crossing row"},
           {"settle_offset", th.settle_offset}};
 }
+#else
+;
+#endif
 
 /// Propose thresholds for the store at `root` (see the header comment).
-inline Calibration calibrate(const std::filesystem::path& root, const CalibrateOptions& opt = {}) {
+FAILBANK_DECL Calibration calibrate(const std::filesystem::path& root, const CalibrateOptions& opt = {})
+#if FAILBANK_DEFINITIONS
+{
   if (!(opt.crossing_fraction > 0.0 && opt.crossing_fraction <= 1.0))
     throw invalid_argument(ErrorSite{"", "", "crossing_fraction"}, "must be in (0, 1]");
   if (!(opt.cost_quantile >= 0.0 && opt.cost_quantile <= 1.0))
@@ -243,8 +256,13 @@ inline Calibration calibrate(const std::filesystem::path& root, const CalibrateO
     c.notes.push_back("no triggered S1_early row under the proposal: merge_bank's release assert would fail");
   return c;
 }
+#else
+;
+#endif
 
-inline nlohmann::json calibration_json(const Calibration& c) {
+FAILBANK_DECL nlohmann::json calibration_json(const Calibration& c)
+#if FAILBANK_DEFINITIONS
+{
   nlohmann::json rows = nlohmann::json::object(), trig = nlohmann::json::object();
   for (std::size_t i = 0; i < kStages.size(); ++i) {
     rows[std::string(stage_name(kStages[i]))] = c.stage_rows[i];
@@ -267,5 +285,8 @@ inline nlohmann::json calibration_json(const Calibration& c) {
           {"notes", c.notes},
           {"refusals", c.refusals}};
 }
+#else
+;
+#endif
 
 }  // namespace failbank::admit

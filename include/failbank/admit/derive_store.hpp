@@ -33,6 +33,7 @@
 #include "failbank/admit/outcome_attach.hpp"
 #include "failbank/admit/round.hpp"
 #include "failbank/admit/staging.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/episode_store.hpp"
 #include "failbank/records/output_guard.hpp"
 #include "failbank/records/python_dumps.hpp"
@@ -361,8 +362,10 @@ inline void refuse_refused(const fs::path& root, const DeriveSummary& summary, b
 /// the files hold the records in store order (episode directories sorted, rows in order) and the
 /// bytes do not depend on the thread count. An exception (a non-finite value, a failed self-check, a write
 /// error) is the one of the first such episode in store order, and no output file is published.
-inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& opt, fs::path out_root,
-                                    const FusedAdmission* admission) {
+FAILBANK_DECL PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& opt, fs::path out_root,
+                                    const FusedAdmission* admission)
+#if FAILBANK_DEFINITIONS
+{
   opt.thresholds.validate();
   if (opt.heldout_offsets.empty()) throw invalid_argument(ErrorSite{"", "", "heldout_offsets"}, "need at least one fold");
   if (out_root.empty()) out_root = root;
@@ -608,10 +611,18 @@ inline PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& o
     if (auto w = eta_histogram_warning(result.admit[f])) result.warnings.push_back("offset_" + result.derive.folds[f].heldout_offset + ": " + *w);
   return result;
 }
+#else
+;
+#endif
 
-inline DeriveSummary derive_store(const fs::path& root, const DeriveOptions& opt = {}, fs::path out_root = {}) {
+FAILBANK_DECL DeriveSummary derive_store(const fs::path& root, const DeriveOptions& opt = {}, fs::path out_root = {})
+#if FAILBANK_DEFINITIONS
+{
   return run_pipeline(root, opt, std::move(out_root), nullptr).derive;
 }
+#else
+;
+#endif
 
 /// Load every good episode with its outcome, for repeated in-memory derivations (sensitivity).
 struct RawEpisode {
@@ -619,8 +630,10 @@ struct RawEpisode {
   EpisodeOutcome outcome;
 };
 
-inline std::vector<RawEpisode> load_raw_episodes(const fs::path& root, std::vector<std::string>* refusals = nullptr,
-                                                 const records::ReaderOptions& reader_options = {}) {
+FAILBANK_DECL std::vector<RawEpisode> load_raw_episodes(const fs::path& root, std::vector<std::string>* refusals = nullptr,
+                                                 const records::ReaderOptions& reader_options = {})
+#if FAILBANK_DEFINITIONS
+{
   std::vector<RawEpisode> out;
   records::StoreReader reader(root, reader_options);
   const auto scan = reader.for_each([&](records::LoadedEpisode&& ep) {
@@ -635,5 +648,8 @@ inline std::vector<RawEpisode> load_raw_episodes(const fs::path& root, std::vect
     for (const auto& r : scan.refusals) refusals->push_back(r.message());
   return out;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::admit

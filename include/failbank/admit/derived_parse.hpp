@@ -19,6 +19,7 @@
 #include <string_view>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_raw_step.hpp"
 #include "failbank/records/json_cursor.hpp"
@@ -245,8 +246,10 @@ inline void teacher(JsonCursor& c, records::TeacherScore& t) {
 /// file and line. With `python_spelled` it also tells whether every number of the line is
 /// spelled as Python's json.dumps spells it (JsonCursor::check_python_spelling), i.e. whether
 /// records::append_python_dumps_plain may re-spell the line.
-inline void parse_derived_record_into(std::string_view line, const ErrorSite& site, records::DerivedRecord& d,
-                                      bool* python_spelled = nullptr) {
+FAILBANK_DECL void parse_derived_record_into(std::string_view line, const ErrorSite& site, records::DerivedRecord& d,
+                                      bool* python_spelled = nullptr)
+#if FAILBANK_DEFINITIONS
+{
   using namespace detail;
   namespace K = records::keys;
   d.bank_round.reset();  // optional: absent means "before the merge"
@@ -353,6 +356,9 @@ inline void parse_derived_record_into(std::string_view line, const ErrorSite& si
   }
   if (python_spelled) *python_spelled = c.python_spelled();
 }
+#else
+;
+#endif
 
 namespace detail {
 

@@ -22,6 +22,7 @@
 
 #include "failbank/admit/round.hpp"
 #include "failbank/bank/batch_sampler.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/records/canonical_json.hpp"
@@ -75,7 +76,9 @@ inline HeldoutBatch select_heldout_batch(std::span<const records::DerivedRecord>
   return v;
 }
 
-inline nlohmann::json to_json_value(const HeldoutBatch& v) {
+FAILBANK_DECL nlohmann::json to_json_value(const HeldoutBatch& v)
+#if FAILBANK_DEFINITIONS
+{
   return nlohmann::json{{"schema_version", std::string(kHeldoutSchema)},
                         {"seed", v.seed},
                         {"batch_size", v.batch_size},
@@ -83,6 +86,9 @@ inline nlohmann::json to_json_value(const HeldoutBatch& v) {
                         {"indices", v.indices},
                         {"record_ids", v.record_ids}};
 }
+#else
+;
+#endif
 
 inline void write_heldout(const std::filesystem::path& path, const HeldoutBatch& v, bool durable = true) {
   records::detail::make_dirs(path.parent_path().empty() ? std::filesystem::path(".") : path.parent_path());

@@ -53,6 +53,7 @@
 #include "failbank/admit/thresholds.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/derived_json.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
@@ -393,7 +394,9 @@ inline fs::path bank_fold_dir(const fs::path& bank, const std::string& fold) { r
 /// Merge `rounds` (in round order) into the bank directory `out`. Throws invalid_argument on
 /// misuse (no rounds, duplicate tags, a release assert failing), format_error/io_error naming
 /// the file and line of bad input. On any error the existing `out` is left as it was.
-inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::path& out, const MergeOptions& opt = {}) {
+FAILBANK_DECL MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::path& out, const MergeOptions& opt = {})
+#if FAILBANK_DEFINITIONS
+{
   if (rounds.empty()) throw invalid_argument(ErrorSite{out.string(), "", "rounds"}, "merge_bank: no rounds given");
   records::require_plain_name("fold", opt.fold);
   {
@@ -556,5 +559,8 @@ inline MergeReport merge_bank(const std::vector<RoundSource>& rounds, const fs::
   cleanup.armed = false;
   return rep;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::bank

@@ -24,6 +24,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
@@ -90,7 +91,9 @@ struct CellResult {
 };
 
 /// The result file (release result.json shape + provenance).
-inline nlohmann::json result_json(const CellResult& r, const Provenance& p) {
+FAILBANK_DECL nlohmann::json result_json(const CellResult& r, const Provenance& p)
+#if FAILBANK_DEFINITIONS
+{
   nlohmann::json ep = {{"success", r.success},
                        {"cost", r.cost},
                        {"first_step_cost", r.first_step_cost},
@@ -113,6 +116,9 @@ inline nlohmann::json result_json(const CellResult& r, const Provenance& p) {
                           {"host", p.host},
                           {"failbank_version", p.failbank_version}}}};
 }
+#else
+;
+#endif
 
 struct RunnerOptions {
   int threads = 2;

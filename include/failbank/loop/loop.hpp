@@ -26,6 +26,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/eval/atomic_file.hpp"
 #include "failbank/loop/stages.hpp"
@@ -57,7 +58,9 @@ struct RoundManifest {
   bool operator==(const RoundManifest&) const = default;
 };
 
-inline nlohmann::json to_json(const RoundManifest& m) {
+FAILBANK_DECL nlohmann::json to_json(const RoundManifest& m)
+#if FAILBANK_DEFINITIONS
+{
   return {{"schema", kManifestSchema},
           {"round", m.round},
           {"policy_in", m.policy_in},
@@ -71,8 +74,13 @@ inline nlohmann::json to_json(const RoundManifest& m) {
           {"derive", m.derive},
           {"admit", m.admit}};
 }
+#else
+;
+#endif
 
-inline RoundManifest round_manifest_from_json(const nlohmann::json& j, const std::string& file) {
+FAILBANK_DECL RoundManifest round_manifest_from_json(const nlohmann::json& j, const std::string& file)
+#if FAILBANK_DEFINITIONS
+{
   const ErrorSite at{file, "", ""};
   if (detail::typed<std::string>(j, "schema", at) != kManifestSchema)
     throw format_error(ErrorSite{file, "", "schema"}, std::string("expected ") + kManifestSchema);
@@ -91,6 +99,9 @@ inline RoundManifest round_manifest_from_json(const nlohmann::json& j, const std
   if (m.policy_out != want) throw format_error(ErrorSite{file, "", "policy_out"}, "inconsistent with the decision");
   return m;
 }
+#else
+;
+#endif
 
 /// What happened in one call of run_loop.
 struct LoopEvent {
@@ -148,7 +159,9 @@ inline void write_json(const std::filesystem::path& p, const nlohmann::json& j) 
 }
 
 /// Create run.json, or check that an existing one describes the same run.
-inline void open_run(const LoopConfig& cfg) {
+FAILBANK_DECL void open_run(const LoopConfig& cfg)
+#if FAILBANK_DEFINITIONS
+{
   const auto path = cfg.run_dir / "run.json";
   const nlohmann::json want{{"schema", kRunSchema}, {"base_policy", cfg.base_policy}, {"fingerprint", cfg.fingerprint}};
   if (!std::filesystem::exists(path)) {
@@ -164,6 +177,9 @@ inline void open_run(const LoopConfig& cfg) {
                                  want.at(key).dump() + ")");
   }
 }
+#else
+;
+#endif
 }  // namespace detail
 
 /// Run (or resume) rounds 1..cfg.rounds. `observer(const LoopEvent&)` is told about every stage

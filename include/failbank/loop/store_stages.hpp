@@ -27,6 +27,7 @@
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/bank/merge.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/loop/loop.hpp"
 #include "failbank/loop/stages.hpp"
 
@@ -40,7 +41,9 @@ struct StoreStageOptions {
 };
 
 /// The bank counts of the round manifest from a merge report (train split = the bank proper).
-inline BankCounts bank_counts_of(const bank::MergeReport& rep) {
+FAILBANK_DECL BankCounts bank_counts_of(const bank::MergeReport& rep)
+#if FAILBANK_DEFINITIONS
+{
   BankCounts b;
   const auto& train = rep.splits[0];
   b.records = train.records;
@@ -57,8 +60,13 @@ inline BankCounts bank_counts_of(const bank::MergeReport& rep) {
   b.extra = {{"train_stages", train.stages}, {"rounds", per_round}, {"blobs", rep.blobs}};
   return b;
 }
+#else
+;
+#endif
 
-inline nlohmann::json derive_summary_json(const admit::DeriveSummary& s) {
+FAILBANK_DECL nlohmann::json derive_summary_json(const admit::DeriveSummary& s)
+#if FAILBANK_DEFINITIONS
+{
   nlohmann::json folds = nlohmann::json::array();
   for (const auto& f : s.folds)
     folds.push_back({{"heldout_offset", f.heldout_offset},
@@ -68,8 +76,13 @@ inline nlohmann::json derive_summary_json(const admit::DeriveSummary& s) {
                      {"stage_counts_train", f.stage_counts_train}});
   return {{"episodes", s.episodes}, {"records", s.records}, {"refusals", s.refusals}, {"folds", folds}};
 }
+#else
+;
+#endif
 
-inline nlohmann::json admit_summary_json(const admit::AdmitStoreSummary& s) {
+FAILBANK_DECL nlohmann::json admit_summary_json(const admit::AdmitStoreSummary& s)
+#if FAILBANK_DEFINITIONS
+{
   const auto& st = s.stats;
   const auto& c = s.train_counts;
   nlohmann::json eta = nlohmann::json::object();
@@ -90,6 +103,9 @@ inline nlohmann::json admit_summary_json(const admit::AdmitStoreSummary& s) {
                      {"corrected_targets", c.corrected_targets},
                      {"from_failed_episodes", c.from_failed_episodes}}}};
 }
+#else
+;
+#endif
 
 template <class Collect, class Update, class Guard>
 struct StoreStages {

@@ -49,6 +49,7 @@
 #include <utility>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/canonical_json.hpp"
@@ -169,53 +170,7 @@ class EpisodeWriter {
   /// finalized_at_utc and, for an inline result without a caller-given result_ref, a result_ref
   /// with the result's absolute final path, sha256 and source "inline"), COMPLETE with the
   /// checksums, then the rename into episodes/. Returns the final directory.
-  std::filesystem::path commit(std::optional<Json> inline_result = std::nullopt) {
-    if (committed_) throw invalid_argument("EpisodeWriter::commit called twice");
-    flush();
-    if (options_.durable) detail::fsync_fd(fd_, dir_ / header_.steps_file);
-    ::close(fd_);
-    fd_ = -1;
-
-    header_.step_count = static_cast<std::int64_t>(steps_);
-    if (header_.finalized_at_utc.empty()) header_.finalized_at_utc = detail::utc_now_iso();
-    const std::filesystem::path final_dir = layout_.episode_dir(header_.episode_id);
-    // Every JSON file ends with '\n', as the release's recorder writes them (records/recorder.py).
-    std::string result_text;
-    if (inline_result) {
-      result_text = canonical_json(*inline_result) + "\n";
-      detail::write_new_file(dir_ / kInlineResultFile, result_text, options_.durable);
-      // The release's Stage 2a finds the outcome only through result_ref.path (it never looks for
-      // an inline file), so the reference names the file where it will live after the rename.
-      if (!header_.result_ref)
-        header_.result_ref = ResultRef{std::filesystem::absolute(final_dir / kInlineResultFile).string(),
-                                       sha256_hex(result_text), kInlineResultSource};
-    }
-    const std::string manifest = canonical_json(to_json_value(header_)) + "\n";
-    detail::write_new_file(dir_ / kEpisodeManifestFile, manifest, options_.durable);
-
-    Json checksums = Json::object();
-    checksums[kEpisodeManifestFile] = Json{{keys::sha256, sha256_hex(manifest)}, {kSizeBytesKey, manifest.size()}};
-    checksums[header_.steps_file] = Json{{keys::sha256, steps_hash_.hex_digest()}, {kSizeBytesKey, steps_bytes_}};
-    if (inline_result)
-      checksums[kInlineResultFile] = Json{{keys::sha256, sha256_hex(result_text)}, {kSizeBytesKey, result_text.size()}};
-    const Json complete{{keys::schema_version, std::string(kRawSchemaVersion)},
-                        {keys::episode_id, header_.episode_id},
-                        {keys::step_count, header_.step_count},
-                        {kChecksumsKey, std::move(checksums)},
-                        {kCompletedAtKey, detail::utc_now_iso()}};
-    detail::write_new_file(dir_ / kCompleteFile, canonical_json(complete) + "\n", options_.durable);
-    if (options_.durable) detail::fsync_dir(dir_);
-
-    detail::make_dirs(final_dir.parent_path());
-    if (::rename(dir_.c_str(), final_dir.c_str()) != 0) detail::throw_io(final_dir, "cannot publish episode (rename)", errno);
-    if (options_.durable) {
-      detail::fsync_dir(final_dir.parent_path());
-      detail::fsync_dir(dir_.parent_path());
-    }
-    committed_ = true;
-    index_committed();
-    return final_dir;
-  }
+  FAILBANK_DECL std::filesystem::path commit(std::optional<Json> inline_result = std::nullopt);
 
   /// Whether commit() wrote this episode's committed/ index entry (false only if the disk refused
   /// it after the episode itself was published: the episode is then readable but not indexed).
@@ -260,6 +215,56 @@ class EpisodeWriter {
   bool committed_ = false;
   bool indexed_ = false;
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL std::filesystem::path EpisodeWriter::commit(std::optional<Json> inline_result) {
+  if (committed_) throw invalid_argument("EpisodeWriter::commit called twice");
+  flush();
+  if (options_.durable) detail::fsync_fd(fd_, dir_ / header_.steps_file);
+  ::close(fd_);
+  fd_ = -1;
+
+  header_.step_count = static_cast<std::int64_t>(steps_);
+  if (header_.finalized_at_utc.empty()) header_.finalized_at_utc = detail::utc_now_iso();
+  const std::filesystem::path final_dir = layout_.episode_dir(header_.episode_id);
+  // Every JSON file ends with '\n', as the release's recorder writes them (records/recorder.py).
+  std::string result_text;
+  if (inline_result) {
+    result_text = canonical_json(*inline_result) + "\n";
+    detail::write_new_file(dir_ / kInlineResultFile, result_text, options_.durable);
+    // The release's Stage 2a finds the outcome only through result_ref.path (it never looks for
+    // an inline file), so the reference names the file where it will live after the rename.
+    if (!header_.result_ref)
+      header_.result_ref = ResultRef{std::filesystem::absolute(final_dir / kInlineResultFile).string(),
+                                     sha256_hex(result_text), kInlineResultSource};
+  }
+  const std::string manifest = canonical_json(to_json_value(header_)) + "\n";
+  detail::write_new_file(dir_ / kEpisodeManifestFile, manifest, options_.durable);
+
+  Json checksums = Json::object();
+  checksums[kEpisodeManifestFile] = Json{{keys::sha256, sha256_hex(manifest)}, {kSizeBytesKey, manifest.size()}};
+  checksums[header_.steps_file] = Json{{keys::sha256, steps_hash_.hex_digest()}, {kSizeBytesKey, steps_bytes_}};
+  if (inline_result)
+    checksums[kInlineResultFile] = Json{{keys::sha256, sha256_hex(result_text)}, {kSizeBytesKey, result_text.size()}};
+  const Json complete{{keys::schema_version, std::string(kRawSchemaVersion)},
+                      {keys::episode_id, header_.episode_id},
+                      {keys::step_count, header_.step_count},
+                      {kChecksumsKey, std::move(checksums)},
+                      {kCompletedAtKey, detail::utc_now_iso()}};
+  detail::write_new_file(dir_ / kCompleteFile, canonical_json(complete) + "\n", options_.durable);
+  if (options_.durable) detail::fsync_dir(dir_);
+
+  detail::make_dirs(final_dir.parent_path());
+  if (::rename(dir_.c_str(), final_dir.c_str()) != 0) detail::throw_io(final_dir, "cannot publish episode (rename)", errno);
+  if (options_.durable) {
+    detail::fsync_dir(final_dir.parent_path());
+    detail::fsync_dir(dir_.parent_path());
+  }
+  committed_ = true;
+  index_committed();
+  return final_dir;
+}
+#endif
 
 // ---- reading -------------------------------------------------------------------------------------
 

@@ -19,6 +19,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 
 namespace failbank::records {
@@ -88,7 +89,9 @@ inline constexpr std::size_t kNpyGrowthAxisDigits = 21;  // numpy.lib.format.GRO
 }  // namespace detail
 
 /// Serialise to .npy v1.0 bytes, identical to np.save(f, a, allow_pickle=False) with numpy 1.24.
-inline std::string npy_encode(const NpyArray& a) {
+FAILBANK_DECL std::string npy_encode(const NpyArray& a)
+#if FAILBANK_DEFINITIONS
+{
   const std::size_t item = detail::npy_itemsize(a.dtype);
   if (item == 0) throw invalid_argument(ErrorSite{"", "", "dtype"}, "npy_encode: unsupported dtype '" + a.dtype + "'");
   for (auto d : a.shape)
@@ -115,6 +118,9 @@ inline std::string npy_encode(const NpyArray& a) {
   out += a.data;
   return out;
 }
+#else
+;
+#endif
 
 /// Build an NpyArray from typed C-order values.
 template <class T>

@@ -13,6 +13,7 @@
 #include <string>
 #include <string_view>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/canonical_raw_step.hpp"
@@ -135,7 +136,9 @@ class CanonicalWriter {
 }  // namespace detail
 
 /// Append the canonical line of `s` (no newline): the bytes of canonical_json(to_json_value(s)).
-inline void append_raw_step_json(std::string& out, const RawStep& s) {
+FAILBANK_DECL void append_raw_step_json(std::string& out, const RawStep& s)
+#if FAILBANK_DEFINITIONS
+{
   detail::CanonicalWriter w(out);
   w.open();
   w.key(keys::done, true); w.boolean(s.done);
@@ -203,6 +206,9 @@ inline void append_raw_step_json(std::string& out, const RawStep& s) {
   w.key(keys::task_description); w.str(s.task_description);
   w.close();
 }
+#else
+;
+#endif
 
 inline std::string raw_step_json(const RawStep& s) {
   std::string out;

@@ -21,6 +21,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/types.hpp"
 
@@ -631,7 +632,9 @@ inline RuntimeInfo parse_runtime_info(const Json& j, const ErrorSite& site) {
 }
 
 // RawStep
-inline Json to_json_value(const RawStep& s) {
+FAILBANK_DECL Json to_json_value(const RawStep& s)
+#if FAILBANK_DEFINITIONS
+{
   Json cands = Json::array();
   for (const auto& c : s.projection_candidates) cands.push_back(to_json_value(c));
   Json objs = Json::object();
@@ -658,6 +661,9 @@ inline Json to_json_value(const RawStep& s) {
               {keys::runtime_info, to_json_value(s.runtime_info)},
               {keys::recorder_diagnostics, s.recorder_diagnostics}};
 }
+#else
+;
+#endif
 
 /// Parse one raw_steps.jsonl line. `site.file`/`site.record` should name the file and row.
 inline RawStep parse_raw_step(const Json& j, const ErrorSite& site) {
@@ -704,7 +710,9 @@ inline RawStep parse_raw_step(const Json& j, const ErrorSite& site) {
 }
 
 // EpisodeRaw
-inline Json to_json_value(const EpisodeRaw& e) {
+FAILBANK_DECL Json to_json_value(const EpisodeRaw& e)
+#if FAILBANK_DEFINITIONS
+{
   Json rr = nullptr;
   if (e.result_ref)
     rr = Json{{keys::path, e.result_ref->path}, {keys::sha256, e.result_ref->sha256}, {keys::source, e.result_ref->source}};
@@ -728,8 +736,13 @@ inline Json to_json_value(const EpisodeRaw& e) {
               {keys::metadata, std::move(meta)},
               {keys::finalized_at_utc, e.finalized_at_utc}};
 }
+#else
+;
+#endif
 
-inline EpisodeRaw parse_episode_raw(const Json& j, const ErrorSite& site) {
+FAILBANK_DECL EpisodeRaw parse_episode_raw(const Json& j, const ErrorSite& site)
+#if FAILBANK_DEFINITIONS
+{
   using namespace detail;
   EpisodeRaw e;
   e.schema_version = get_string(j, keys::schema_version, site);
@@ -782,6 +795,9 @@ inline EpisodeRaw parse_episode_raw(const Json& j, const ErrorSite& site) {
   e.finalized_at_utc = get_string(j, keys::finalized_at_utc, site);
   return e;
 }
+#else
+;
+#endif
 
 // Outcome windows
 inline Json to_json_value(const OutcomeWindow& w) {
@@ -859,7 +875,9 @@ inline TeacherScore parse_teacher_score(const Json& j, const ErrorSite& site) {
   return t;
 }
 
-inline Json to_json_value(const DerivedRecord& d) {
+FAILBANK_DECL Json to_json_value(const DerivedRecord& d)
+#if FAILBANK_DEFINITIONS
+{
   Json j{{keys::schema_version, d.schema_version},
          {keys::record_id, d.record_id},
          {keys::episode_id, d.episode_id},
@@ -887,6 +905,9 @@ inline Json to_json_value(const DerivedRecord& d) {
   if (d.bank_round) j[keys::bank_round] = *d.bank_round;
   return j;
 }
+#else
+;
+#endif
 
 /// Parse one derived-record line. `site.file`/`site.record` should name the file and line.
 inline DerivedRecord parse_derived_record(const Json& j, const ErrorSite& site) {

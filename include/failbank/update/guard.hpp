@@ -23,6 +23,7 @@
 #include <string>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/core/types.hpp"
@@ -194,8 +195,10 @@ class GuardState {
 
 /// metrics.json with the release's keys (§6.6) plus the validation points and the reference kind.
 /// Absent values (no accepted point) are JSON null.
-inline nlohmann::json guard_metrics_json(const GuardState& st, const GuardEvaluation& reference, int supervise_first_k,
-                                         const std::string& base_checkpoint = "") {
+FAILBANK_DECL nlohmann::json guard_metrics_json(const GuardState& st, const GuardEvaluation& reference, int supervise_first_k,
+                                         const std::string& base_checkpoint = "")
+#if FAILBANK_DEFINITIONS
+{
   auto num = [](double x) { return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr); };
   const GuardConfig& c = st.config();
   nlohmann::json j;
@@ -228,5 +231,8 @@ inline nlohmann::json guard_metrics_json(const GuardState& st, const GuardEvalua
   j["validation_points"] = pts;
   return j;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::update

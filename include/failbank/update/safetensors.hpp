@@ -20,6 +20,7 @@
 #include <string_view>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/file_io.hpp"
 
@@ -104,8 +105,10 @@ inline void write_file_atomic(const std::filesystem::path& path, const std::stri
 }  // namespace detail
 
 /// Write tensors (sorted by name, contiguous) and string metadata; atomic.
-inline void write_safetensors(const std::filesystem::path& path, const std::vector<Tensor>& tensors,
-                              const std::map<std::string, std::string>& metadata = {}) {
+FAILBANK_DECL void write_safetensors(const std::filesystem::path& path, const std::vector<Tensor>& tensors,
+                              const std::map<std::string, std::string>& metadata = {})
+#if FAILBANK_DEFINITIONS
+{
   std::vector<const Tensor*> order;
   for (const auto& t : tensors) {
     if (t.name.empty() || t.name == "__metadata__")
@@ -155,10 +158,15 @@ inline void write_safetensors(const std::filesystem::path& path, const std::vect
   }
   detail::write_file_atomic(path, bytes);
 }
+#else
+;
+#endif
 
 /// Validate and decode the bytes of a safetensors file holding F32/F64 tensors; `file` names it
 /// in errors. Only failbank::format_error leaves it for bad bytes (tests/fuzz fuzzes this).
-inline SafetensorsFile parse_safetensors(std::string_view bytes, const std::string& file) {
+FAILBANK_DECL SafetensorsFile parse_safetensors(std::string_view bytes, const std::string& file)
+#if FAILBANK_DEFINITIONS
+{
   if (bytes.size() < 8) throw format_error(ErrorSite{file, "", "header_length"}, "file shorter than the 8-byte header length");
   std::uint64_t n = 0;
   std::memcpy(&n, bytes.data(), 8);
@@ -245,6 +253,9 @@ inline SafetensorsFile parse_safetensors(std::string_view bytes, const std::stri
   if (cursor != data_size) throw format_error(ErrorSite{file, "", "data_offsets"}, "trailing bytes after the last tensor");
   return out;
 }
+#else
+;
+#endif
 
 /// Read and validate a safetensors file holding F32/F64 tensors.
 inline SafetensorsFile read_safetensors(const std::filesystem::path& path) {

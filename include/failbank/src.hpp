@@ -1,0 +1,33 @@
+// failbank/src.hpp: the one unit that compiles the data path in FAILBANK_SEPARATE_COMPILATION
+// builds (see failbank/core/compilation.hpp). Put `#include <failbank/src.hpp>` alone in a .cpp
+// of your program, compiled with the same FAILBANK_SEPARATE_COMPILATION definition and flags as
+// the rest of it. Header-only programs (the default) do not need it.
+#pragma once
+
+#if !defined(FAILBANK_SEPARATE_COMPILATION)
+#error "failbank/src.hpp is for programs compiled with FAILBANK_SEPARATE_COMPILATION (failbank/core/compilation.hpp)"
+#endif
+#if defined(FAILBANK_COMPILATION_HPP_INCLUDED)
+// A failbank header included before this one was parsed without the definitions, and its include
+// guard keeps them out now.
+#error "failbank/src.hpp must come before every other failbank header, best in a unit of its own"
+#endif
+
+#define FAILBANK_SOURCE 1
+
+// Every header with FAILBANK_DECL functions (tests/core/separate_compilation checks the list).
+#include "failbank/admit/admit_store.hpp"
+#include "failbank/admit/calibrate.hpp"
+#include "failbank/admit/derive_store.hpp"
+#include "failbank/admit/derived_parse.hpp"
+#include "failbank/bank/heldout.hpp"
+#include "failbank/bank/merge.hpp"
+#include "failbank/collect/runner.hpp"
+#include "failbank/loop/loop.hpp"
+#include "failbank/loop/store_stages.hpp"
+#include "failbank/records/episode_store.hpp"
+#include "failbank/records/npy.hpp"
+#include "failbank/records/raw_step_json.hpp"
+#include "failbank/records/schema.hpp"
+#include "failbank/update/guard.hpp"
+#include "failbank/update/safetensors.hpp"
