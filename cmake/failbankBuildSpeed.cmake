@@ -17,18 +17,20 @@
 #   behaviour, not speed, and -O1 takes 16-46 % less compile CPU on most test units
 #   (benchmarks/build/RESULTS.md, session 8); the programs users run, and the examples the tests
 #   run, stay at -O2. Benchmarks keep -O3, the level their published figures were measured at.
-# - Our programs (examples, tools) are built in the separate-compilation mode users can choose
-#   (FAILBANK_SEPARATE_PROGRAMS, failbank/core/compilation.hpp): the data path's heavy functions
-#   are compiled once per build tree, in failbank_src_program (one unit: failbank/src.hpp), instead
-#   of once per program. The tests stay header-only, the mode every user gets by default, and
-#   tests/cmake_import builds an outside consumer that way.
+# - Our programs (examples, tools) and the test areas marked SEPARATE (those that run the data
+#   path but do not test it: collect, loop, the served arena) are built in the separate-compilation
+#   mode users can choose (FAILBANK_SEPARATE_OWN, failbank/core/compilation.hpp): the data path's
+#   heavy functions are compiled once per kind and build tree (failbank_src_program,
+#   failbank_src_test: one unit each, failbank/src.hpp) instead of once per program. The tests of
+#   the data path itself (records, admit, bank, update, ...) stay header-only, the mode every user
+#   gets by default, and so does the outside consumer of tests/cmake_import.
 option(FAILBANK_CCACHE "Compile our own targets through ccache when it is installed" ON)
 option(FAILBANK_PCH "Precompiled headers for our own targets" ON)
 set(FAILBANK_PROGRAM_OPT "-O2" CACHE STRING
     "Optimisation flags of examples and tools in Release builds (benchmarks keep -O3)")
 set(FAILBANK_TEST_OPT "-O1" CACHE STRING "Optimisation flags of the test programs in Release builds")
-option(FAILBANK_SEPARATE_PROGRAMS
-       "Compile our examples and tools with FAILBANK_SEPARATE_COMPILATION against one failbank/src.hpp unit" ON)
+option(FAILBANK_SEPARATE_OWN
+       "Compile our examples, tools and the SEPARATE test areas with FAILBANK_SEPARATE_COMPILATION" ON)
 
 if(FAILBANK_CCACHE AND NOT CMAKE_CXX_COMPILER_LAUNCHER AND NOT DEFINED ENV{CMAKE_CXX_COMPILER_LAUNCHER})
   find_program(FAILBANK_CCACHE_PROGRAM ccache)
@@ -66,7 +68,7 @@ function(_failbank_pch_target kind out)
     elseif(kind STREQUAL "program")
       target_link_libraries(${_t} PRIVATE CLI11::CLI11)
       list(APPEND _headers <CLI/CLI.hpp>)
-      if(FAILBANK_SEPARATE_PROGRAMS)
+      if(FAILBANK_SEPARATE_OWN)
         target_compile_definitions(${_t} PRIVATE FAILBANK_SEPARATE_COMPILATION)  # as its users
       endif()
     elseif(kind STREQUAL "benchmark")
@@ -98,39 +100,45 @@ endfunction()
 set(FAILBANK_SANITIZE_LIGHT_OPT "-O0" CACHE STRING
     "Optimisation flags of SANITIZE_LIGHT targets in FAILBANK_SANITIZE builds (empty: the build type's)")
 
-# The programs' one compiled unit of the data path (FAILBANK_SEPARATE_PROGRAMS), made on first use.
-# Sanitizer builds compile it at the SANITIZE_LIGHT level: the tools are light, and the examples
-# whose loops compute are not built there.
-function(_failbank_src_target out)
-  set(_t failbank_src_program)
+# One compiled unit of the data path per kind (FAILBANK_SEPARATE_OWN), made on first use: the
+# programs' at the programs' level, the tests' at the tests'. Sanitizer builds compile both at the
+# SANITIZE_LIGHT level: the tools are light, the examples whose loops compute are not built
+# there, and the tests that use it run small stores through it.
+function(_failbank_src_target kind out)
+  set(_t failbank_src_${kind})
   if(NOT TARGET ${_t})
-    set(_src "${PROJECT_BINARY_DIR}/failbank_src/program.cpp")
+    set(_src "${PROJECT_BINARY_DIR}/failbank_src/${kind}.cpp")
     if(NOT EXISTS "${_src}")
-      file(WRITE "${_src}" "// The data path, compiled once for our programs (cmake/failbankBuildSpeed.cmake).\n#include <failbank/src.hpp>\n")
+      file(WRITE "${_src}" "// The data path, compiled once for our ${kind}s (cmake/failbankBuildSpeed.cmake).\n#include <failbank/src.hpp>\n")
     endif()
     add_library(${_t} STATIC "${_src}")
     target_link_libraries(${_t} PUBLIC failbank::failbank)
     target_compile_definitions(${_t} PRIVATE FAILBANK_SEPARATE_COMPILATION)
-    _failbank_apply_flags(${_t} program)
+    _failbank_apply_flags(${_t} ${kind})
     if(FAILBANK_SANITIZE AND NOT FAILBANK_SANITIZE_LIGHT_OPT STREQUAL "")
       separate_arguments(_light_opt UNIX_COMMAND "${FAILBANK_SANITIZE_LIGHT_OPT}")
       target_compile_options(${_t} PRIVATE ${_light_opt})
     elseif(FAILBANK_PCH)
-      target_link_libraries(${_t} PRIVATE CLI11::CLI11)  # the program PCH's headers
-      _failbank_pch_target(program _pch)
+      if(kind STREQUAL "program")
+        target_link_libraries(${_t} PRIVATE CLI11::CLI11)  # the PCH's headers
+      else()
+        target_link_libraries(${_t} PRIVATE Catch2::Catch2)
+      endif()
+      _failbank_pch_target(${kind} _pch)
       target_precompile_headers(${_t} REUSE_FROM ${_pch})
     endif()
   endif()
   set(${out} ${_t} PARENT_SCOPE)
 endfunction()
 
-# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT]): warnings, optimisation
-# level and the kind's precompiled header for one of our own targets.
+# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE]): warnings,
+# optimisation level and the kind's precompiled header for one of our own targets; programs, and
+# tests marked SEPARATE, are compiled with FAILBANK_SEPARATE_COMPILATION against their kind's unit.
 function(failbank_own_target target kind)
-  cmake_parse_arguments(ARG "SANITIZE_LIGHT" "" "" ${ARGN})
+  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE" "" "" ${ARGN})
   _failbank_apply_flags(${target} ${kind})
-  if(kind STREQUAL "program" AND FAILBANK_SEPARATE_PROGRAMS)
-    _failbank_src_target(_src)
+  if(FAILBANK_SEPARATE_OWN AND (kind STREQUAL "program" OR ARG_SEPARATE))
+    _failbank_src_target(${kind} _src)
     target_compile_definitions(${target} PRIVATE FAILBANK_SEPARATE_COMPILATION)
     target_link_libraries(${target} PRIVATE ${_src})
   endif()

@@ -10,16 +10,17 @@ target_compile_features(failbank_catch_main PUBLIC cxx_std_20)
 separate_arguments(_failbank_test_opt UNIX_COMMAND "${FAILBANK_TEST_OPT}")
 target_compile_options(failbank_catch_main PRIVATE $<$<CONFIG:Release>:${_failbank_test_opt}>)
 
-# failbank_add_test(<name> [UNITY] SOURCES a.test.cpp ... [LIBS lib ...])
+# failbank_add_test(<name> [UNITY] [SANITIZE_LIGHT] [SEPARATE] SOURCES a.test.cpp ... [LIBS lib ...])
 # One executable per area; every TEST_CASE becomes a ctest entry via catch_discover_tests.
 # UNITY compiles the sources as one translation unit (CMake's unity build): files that include the
 # same heavy headers then parse and instantiate them once (benchmarks/build/RESULTS.md). Their
 # file-local helpers must then have distinct names; FAILBANK_UNITY_TESTS=OFF turns it off.
 option(FAILBANK_UNITY_TESTS "Unity-build the test executables marked UNITY" ON)
 # SANITIZE_LIGHT: its tests do little arithmetic, so sanitizer builds compile it at
-# FAILBANK_SANITIZE_LIGHT_OPT (cmake/failbankBuildSpeed.cmake).
+# FAILBANK_SANITIZE_LIGHT_OPT (cmake/failbankBuildSpeed.cmake). SEPARATE: its tests run the data
+# path without testing it, so it links the data path compiled once (FAILBANK_SEPARATE_OWN).
 function(failbank_add_test name)
-  cmake_parse_arguments(ARG "UNITY;SANITIZE_LIGHT" "" "SOURCES;LIBS" ${ARGN})
+  cmake_parse_arguments(ARG "UNITY;SANITIZE_LIGHT;SEPARATE" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   if(ARG_UNITY AND FAILBANK_UNITY_TESTS)
     set_target_properties(${name} PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
@@ -28,11 +29,14 @@ function(failbank_add_test name)
   target_compile_definitions(${name} PRIVATE
     FAILBANK_TEST_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     FAILBANK_PYTHON="/usr/bin/python3")
+  set(_own "")
   if(ARG_SANITIZE_LIGHT)
-    failbank_own_target(${name} test SANITIZE_LIGHT)
-  else()
-    failbank_own_target(${name} test)
+    list(APPEND _own SANITIZE_LIGHT)
   endif()
+  if(ARG_SEPARATE)
+    list(APPEND _own SEPARATE)
+  endif()
+  failbank_own_target(${name} test ${_own})
   catch_discover_tests(${name} DISCOVERY_MODE PRE_TEST
     PROPERTIES ENVIRONMENT "FAILBANK_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
 endfunction()

@@ -4,6 +4,6 @@
 if(TARGET failbank::openpi)
   failbank_add_test(test_serve SANITIZE_LIGHT SOURCES openpi_client.test.cpp LIBS failbank::openpi)
   if(TARGET failbank::arena)
-    failbank_add_test(test_serve_arena UNITY SOURCES openpi_collect.test.cpp openpi_eval.test.cpp LIBS failbank::openpi failbank::arena)
+    failbank_add_test(test_serve_arena UNITY SEPARATE SOURCES openpi_collect.test.cpp openpi_eval.test.cpp LIBS failbank::openpi failbank::arena)
   endif()
 endif()
