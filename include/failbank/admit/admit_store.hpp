@@ -252,7 +252,7 @@ std::size_t scan_lines(std::string_view text, std::size_t first_line, AdmitWorke
 
 /// `fold` is a directory name under derived/folds/ ("offset_0").
 FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, const std::string& fold = "offset_0",
-                                     const AdmitConfig& cfg = {})
+                                            const AdmitConfig& cfg = {})
 #if FAILBANK_DEFINITIONS
 {
   cfg.thresholds.validate();

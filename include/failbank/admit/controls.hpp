@@ -18,6 +18,7 @@
 
 #include "failbank/admit/admission.hpp"
 #include "failbank/admit/round.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/records/content_order.hpp"
 #include "failbank/records/schema.hpp"
@@ -75,8 +76,10 @@ inline Vec3 random_direction(Rng& rng) {
 /// call, record id) rather than file order: a bank's file order follows its episode ids, which
 /// carry a pid and a timestamp, so drawing in file order gave different SHAM banks from the same
 /// seed and the same records. Same seed, same records → same bank, whatever their order.
-inline ControlBank sham_bank(std::span<const records::DerivedRecord> bank, Rng& rng, double quiet_weight,
-                             const Thresholds& th = {}) {
+FAILBANK_DECL ControlBank sham_bank(std::span<const records::DerivedRecord> bank, Rng& rng, double quiet_weight,
+                                    const Thresholds& th = {})
+#if FAILBANK_DEFINITIONS
+{
   ControlBank out{Control::sham, {bank.begin(), bank.end()}, quiet_weight, 0};
   std::vector<std::size_t> order;
   for (std::size_t i = 0; i < out.records.size(); ++i)
@@ -92,6 +95,9 @@ inline ControlBank sham_bank(std::span<const records::DerivedRecord> bank, Rng& 
   }
   return out;
 }
+#else
+;
+#endif
 
 inline ControlBank sftpos_bank(std::span<const records::DerivedRecord> bank, double quiet_weight) {
   ControlBank out{Control::sftpos, {}, quiet_weight, 0};

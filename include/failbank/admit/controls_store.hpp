@@ -19,6 +19,7 @@
 
 #include "failbank/admit/controls.hpp"
 #include "failbank/admit/derived_io.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/output_guard.hpp"
 
 namespace failbank::admit {
@@ -72,9 +73,11 @@ struct ControlsSummary {
 
 /// `replace_unmarked` (`failbank controls --force`): replace an existing `dst` that carries no
 /// controls marker (written before markers existed); overlaps with `src` are still refused.
-inline ControlsSummary write_controls(const fs::path& src, const fs::path& dst, const std::string& fold,
-                                      std::uint64_t seed, double quiet_weight, const Thresholds& th = {},
-                                      bool replace_unmarked = false) {
+FAILBANK_DECL ControlsSummary write_controls(const fs::path& src, const fs::path& dst, const std::string& fold,
+                                             std::uint64_t seed, double quiet_weight, const Thresholds& th = {},
+                                             bool replace_unmarked = false)
+#if FAILBANK_DEFINITIONS
+{
   records::require_plain_name("fold", fold);
   // Fail closed on the output (records/output_guard.hpp): not the source, not inside or around
   // it, and an existing destination only if write_controls wrote it.
@@ -113,5 +116,8 @@ inline ControlsSummary write_controls(const fs::path& src, const fs::path& dst, 
   work.armed = false;
   return out;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::admit

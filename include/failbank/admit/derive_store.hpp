@@ -363,7 +363,7 @@ inline void refuse_refused(const fs::path& root, const DeriveSummary& summary, b
 /// bytes do not depend on the thread count. An exception (a non-finite value, a failed self-check, a write
 /// error) is the one of the first such episode in store order, and no output file is published.
 FAILBANK_DECL PipelineSummary run_pipeline(const fs::path& root, const DeriveOptions& opt, fs::path out_root,
-                                    const FusedAdmission* admission)
+                                           const FusedAdmission* admission)
 #if FAILBANK_DEFINITIONS
 {
   opt.thresholds.validate();
@@ -631,7 +631,7 @@ struct RawEpisode {
 };
 
 FAILBANK_DECL std::vector<RawEpisode> load_raw_episodes(const fs::path& root, std::vector<std::string>* refusals = nullptr,
-                                                 const records::ReaderOptions& reader_options = {})
+                                                        const records::ReaderOptions& reader_options = {})
 #if FAILBANK_DEFINITIONS
 {
   std::vector<RawEpisode> out;

@@ -20,6 +20,7 @@
 
 #include "failbank/admit/derived_json.hpp"
 #include "failbank/admit/derived_parse.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/canonical_json.hpp"
 #include "failbank/records/file_io.hpp"
@@ -179,17 +180,27 @@ inline void for_each_derived(const fs::path& path, const std::function<void(reco
   for_each_line(path, [&](std::string_view line, std::size_t n) { visit(parse_derived_line(line, path, n)); });
 }
 
-inline std::vector<records::DerivedRecord> read_derived(const fs::path& path) {
+FAILBANK_DECL std::vector<records::DerivedRecord> read_derived(const fs::path& path)
+#if FAILBANK_DEFINITIONS
+{
   std::vector<records::DerivedRecord> out;
   for_each_derived(path, [&](records::DerivedRecord&& d) { out.push_back(std::move(d)); });
   return out;
 }
+#else
+;
+#endif
 
-inline void write_derived(const fs::path& path, std::span<const records::DerivedRecord> recs) {
+FAILBANK_DECL void write_derived(const fs::path& path, std::span<const records::DerivedRecord> recs)
+#if FAILBANK_DEFINITIONS
+{
   AtomicLineWriter w(path);
   for (const auto& d : recs) w.record(d);
   w.commit();
 }
+#else
+;
+#endif
 
 /// Atomically write a small JSON document canonically (manifests).
 inline void write_json_file(const fs::path& path, const nlohmann::json& j) {

@@ -247,7 +247,7 @@ inline void teacher(JsonCursor& c, records::TeacherScore& t) {
 /// spelled as Python's json.dumps spells it (JsonCursor::check_python_spelling), i.e. whether
 /// records::append_python_dumps_plain may re-spell the line.
 FAILBANK_DECL void parse_derived_record_into(std::string_view line, const ErrorSite& site, records::DerivedRecord& d,
-                                      bool* python_spelled = nullptr)
+                                             bool* python_spelled = nullptr)
 #if FAILBANK_DEFINITIONS
 {
   using namespace detail;

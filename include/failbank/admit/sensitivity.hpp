@@ -18,6 +18,7 @@
 #include "failbank/admit/derive.hpp"
 #include "failbank/admit/derive_store.hpp"
 #include "failbank/admit/round.hpp"
+#include "failbank/core/compilation.hpp"
 
 namespace failbank::admit {
 
@@ -27,7 +28,9 @@ struct Perturbation {
 };
 
 /// The paper's seven rows, built around `base`.
-inline std::vector<Perturbation> paper_perturbations(const Thresholds& base = {}) {
+FAILBANK_DECL std::vector<Perturbation> paper_perturbations(const Thresholds& base = {})
+#if FAILBANK_DEFINITIONS
+{
   std::vector<Perturbation> out;
   out.push_back({"Default", base});
   auto risk = [&](double f, const char* name) {
@@ -54,6 +57,9 @@ inline std::vector<Perturbation> paper_perturbations(const Thresholds& base = {}
   eta(+0.05, "eta bins +0.05");
   return out;
 }
+#else
+;
+#endif
 
 struct SensitivityRow {
   std::string name;
@@ -78,10 +84,12 @@ inline std::vector<records::DerivedRecord> rebuild_bank(std::span<const RawEpiso
   return admit_train(train, {mode, th}).records;
 }
 
-inline std::vector<SensitivityRow> threshold_sensitivity(std::span<const RawEpisode> episodes,
-                                                         const std::string& heldout_offset,
-                                                         AdmissionMode mode = AdmissionMode::s1s2,
-                                                         const std::vector<Perturbation>& rows = paper_perturbations()) {
+FAILBANK_DECL std::vector<SensitivityRow> threshold_sensitivity(std::span<const RawEpisode> episodes,
+                                                                const std::string& heldout_offset,
+                                                                AdmissionMode mode = AdmissionMode::s1s2,
+                                                                const std::vector<Perturbation>& rows = paper_perturbations())
+#if FAILBANK_DEFINITIONS
+{
   if (rows.empty()) return {};
   struct Entry {
     double weight;
@@ -124,6 +132,9 @@ inline std::vector<SensitivityRow> threshold_sensitivity(std::span<const RawEpis
   }
   return out;
 }
+#else
+;
+#endif
 
 /// The table in the paper's layout (plain text, one row per perturbation).
 inline std::string format_sensitivity_table(const std::vector<SensitivityRow>& rows) {

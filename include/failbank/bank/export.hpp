@@ -36,6 +36,7 @@
 #include "failbank/bank/merge.hpp"
 #include "failbank/admit/round.hpp"
 #include "failbank/bank/heldout.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/content_order.hpp"
 #include "failbank/records/npy.hpp"
@@ -122,8 +123,10 @@ struct SplitRows {
 }  // namespace detail
 
 /// Export the bank at `bank_dir` (fold `options.fold`) into `out` (which must not exist).
-inline ExportSummary export_training_set(const std::filesystem::path& bank_dir, const std::filesystem::path& out,
-                                         const ExportOptions& options = {}) {
+FAILBANK_DECL ExportSummary export_training_set(const std::filesystem::path& bank_dir, const std::filesystem::path& out,
+                                                const ExportOptions& options = {})
+#if FAILBANK_DEFINITIONS
+{
   namespace fs = std::filesystem;
   if (fs::exists(out)) throw invalid_argument(ErrorSite{out.string(), "", ""}, "export directory already exists");
   {
@@ -352,5 +355,8 @@ inline ExportSummary export_training_set(const std::filesystem::path& bank_dir, 
   }
   return sum;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::bank

@@ -90,12 +90,19 @@ FAILBANK_DECL nlohmann::json to_json_value(const HeldoutBatch& v)
 ;
 #endif
 
-inline void write_heldout(const std::filesystem::path& path, const HeldoutBatch& v, bool durable = true) {
+FAILBANK_DECL void write_heldout(const std::filesystem::path& path, const HeldoutBatch& v, bool durable = true)
+#if FAILBANK_DEFINITIONS
+{
   records::detail::make_dirs(path.parent_path().empty() ? std::filesystem::path(".") : path.parent_path());
   records::detail::atomic_write_file(path, records::canonical_json(to_json_value(v)) + "\n", durable);
 }
+#else
+;
+#endif
 
-inline HeldoutBatch read_heldout(const std::filesystem::path& path) {
+FAILBANK_DECL HeldoutBatch read_heldout(const std::filesystem::path& path)
+#if FAILBANK_DEFINITIONS
+{
   const ErrorSite site{path.string(), "", ""};
   const auto j = nlohmann::json::parse(records::detail::read_file(path), nullptr, false);
   if (j.is_discarded() || !j.is_object()) throw format_error(site, "not a JSON object");
@@ -119,6 +126,9 @@ inline HeldoutBatch read_heldout(const std::filesystem::path& path) {
     throw format_error(ErrorSite{site.file, "", "indices"}, "indices, record_ids and batch_size disagree");
   return v;
 }
+#else
+;
+#endif
 
 /// Resolve a persisted V against the current validation records by record_id: the positions of
 /// V's records in `validation`. Throws format_error if a record of V is no longer there (the

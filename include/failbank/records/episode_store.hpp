@@ -506,142 +506,11 @@ class StoreReader {
 
  private:
   /// for_each over the episode folders that are there (without the missing-episode check).
-  StoreScan for_each_present(const std::function<void(LoadedEpisode&&)>& visit) {
-    const std::vector<std::filesystem::path> dirs = episode_dirs();
-    StoreScan scan;
-    auto take = [&](EpisodeLoad&& l) {
-      if (l.refusal) {
-        scan.refusals.push_back(std::move(*l.refusal));
-        return;
-      }
-      ++scan.episodes_loaded;
-      scan.steps_loaded += l.episode->steps.size();
-      if (!options_.parse_steps) scan.steps_loaded += static_cast<std::size_t>(l.episode->manifest.step_count);
-      visit(std::move(*l.episode));
-    };
-    unsigned nt = options_.threads;
-    if (nt == 0) nt = 1;
-    if (nt > dirs.size()) nt = static_cast<unsigned>(dirs.size());
-    if (nt <= 1) {
-      ReaderScratch scratch;
-      for (const auto& dir : dirs) take(load(dir, scratch));
-      return scan;
-    }
-
-    // Loaders claim episode indices in order and park results in a ring of `window` slots;
-    // index i may only be claimed once i - window has been visited, which bounds memory. After
-    // the visit, what is left of an episode goes back to the thread that loaded it to be freed
-    // there: glibc frees of another thread's allocations take the arena lock and measured ~40%
-    // more CPU for the whole read than a single thread.
-    const std::size_t window = 2 * static_cast<std::size_t>(nt) + 2;
-    struct Slot {
-      EpisodeLoad load;
-      unsigned owner = 0;
-    };
-    std::vector<std::optional<Slot>> slots(window);
-    std::vector<std::vector<LoadedEpisode>> graves(nt);  // per loader, guarded by m
-    std::mutex m;
-    std::condition_variable ready, space;
-    std::size_t next_claim = 0, next_visit = 0;
-    bool stop = false;
-    auto loader = [&](unsigned self) {
-      ReaderScratch scratch;
-      std::vector<LoadedEpisode> dead;
-      for (;;) {
-        std::size_t i = 0;
-        {
-          std::unique_lock<std::mutex> lk(m);
-          space.wait(lk, [&] { return stop || next_claim >= dirs.size() || next_claim < next_visit + window; });
-          dead.swap(graves[self]);
-          if (stop || next_claim >= dirs.size()) break;
-          i = next_claim++;
-        }
-        dead.clear();
-        EpisodeLoad l = load(dirs[i], scratch);
-        {
-          std::lock_guard<std::mutex> lk(m);
-          slots[i % window] = Slot{std::move(l), self};
-        }
-        ready.notify_all();
-      }
-      dead.clear();
-    };
-    std::vector<std::thread> pool;
-    auto shutdown = [&] {
-      {
-        std::lock_guard<std::mutex> lk(m);
-        stop = true;
-      }
-      space.notify_all();
-      for (auto& t : pool) t.join();
-      pool.clear();
-    };
-    try {
-      for (unsigned t = 0; t < nt; ++t) pool.emplace_back(loader, t);
-      for (std::size_t i = 0; i < dirs.size(); ++i) {
-        Slot slot;
-        {
-          std::unique_lock<std::mutex> lk(m);
-          ready.wait(lk, [&] { return slots[i % window].has_value(); });
-          slot = std::move(*slots[i % window]);
-          slots[i % window].reset();
-          next_visit = i + 1;
-        }
-        const bool good = slot.load.episode.has_value();
-        take(std::move(slot.load));
-        {
-          std::lock_guard<std::mutex> lk(m);
-          if (good) graves[slot.owner].push_back(std::move(*slot.load.episode));
-        }
-        space.notify_all();
-      }
-    } catch (...) {
-      shutdown();
-      throw;
-    }
-    shutdown();
-    return scan;
-  }
+  FAILBANK_DECL StoreScan for_each_present(const std::function<void(LoadedEpisode&&)>& visit);
 
   // Each file is read once into the thread's buffer; its size and sha256 are checked on that
   // buffer and raw_steps.jsonl is split and parsed from the same bytes.
-  LoadedEpisode load_checked(const std::filesystem::path& dir, ReaderScratch& scratch, std::string& reason) {
-    LoadedEpisode ep;
-    std::string_view steps_text;
-    if (!verify_files(dir, scratch, reason, ep, steps_text)) return ep;
-    const std::string dir_id = dir.filename().string();
-    const std::vector<std::size_t>& ends = scratch.line_ends;
-    const std::size_t lines = ends.size();
-    const bool parse = options_.parse_steps || options_.verify_blobs;
-    if (options_.parse_steps) ep.steps.reserve(lines);
-    if (options_.keep_lines) ep.step_lines.reserve(lines);
-    BlobsSeen seen;
-    std::size_t start = 0;
-    for (std::size_t row = 0; row < lines; ++row) {
-      const std::string_view line(steps_text.data() + start, ends[row] - start);
-      if (parse) {
-        RawStep& s = options_.parse_steps ? ep.steps.emplace_back() : scratch.step;
-        // Fast path for canonical lines; the general parser for anything else, whose
-        // format_error (file, row, field) becomes the refusal reason in load().
-        if (!try_parse_canonical_raw_step(line, s))
-          s = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
-        if (s.episode_id != dir_id) {
-          reason = "row " + std::to_string(row) + ": episode_id '" + s.episode_id + "' of another episode";
-          return ep;
-        }
-        if (options_.verify_blobs) {
-          std::string why = verify_step_blobs(s, seen);
-          if (!why.empty()) {
-            reason = "row " + std::to_string(row) + ": " + why;
-            return ep;
-          }
-        }
-      }
-      if (options_.keep_lines) ep.step_lines.emplace_back(line);
-      start = ends[row] + 1;
-    }
-    return ep;
-  }
+  FAILBANK_DECL LoadedEpisode load_checked(const std::filesystem::path& dir, ReaderScratch& scratch, std::string& reason);
 
   void view_lines(const std::filesystem::path& dir, ReaderScratch& scratch, std::string_view steps_text, EpisodeView& ep,
                   std::string& reason) {
@@ -955,5 +824,143 @@ class StoreReader {
   BlobStore blobs_;
   detail::VerifiedBlobs verified_;
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL StoreScan StoreReader::for_each_present(const std::function<void(LoadedEpisode&&)>& visit) {
+  const std::vector<std::filesystem::path> dirs = episode_dirs();
+  StoreScan scan;
+  auto take = [&](EpisodeLoad&& l) {
+    if (l.refusal) {
+      scan.refusals.push_back(std::move(*l.refusal));
+      return;
+    }
+    ++scan.episodes_loaded;
+    scan.steps_loaded += l.episode->steps.size();
+    if (!options_.parse_steps) scan.steps_loaded += static_cast<std::size_t>(l.episode->manifest.step_count);
+    visit(std::move(*l.episode));
+  };
+  unsigned nt = options_.threads;
+  if (nt == 0) nt = 1;
+  if (nt > dirs.size()) nt = static_cast<unsigned>(dirs.size());
+  if (nt <= 1) {
+    ReaderScratch scratch;
+    for (const auto& dir : dirs) take(load(dir, scratch));
+    return scan;
+  }
+
+  // Loaders claim episode indices in order and park results in a ring of `window` slots;
+  // index i may only be claimed once i - window has been visited, which bounds memory. After
+  // the visit, what is left of an episode goes back to the thread that loaded it to be freed
+  // there: glibc frees of another thread's allocations take the arena lock and measured ~40%
+  // more CPU for the whole read than a single thread.
+  const std::size_t window = 2 * static_cast<std::size_t>(nt) + 2;
+  struct Slot {
+    EpisodeLoad load;
+    unsigned owner = 0;
+  };
+  std::vector<std::optional<Slot>> slots(window);
+  std::vector<std::vector<LoadedEpisode>> graves(nt);  // per loader, guarded by m
+  std::mutex m;
+  std::condition_variable ready, space;
+  std::size_t next_claim = 0, next_visit = 0;
+  bool stop = false;
+  auto loader = [&](unsigned self) {
+    ReaderScratch scratch;
+    std::vector<LoadedEpisode> dead;
+    for (;;) {
+      std::size_t i = 0;
+      {
+        std::unique_lock<std::mutex> lk(m);
+        space.wait(lk, [&] { return stop || next_claim >= dirs.size() || next_claim < next_visit + window; });
+        dead.swap(graves[self]);
+        if (stop || next_claim >= dirs.size()) break;
+        i = next_claim++;
+      }
+      dead.clear();
+      EpisodeLoad l = load(dirs[i], scratch);
+      {
+        std::lock_guard<std::mutex> lk(m);
+        slots[i % window] = Slot{std::move(l), self};
+      }
+      ready.notify_all();
+    }
+    dead.clear();
+  };
+  std::vector<std::thread> pool;
+  auto shutdown = [&] {
+    {
+      std::lock_guard<std::mutex> lk(m);
+      stop = true;
+    }
+    space.notify_all();
+    for (auto& t : pool) t.join();
+    pool.clear();
+  };
+  try {
+    for (unsigned t = 0; t < nt; ++t) pool.emplace_back(loader, t);
+    for (std::size_t i = 0; i < dirs.size(); ++i) {
+      Slot slot;
+      {
+        std::unique_lock<std::mutex> lk(m);
+        ready.wait(lk, [&] { return slots[i % window].has_value(); });
+        slot = std::move(*slots[i % window]);
+        slots[i % window].reset();
+        next_visit = i + 1;
+      }
+      const bool good = slot.load.episode.has_value();
+      take(std::move(slot.load));
+      {
+        std::lock_guard<std::mutex> lk(m);
+        if (good) graves[slot.owner].push_back(std::move(*slot.load.episode));
+      }
+      space.notify_all();
+    }
+  } catch (...) {
+    shutdown();
+    throw;
+  }
+  shutdown();
+  return scan;
+}
+
+FAILBANK_DECL LoadedEpisode StoreReader::load_checked(const std::filesystem::path& dir, ReaderScratch& scratch,
+                                                    std::string& reason) {
+  LoadedEpisode ep;
+  std::string_view steps_text;
+  if (!verify_files(dir, scratch, reason, ep, steps_text)) return ep;
+  const std::string dir_id = dir.filename().string();
+  const std::vector<std::size_t>& ends = scratch.line_ends;
+  const std::size_t lines = ends.size();
+  const bool parse = options_.parse_steps || options_.verify_blobs;
+  if (options_.parse_steps) ep.steps.reserve(lines);
+  if (options_.keep_lines) ep.step_lines.reserve(lines);
+  BlobsSeen seen;
+  std::size_t start = 0;
+  for (std::size_t row = 0; row < lines; ++row) {
+    const std::string_view line(steps_text.data() + start, ends[row] - start);
+    if (parse) {
+      RawStep& s = options_.parse_steps ? ep.steps.emplace_back() : scratch.step;
+      // Fast path for canonical lines; the general parser for anything else, whose
+      // format_error (file, row, field) becomes the refusal reason in load().
+      if (!try_parse_canonical_raw_step(line, s))
+        s = parse_raw_step_line_general(line, ErrorSite{(dir / ep.manifest.steps_file).string(), "row " + std::to_string(row), ""});
+      if (s.episode_id != dir_id) {
+        reason = "row " + std::to_string(row) + ": episode_id '" + s.episode_id + "' of another episode";
+        return ep;
+      }
+      if (options_.verify_blobs) {
+        std::string why = verify_step_blobs(s, seen);
+        if (!why.empty()) {
+          reason = "row " + std::to_string(row) + ": " + why;
+          return ep;
+        }
+      }
+    }
+    if (options_.keep_lines) ep.step_lines.emplace_back(line);
+    start = ends[row] + 1;
+  }
+  return ep;
+}
+#endif
 
 }  // namespace failbank::records

@@ -27,6 +27,7 @@
 #include <string_view>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/file_io.hpp"
 
@@ -211,7 +212,9 @@ inline std::size_t sweep_stale_siblings(const fs::path& dest) {
 }
 
 /// A sibling work directory for `dest`: `<parent>/.<name>.partial-<pid>-…` (created).
-inline fs::path make_work_dir(const fs::path& dest) {
+FAILBANK_DECL fs::path make_work_dir(const fs::path& dest)
+#if FAILBANK_DEFINITIONS
+{
   const fs::path parent = dest.parent_path().empty() ? fs::path(".") : dest.parent_path();
   detail::make_dirs(parent);
   sweep_stale_siblings(dest);
@@ -223,6 +226,9 @@ inline fs::path make_work_dir(const fs::path& dest) {
   if (::mkdir(work.c_str(), 0777) != 0) detail::throw_io(work, "cannot create the work directory", errno);
   return work;
 }
+#else
+;
+#endif
 
 /// Removes a work directory on scope exit unless released (it is ours: make_work_dir made it).
 struct WorkDirGuard {

@@ -25,6 +25,7 @@
 #include <string_view>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/output_guard.hpp"
 #include "failbank/records/sha256.hpp"
 
@@ -63,7 +64,9 @@ inline long temp_name_pid(std::string_view name) {
 }  // namespace detail
 
 /// Sweep the store (or any output root) at `root`. Symlinks are not followed.
-inline SweepReport sweep_store(const std::filesystem::path& root, const SweepOptions& opt = {}) {
+FAILBANK_DECL SweepReport sweep_store(const std::filesystem::path& root, const SweepOptions& opt = {})
+#if FAILBANK_DEFINITIONS
+{
   namespace fs = std::filesystem;
   SweepReport rep;
   if (!fs::is_directory(root)) throw io_error(ErrorSite{root.string(), "", ""}, "store gc: not a directory");
@@ -122,5 +125,8 @@ inline SweepReport sweep_store(const std::filesystem::path& root, const SweepOpt
   }
   return rep;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::records

@@ -13,6 +13,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/update/guard.hpp"
 #include "failbank/update/safetensors.hpp"
@@ -40,8 +41,10 @@ inline ExportedHeldout read_exported_heldout(const std::filesystem::path& export
 }
 
 /// One policy's outputs on V as the guard sees them; errors name the file and tensor.
-inline GuardEvaluation read_guard_outputs(const std::filesystem::path& path, const ExportedHeldout& v,
-                                          const WeightedLossConfig& loss_cfg = {}) {
+FAILBANK_DECL GuardEvaluation read_guard_outputs(const std::filesystem::path& path, const ExportedHeldout& v,
+                                                 const WeightedLossConfig& loss_cfg = {})
+#if FAILBANK_DEFINITIONS
+{
   const SafetensorsFile f = read_safetensors(path);
   const Tensor& l = f.expect("flow_loss", {v.batch, v.horizon});
   const Tensor& a = f.expect("first_actions", {v.batch, v.model_dim});
@@ -58,6 +61,9 @@ inline GuardEvaluation read_guard_outputs(const std::filesystem::path& path, con
     for (Eigen::Index d = 0; d < v.model_dim; ++d) out.first_actions(b, d) = a.values[static_cast<std::size_t>(b * v.model_dim + d)];
   return out;
 }
+#else
+;
+#endif
 
 /// Write one policy's outputs in the format read_guard_outputs reads (for C++ policies).
 inline void write_guard_outputs(const std::filesystem::path& path, const Eigen::MatrixXd& flow_loss, const Eigen::MatrixXd& first_actions) {
@@ -81,11 +87,16 @@ inline GuardPoint external_guard(const std::filesystem::path& export_dir, const 
   return compare_to_reference(c, r, cfg, 0);
 }
 
-inline nlohmann::json guard_point_json(const GuardPoint& p, const GuardConfig& cfg) {
+FAILBANK_DECL nlohmann::json guard_point_json(const GuardPoint& p, const GuardConfig& cfg)
+#if FAILBANK_DEFINITIONS
+{
   return {{"accepted", p.accepted},       {"finite", p.finite},
           {"quiet_flow_ratio", p.flow_ratio}, {"quiet_action_drift", p.drift},
           {"triggered_loss", p.triggered_loss}, {"quiet_flow_loss", p.flow_loss},
           {"quiet_flow_loss_ratio_limit", cfg.flow_ratio_limit}, {"quiet_action_drift_limit", cfg.drift_limit}};
 }
+#else
+;
+#endif
 
 }  // namespace failbank::update

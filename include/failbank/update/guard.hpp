@@ -196,7 +196,7 @@ class GuardState {
 /// metrics.json with the release's keys (§6.6) plus the validation points and the reference kind.
 /// Absent values (no accepted point) are JSON null.
 FAILBANK_DECL nlohmann::json guard_metrics_json(const GuardState& st, const GuardEvaluation& reference, int supervise_first_k,
-                                         const std::string& base_checkpoint = "")
+                                                const std::string& base_checkpoint = "")
 #if FAILBANK_DEFINITIONS
 {
   auto num = [](double x) { return std::isfinite(x) ? nlohmann::json(x) : nlohmann::json(nullptr); };

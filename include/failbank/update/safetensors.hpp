@@ -106,7 +106,7 @@ inline void write_file_atomic(const std::filesystem::path& path, const std::stri
 
 /// Write tensors (sorted by name, contiguous) and string metadata; atomic.
 FAILBANK_DECL void write_safetensors(const std::filesystem::path& path, const std::vector<Tensor>& tensors,
-                              const std::map<std::string, std::string>& metadata = {})
+                                     const std::map<std::string, std::string>& metadata = {})
 #if FAILBANK_DEFINITIONS
 {
   std::vector<const Tensor*> order;
