@@ -160,7 +160,10 @@ struct LazyNumberTokens {
           continue;
         }
         const double v = t.has_value ? t.value : value_of(t);
-        e.spelled = floats.spells(v, text, readable);
+        // Most tokens are decided by integer arithmetic on the text and v (repr_verdict), not
+        // by formatting v (to_chars' shortest search and the repr layout).
+        const int fast = records::detail::repr_verdict(text, v);
+        e.spelled = fast >= 0 ? fast == 1 : floats.spells(v, text, readable);
         e.known = true;
         if (!e.spelled) return false;
         continue;

@@ -208,6 +208,14 @@ struct AdmitChunk {
   }
 };
 
+/// One chunk of a file copied byte for byte (its bytes read into the slot, so the writer takes
+/// them from there) and the number of its lines.
+struct CopyChunk {
+  records::detail::ByteBuffer bytes;
+  std::string_view view;  ///< the chunk's bytes (in `bytes`)
+  std::size_t lines = 0, line_numbers = 0;
+};
+
 /// A worker's scratch (reused across its chunks).
 struct AdmitWorker {
   records::DerivedRecord d;
@@ -219,6 +227,7 @@ struct AdmitWorker {
   DigestSet blobs_ok;
   std::unordered_set<std::string> episodes_ok;
   std::string last_episode_key, episode_key;
+  records::detail::ByteBuffer input;  ///< the chunk being computed (LineChunkFile::chunk)
 };
 
 /// The lines of `text`, numbered as visit_lines numbers them: a line the scan accepts is cut by
@@ -290,19 +299,17 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
       continue;
     const bool is_validation = e.path().filename() == "validation.jsonl";
     if (release && e.path().extension() == ".jsonl") {
-      const MappedFile in(e.path());
-      const std::string_view text = in.bytes();
+      const LineChunkFile in(e.path());
       const std::string file = e.path().string();
       AtomicLineWriter w(wdir / e.path().filename());
       ordered_chunks<detail::AdmitChunk>(
-          line_chunk_count(text.size(), chunk_bytes), threads,
+          line_chunk_count(in.size(), chunk_bytes), threads,
           [&](unsigned wk, std::size_t i, detail::AdmitChunk& c, std::size_t first_line) {
             detail::AdmitWorker& me = workers[wk];
             c.clear();
             me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
-            const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
-          in.prefault(b, en);
-            c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
+            const std::string_view text = in.chunk(chunk_bytes, i, me.input);
+            c.line_numbers = detail::scan_lines(text, first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
               if (scanned && me.scanner.python_spelled() && c.plain_line(line, me.scanned)) return;
               me.spelled.clear();
@@ -311,20 +318,34 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
               c.line(me.spelled);
             });
           },
-          [&](std::size_t i, const detail::AdmitChunk& c) {
+          [&](std::size_t, const detail::AdmitChunk& c) {
             w.lines_block(c.out.view(), c.written);
             if (is_validation) out.validation_records += c.written;
-            in.release(line_chunk_start(text, chunk_bytes, i) >= (std::size_t{1} << 20) ? line_chunk_start(text, chunk_bytes, i) - (std::size_t{1} << 20) : 0,
-                       line_chunk_start(text, chunk_bytes, i + 1));
+            return c.line_numbers;
+          });
+      w.commit();
+    } else if (is_validation) {
+      // Copied byte for byte and counted in the same pass: workers read and count chunks, this
+      // thread writes them in file order (it read the whole file into one fresh string, wrote
+      // it, then counted it again: ~0.2-0.7 s on one core before the train pass began).
+      const LineChunkFile in(e.path());
+      AtomicLineWriter w(wdir / e.path().filename());
+      ordered_chunks<detail::CopyChunk>(
+          line_chunk_count(in.size(), chunk_bytes), threads,
+          [&](unsigned, std::size_t i, detail::CopyChunk& c, std::size_t) {
+            c.lines = 0;
+            const std::string_view text = in.chunk(chunk_bytes, i, c.bytes);
+            c.view = text;
+            c.line_numbers = visit_lines(text, 1, [&](std::string_view, std::size_t) { ++c.lines; });
+          },
+          [&](std::size_t, const detail::CopyChunk& c) {
+            w.lines_block(c.view, c.lines);
+            out.validation_records += c.lines;
             return c.line_numbers;
           });
       w.commit();
     } else {
       copy_file_atomic(e.path(), wdir / e.path().filename());
-      if (is_validation) {
-        const MappedFile in(e.path());
-        visit_lines(in.bytes(), 1, [&](std::string_view, std::size_t) { ++out.validation_records; });
-      }
     }
   }
   link_store_data(src, dst);
@@ -510,18 +531,16 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   {
     AtomicLineWriter w(wdir / "train.jsonl");
     const std::string file = train_in.string();
-    const MappedFile in(train_in);
-    const std::string_view text = in.bytes();
+    const LineChunkFile in(train_in);
     ordered_chunks<detail::AdmitChunk>(
-        line_chunk_count(text.size(), chunk_bytes), threads,
+        line_chunk_count(in.size(), chunk_bytes), threads,
         [&](unsigned wk, std::size_t i, detail::AdmitChunk& c, std::size_t first_line) {
           detail::AdmitWorker& me = workers[wk];
           records::DerivedRecord& d = me.d;
           c.clear();
           me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
-          const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
-          in.prefault(b, en);
-          c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
+          const std::string_view text = in.chunk(chunk_bytes, i, me.input);
+          c.line_numbers = detail::scan_lines(text, first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
             detail::set_line_record(me.line_site, line_no);
             if (scanned && admit_scanned(me, c, line, file)) return;
             // A canonical line (what derive writes) through the fast parser; any other line (and
@@ -577,7 +596,7 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             c.line(me.spelled);
           });
         },
-        [&](std::size_t i, const detail::AdmitChunk& c) {
+        [&](std::size_t, const detail::AdmitChunk& c) {
           // In file order: the chunk's lines, its counts, its weight terms one by one.
           w.lines_block(c.out.view(), c.written);
           st.input += c.stats.input;
@@ -592,9 +611,6 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
             out.train_counts.triggered_weight_mass += tm;
             out.train_counts.weight_mass += wm;
           }
-          // From 1 MiB back: pages a worker's fault-around mapped again behind the last release.
-          const std::size_t done = line_chunk_start(text, chunk_bytes, i);
-          in.release(done >= (std::size_t{1} << 20) ? done - (std::size_t{1} << 20) : 0, line_chunk_start(text, chunk_bytes, i + 1));
           return c.line_numbers;
         });
     if (w.lines() != st.kept)
