@@ -3,6 +3,7 @@
 // derived-record writer (admit/derived_json.hpp) and the step-view parser (records/step_view.hpp),
 // which re-formats every float of a span it will copy verbatim and compares the bytes: a span is
 // only copied when it is exactly what the writer would produce.
+#include <array>
 #include <bit>
 #include <charconv>
 #include <cstdint>
@@ -81,10 +82,10 @@ inline char* write_python_float(char* p, double d) {
 
 /// Whether `text` is write_python_float(v)'s bytes, decided without formatting v, for the usual
 /// token of a derived line: a positional decimal "[-]d.ddd" or "[-]0.[000]ddd" (no exponent, at
-/// most 3 zeros after "0.", 2 to 17 significant digits, last digit not 0) of a normal v with
-/// 1e-4 <= |v| < 10, `v` being the correctly rounded double of `text`. 1 yes, 0 no, -1 not
-/// decided (another shape or range, a tie, an interval end hit exactly, a power of two): the
-/// caller then formats v and compares, as before.
+/// most 3 zeros after "0." and 19 digits after the point, 2 to 17 significant digits, last digit
+/// not 0) of a normal v with 1e-4 <= |v| < 10, `v` being the correctly rounded double of `text`.
+/// 1 yes, 0 no, -1 not decided (another shape or range, a tie, an interval end hit exactly, a
+/// power of two): the caller then formats v and compares, as before.
 ///
 /// Why it is exact: Python's repr is the shortest decimal that rounds to v, the closest to v
 /// among those (to_chars' shortest round trip), laid out positionally for -4 < decpt <= 16, which
@@ -94,41 +95,54 @@ inline char* write_python_float(char* p, double d) {
 /// the interval is convex and holds T, iff T's neighbours at n-1 digits (D rounded down and up
 /// to a multiple of 10) do. With none there, the repr has n digits and is T iff T is the n-digit
 /// decimal closest to v: |T - v| < 10^-s / 2. Every comparison is done on integers scaled by
-/// 2^(1-q) 10^s, below 2^125 for this range (D < 2^57, 1 - q <= 67, 10^s <= 10^21 < 2^70).
+/// 2^(1-q) 10^s, below 2^125 for this range (D < 2^57, 1 - q <= 67, 10^s <= 10^19 < 2^64).
 inline int repr_verdict(std::string_view text, double v) {
 #if defined(__SIZEOF_INT128__)
   __extension__ typedef unsigned __int128 u128;  // (a GCC/clang extension: -Wpedantic)
+  static constexpr auto kPow10 = [] {
+    std::array<u128, 20> t{};
+    t[0] = 1;
+    for (std::size_t i = 1; i < t.size(); ++i) t[i] = t[i - 1] * 10;
+    return t;
+  }();
   const char* p = text.data();
   const char* const end = p + text.size();
   if (p < end && *p == '-') ++p;
   if (end - p < 3 || p[1] != '.' || end[-1] == '0') return -1;
   const auto lead = static_cast<unsigned>(p[0] - '0');
   if (lead > 9) return -1;
-  const char* const frac = p + 2;
-  const auto s = static_cast<int>(end - frac);  // T = D x 10^-s
-  if (s > 21) return -1;
-  std::uint64_t d = lead;
-  int n = lead ? 1 : 0, zeros = 0;
-  for (const char* q = frac; q < end; ++q) {
+  const char* q = p + 2;
+  const auto s = static_cast<std::size_t>(end - q);  // T = D x 10^-s
+  if (s > 19) return -1;                              // (so the fraction's digits fit 64 bits)
+  std::size_t zeros = 0;
+  if (lead == 0)
+    while (zeros < 4 && q[zeros] == '0') ++zeros;  // (the last digit is not 0: stays inside)
+  const std::size_t n = s - zeros + (lead ? 1 : 0);  // significant digits
+  if (n < 2 || n > 17 || zeros > 3) return -1;
+  std::uint64_t f = 0;
+  for (; end - q >= 8; q += 8) {  // eight digits at a time (the SWAR test and sum of fast_float)
+    std::uint64_t w = 0;
+    std::memcpy(&w, q, 8);
+    if ((((w & 0xF0F0F0F0F0F0F0F0ULL) | (((w + 0x0606060606060606ULL) & 0xF0F0F0F0F0F0F0F0ULL) >> 4)) != 0x3333333333333333ULL))
+      return -1;
+    w -= 0x3030303030303030ULL;
+    w = (w * 10) + (w >> 8);
+    w = (((w & 0x000000FF000000FFULL) * (100 + (1000000ULL << 32))) + (((w >> 16) & 0x000000FF000000FFULL) * (1 + (10000ULL << 32)))) >> 32;
+    f = f * 100000000u + static_cast<std::uint32_t>(w);
+  }
+  for (; q < end; ++q) {
     const auto c = static_cast<unsigned>(*q - '0');
     if (c > 9) return -1;
-    if (n == 0 && c == 0) {
-      ++zeros;
-      continue;
-    }
-    if (n == 17) return -1;
-    d = d * 10 + c;
-    ++n;
+    f = f * 10 + c;
   }
-  if (n < 2 || zeros > 3) return -1;
+  const std::uint64_t d = lead ? lead * static_cast<std::uint64_t>(kPow10[s]) + f : f;
   const double a = v < 0 ? -v : v;
   if (!(a >= 1e-4 && a < 10.0)) return -1;
   const auto bits = std::bit_cast<std::uint64_t>(a);
   const std::uint64_t m = (bits & ((std::uint64_t{1} << 52) - 1)) | (std::uint64_t{1} << 52);
   if (m == std::uint64_t{1} << 52) return -1;  // a power of two: its lower gap is half the upper
-  const int sh = 1075 - static_cast<int>(bits >> 52) + 1;  // 1 - q, in [50, 67] for this range
-  u128 pow10 = 1;
-  for (int i = 0; i < s; ++i) pow10 *= 10;
+  const int sh = 1076 - static_cast<int>(bits >> 52);  // 1 - q (v = M 2^q), in [50, 67] here
+  const u128 pow10 = kPow10[s];
   // Scaled by 2^(1-q) 10^s: T is D 2^(1-q), v is 2M 10^s, half a unit of T's last digit 2^-q.
   const u128 t_scaled = static_cast<u128>(d) << sh;
   const u128 v_scaled = static_cast<u128>(2 * m) * pow10;
@@ -136,7 +150,7 @@ inline int repr_verdict(std::string_view text, double v) {
   const u128 half = static_cast<u128>(1) << (sh - 1);
   if (diff == half) return -1;  // a tie between two n-digit decimals
   // The rounding interval's ends, scaled alike: (2M -+ 1) 10^s.
-  const u128 lo = static_cast<u128>(2 * m - 1) * pow10, hi = static_cast<u128>(2 * m + 1) * pow10;
+  const u128 lo = v_scaled - pow10, hi = v_scaled + pow10;
   const std::uint64_t down = d - d % 10, up = down + 10;
   const u128 down_scaled = static_cast<u128>(down) << sh, up_scaled = static_cast<u128>(up) << sh;
   if (down_scaled == lo || up_scaled == hi) return -1;  // an interval end: round-half-even decides
