@@ -21,6 +21,8 @@
 // (records/python_dumps.hpp: ", " / ": " separators, the line's own key order), an anchored
 // target replaces executed_action in place, the fold's other files are copied, and no
 // admission.json is added. Same records and values as the default mode.
+#include <unistd.h>
+
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
@@ -228,6 +230,8 @@ struct AdmitWorker {
   std::unordered_set<std::string> episodes_ok;
   std::string last_episode_key, episode_key;
   records::detail::ByteBuffer input;  ///< the chunk being computed (LineChunkFile::chunk)
+  records::BlobRef blob_ref;              ///< scratch of the scanned path's blob check
+  records::detail::ByteBuffer blob_bytes;
 };
 
 /// The lines of `text`, numbered as visit_lines numbers them: a line the scan accepts is cut by
@@ -354,6 +358,13 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
   const records::BlobStore src_blobs(src / "blobs");
   const bool check_blobs = cfg.verify_sources && fs::exists(src / "blobs");
   const bool check_episodes = cfg.verify_sources && fs::exists(src / "episodes");
+  struct DirFd {
+    int fd = -1;
+    ~DirFd() {
+      if (fd >= 0) ::close(fd);
+    }
+  } blobs_fd;
+  if (check_blobs) blobs_fd.fd = src_blobs.open_dir();
   detail::SharedBlobsOk shared_blobs;
   auto verify_sources = [&](detail::AdmitWorker& me, const records::DerivedRecord& d, std::size_t line_no) {
     // The field name is built only for a refusal (GCC 12 -O2 false -Warray-bounds on
@@ -430,11 +441,10 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
               continue;
             }
           }
-          records::BlobRef r;
-          r.sha256.assign(b.sha256);
-          r.path.assign(b.path);
-          r.nbytes = b.nbytes;
-          if (!src_blobs.check(r).empty()) return false;
+          me.blob_ref.sha256.assign(b.sha256);
+          me.blob_ref.path.assign(b.path);
+          me.blob_ref.nbytes = b.nbytes;
+          if (!src_blobs.ok(me.blob_ref, blobs_fd.fd, me.blob_bytes)) return false;  // the full path names it
           me.blobs_ok.emplace(b.sha256);
           std::lock_guard<std::mutex> lock(shared_blobs.mu);
           shared_blobs.ok.emplace(b.sha256);

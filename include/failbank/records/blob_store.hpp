@@ -136,6 +136,43 @@ class BlobStore {
     return {};
   }
 
+  /// Whether check(ref) would return "" (the blob is there, with the right size and SHA-256),
+  /// without its message: for a pass that checks many blobs and takes check() for the reason
+  /// of a refusal. `dir_fd` is this store's directory opened by open_dir() (or -1: by path);
+  /// `buf` is the caller's reused buffer. Opening relative to the directory saves the walk of
+  /// its path for every blob, and the reused buffer an allocation (admit checks ~6,600 blobs
+  /// on the 180k store; benchmarks/admit/RESULTS.md, issue 13 session 10).
+  bool ok(const BlobRef& ref, int dir_fd, detail::ByteBuffer& buf) const {
+    if (!is_lower_hex(ref.sha256, 64) || ref.path != relative_path(ref.sha256)) return false;
+    const int fd = dir_fd >= 0 ? ::openat(dir_fd, ref.path.c_str(), O_RDONLY | O_CLOEXEC)
+                               : ::open((dir_ / ref.path).c_str(), O_RDONLY | O_CLOEXEC);
+    if (fd < 0) return false;
+    buf.clear();
+    buf.reserve(std::size_t{1} << 16);
+    bool good = true;
+    for (;;) {
+      if (buf.size() == buf.capacity()) buf.reserve(buf.capacity() * 2);
+      const ssize_t n = ::read(fd, buf.data() + buf.size(), buf.capacity() - buf.size());
+      if (n < 0) {
+        if (errno == EINTR) continue;
+        good = false;
+        break;
+      }
+      if (n == 0) break;
+      buf.resize_uninitialized(buf.size() + static_cast<std::size_t>(n));
+    }
+    ::close(fd);
+    if (!good || !detail::nbytes_matches(ref.nbytes, buf.view())) return false;
+    unsigned char d[32];
+    detail::sha256_raw(buf.data(), buf.size(), d);
+    char hex[64];
+    detail::to_hex(d, 32, hex);
+    return std::string_view(hex, 64) == ref.sha256;
+  }
+  /// This store's directory for ok(): a descriptor the caller closes, or -1 (ok() then opens
+  /// each blob by its whole path).
+  int open_dir() const { return ::open(dir_.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC); }
+
   /// An Optional reference (nominal_action_chunk_ref may be null in the release's schema): a null
   /// one is a format_error, since the caller needs the array.
   NpyArray get(const std::optional<BlobRef>& ref) const {
