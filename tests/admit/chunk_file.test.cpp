@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -148,4 +149,74 @@ TEST_CASE("paper-mode admit copies validation.jsonl byte for byte and counts its
         REQUIRE(s.validation_records == lines);
       }
   }
+}
+
+TEST_CASE("paper-mode admit copies a blob-reference member only when it is the writer's spelling",
+          "[admit][chunks]") {
+  // The paper spelling copies a kept line's blob-reference members from the line when their
+  // bytes are what the writer would write (admit_store.hpp paper_member_spans). A DEL in a map
+  // key (the writer escapes it as \u007f) or an integer "-0" in a shape (the writer writes 0)
+  // must not be copied: the round equals the one the general parser's path writes from the
+  // parsed records (every line made non-canonical by a space after its first ':').
+  frec::synthetic::StoreSpec spec;
+  spec.episodes = 6;
+  spec.steps_per_episode = 40;
+  spec.seed = 37;
+  spec.offsets = 3;
+  spec.image_side = 4;
+  spec.distinct_blobs_per_episode = 2;
+  spec.success_rate = 0.5;
+  const cfs::path store = failbank::test::fresh_dir("admit-splice-store");
+  frec::synthetic::write_store(store, spec);
+  const cfs::path derived = failbank::test::fresh_dir("admit-splice-derived");
+  fa::derive_store(store, {}, derived);
+  const cfs::path train = derived / "derived" / "folds" / "offset_0" / "train.jsonl";
+  std::vector<std::string> lines;
+  {
+    std::istringstream in(chunk_file_slurp(train));
+    for (std::string l; std::getline(in, l);) lines.push_back(l);
+  }
+  REQUIRE(lines.size() > 60);
+  std::size_t edited_del = 0, edited_zero = 0;
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    std::string& l = lines[i];
+    if (i % 3 == 0) {  // a DEL inside the first observation_refs key (still sorted: 0x7f sorts last)
+      const auto at = l.find("\"observation_refs\":{\"");
+      REQUIRE(at != std::string::npos);
+      const auto key_end = l.find('"', at + 21);
+      l.insert(key_end, 1, '\x7f');
+      ++edited_del;
+    } else if (i % 3 == 1) {  // an integer -0 in the first shape of raw_observation_refs
+      const auto at = l.find("\"raw_observation_refs\":{");
+      const auto shape = l.find("\"shape\":[", at);
+      REQUIRE(shape != std::string::npos);
+      l.insert(shape + 9, "-0,");
+      ++edited_zero;
+    }
+  }
+  auto write = [&](const std::vector<std::string>& ls) {
+    std::string bytes;
+    for (const auto& l : ls) bytes += l + "\n";
+    chunk_file_write(train, bytes);
+  };
+  write(lines);
+  fa::AdmitConfig cfg;
+  cfg.threads = 2;
+  cfg.chunk_bytes = 20000;
+  cfg.verify_sources = false;  // the shapes were edited, not the blobs
+  const cfs::path scanned_dst = failbank::test::fresh_dir("admit-splice-scanned");
+  const auto scanned = fa::admit_store(derived, scanned_dst, "offset_0", cfg);
+  REQUIRE(scanned.stats.kept > 10);
+  const std::string round = chunk_file_slurp(scanned_dst / "derived" / "folds" / "offset_0" / "train.jsonl");
+  CHECK(round.find('\x7f') == std::string::npos);  // escaped, not copied
+  CHECK(round.find("\\u007f") != std::string::npos);
+  CHECK(round.find("[-0,") == std::string::npos);  // re-spelled, not copied
+  for (auto& l : lines) l.insert(l.find(':') + 1, " ");
+  write(lines);
+  const cfs::path general_dst = failbank::test::fresh_dir("admit-splice-general");
+  const auto general = fa::admit_store(derived, general_dst, "offset_0", cfg);
+  REQUIRE(general.stats.kept == scanned.stats.kept);
+  REQUIRE(chunk_file_slurp(general_dst / "derived" / "folds" / "offset_0" / "train.jsonl") == round);
+  CHECK(edited_del > 10);
+  CHECK(edited_zero > 10);
 }

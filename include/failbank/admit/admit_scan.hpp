@@ -62,6 +62,9 @@ struct BlobSpanEntry {
   std::string bytes;
   std::vector<Blob> blobs;
   bool minus_zero_int = false;  ///< the member holds an integer "-0" (json.dumps re-spells it)
+  /// The bytes are append_derived_json's own spelling of the member's references (no "-0"
+  /// integer, no DEL in a string, which the writer escapes): the paper spelling may copy them.
+  bool writer_spelled = false;
   /// Set by the caller once every blob of the member passed its source check (admit_store):
   /// equal bytes are equal references, so they need not be looked up again.
   bool sources_ok = false;
@@ -286,6 +289,7 @@ class BlobSpanMemo {
                          size(b.path), b.nbytes, b.in_raw_map, b.chunk});
     }
     e.minus_zero_int = minus_zero_int;
+    e.writer_spelled = !minus_zero_int && std::memchr(bytes.data(), 0x7f, bytes.size()) == nullptr;
     e.sources_ok = false;
     e.dumps_state = 0;
     return e;

@@ -210,6 +210,26 @@ struct AdmitChunk {
   }
 };
 
+/// The scanned line's blob-reference members whose memo entry holds the writer's own spelling
+/// (BlobSpanEntry::writer_spelled) as verbatim spans of `view`: append_derived_json then copies
+/// them instead of writing each reference's strings again. The scan's grammar for a member is
+/// the writer's layout (key order, sorted map keys, plain strings, canonical integers), so such
+/// bytes are what the writer would produce from the parsed references (tests/admit/chunks.test.cpp:
+/// the scanned path's round equals the general parser's).
+inline void paper_member_spans(DerivedView& view, const ScannedDerived& s, std::string_view line) {
+  const std::size_t first = s.span_count == 3 ? 0 : 1;  // no chunk-ref span when it is null
+  for (std::size_t k = 0; k < s.span_count; ++k) {
+    const ScannedSpan& sp = s.spans[k];
+    if (!sp.memo || !sp.memo->writer_spelled) continue;
+    const std::string_view bytes = line.substr(sp.begin, sp.size);
+    switch (first + k) {
+      case 0: view.text.nominal_action_chunk_ref = bytes; break;
+      case 1: view.text.model_input_refs = bytes; break;
+      default: view.text.raw_observation_refs = bytes; break;
+    }
+  }
+}
+
 /// One chunk of a file copied byte for byte (its bytes read into the slot, so the writer takes
 /// them from there) and the number of its lines.
 struct CopyChunk {
@@ -521,10 +541,14 @@ inline AdmitStoreSummary admit_store(const fs::path& src, const fs::path& dst, c
     add_counts(c.counts, one);
     me.spelled.clear();
     if (!release) {
-      // The paper spelling is written from the whole record (read only for the written lines).
+      // The paper spelling is written from the whole record (read only for the written lines),
+      // its blob-reference members copied from the line where their bytes are the writer's
+      // own spelling of them (detail::paper_member_spans).
       if (!me.reader.read(line, me.d)) parse_derived_record_into(line, me.line_site, me.d);
       me.d.teacher_target = a.target;
-      append_derived_json(me.spelled, me.d);
+      DerivedView view = derived_view(me.d);
+      detail::paper_member_spans(view, s, line);
+      append_derived_json(me.spelled, view);
     } else if (a.anchored) {
       me.target_text = records::python_float_list(a.target);
       const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
