@@ -21,6 +21,8 @@
 // (records/python_dumps.hpp: ", " / ": " separators, the line's own key order), an anchored
 // target replaces executed_action in place, the fold's other files are copied, and no
 // admission.json is added. Same records and values as the default mode.
+#include <unistd.h>
+
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
@@ -209,6 +211,34 @@ struct AdmitChunk {
   }
 };
 
+/// The scanned line's blob-reference members whose memo entry holds the writer's own spelling
+/// (BlobSpanEntry::writer_spelled) as verbatim spans of `view`: append_derived_json then copies
+/// them instead of writing each reference's strings again. The scan's grammar for a member is
+/// the writer's layout (key order, sorted map keys, plain strings, canonical integers), so such
+/// bytes are what the writer would produce from the parsed references (tests/admit/chunks.test.cpp:
+/// the scanned path's round equals the general parser's).
+inline void paper_member_spans(DerivedView& view, const ScannedDerived& s, std::string_view line) {
+  const std::size_t first = s.span_count == 3 ? 0 : 1;  // no chunk-ref span when it is null
+  for (std::size_t k = 0; k < s.span_count; ++k) {
+    const ScannedSpan& sp = s.spans[k];
+    if (!sp.memo || !sp.memo->writer_spelled) continue;
+    const std::string_view bytes = line.substr(sp.begin, sp.size);
+    switch (first + k) {
+      case 0: view.text.nominal_action_chunk_ref = bytes; break;
+      case 1: view.text.model_input_refs = bytes; break;
+      default: view.text.raw_observation_refs = bytes; break;
+    }
+  }
+}
+
+/// One chunk of a file copied byte for byte (its bytes read into the slot, so the writer takes
+/// them from there) and the number of its lines.
+struct CopyChunk {
+  records::detail::ByteBuffer bytes;
+  std::string_view view;  ///< the chunk's bytes (in `bytes`)
+  std::size_t lines = 0, line_numbers = 0;
+};
+
 /// A worker's scratch (reused across its chunks).
 struct AdmitWorker {
   records::DerivedRecord d;
@@ -220,6 +250,9 @@ struct AdmitWorker {
   DigestSet blobs_ok;
   std::unordered_set<std::string> episodes_ok;
   std::string last_episode_key, episode_key;
+  records::detail::ByteBuffer input;  ///< the chunk being computed (LineChunkFile::chunk)
+  records::BlobRef blob_ref;              ///< scratch of the scanned path's blob check
+  records::detail::ByteBuffer blob_bytes;
 };
 
 /// The lines of `text`, numbered as visit_lines numbers them: a line the scan accepts is cut by
@@ -293,19 +326,17 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
       continue;
     const bool is_validation = e.path().filename() == "validation.jsonl";
     if (release && e.path().extension() == ".jsonl") {
-      const MappedFile in(e.path());
-      const std::string_view text = in.bytes();
+      const LineChunkFile in(e.path());
       const std::string file = e.path().string();
       AtomicLineWriter w(wdir / e.path().filename());
       ordered_chunks<detail::AdmitChunk>(
-          line_chunk_count(text.size(), chunk_bytes), threads,
+          line_chunk_count(in.size(), chunk_bytes), threads,
           [&](unsigned wk, std::size_t i, detail::AdmitChunk& c, std::size_t first_line) {
             detail::AdmitWorker& me = workers[wk];
             c.clear();
             me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
-            const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
-          in.prefault(b, en);
-            c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
+            const std::string_view text = in.chunk(chunk_bytes, i, me.input);
+            c.line_numbers = detail::scan_lines(text, first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
               if (scanned && me.scanner.python_spelled() && c.plain_line(line, me.scanned)) return;
               me.spelled.clear();
@@ -314,20 +345,34 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
               c.line(me.spelled);
             });
           },
-          [&](std::size_t i, const detail::AdmitChunk& c) {
+          [&](std::size_t, const detail::AdmitChunk& c) {
             w.lines_block(c.out.view(), c.written);
             if (is_validation) out.validation_records += c.written;
-            in.release(line_chunk_start(text, chunk_bytes, i) >= (std::size_t{1} << 20) ? line_chunk_start(text, chunk_bytes, i) - (std::size_t{1} << 20) : 0,
-                       line_chunk_start(text, chunk_bytes, i + 1));
+            return c.line_numbers;
+          });
+      w.commit();
+    } else if (is_validation) {
+      // Copied byte for byte and counted in the same pass: workers read and count chunks, this
+      // thread writes them in file order (it read the whole file into one fresh string, wrote
+      // it, then counted it again: ~0.2-0.7 s on one core before the train pass began).
+      const LineChunkFile in(e.path());
+      AtomicLineWriter w(wdir / e.path().filename());
+      ordered_chunks<detail::CopyChunk>(
+          line_chunk_count(in.size(), chunk_bytes), threads,
+          [&](unsigned, std::size_t i, detail::CopyChunk& c, std::size_t) {
+            c.lines = 0;
+            const std::string_view text = in.chunk(chunk_bytes, i, c.bytes);
+            c.view = text;
+            c.line_numbers = visit_lines(text, 1, [&](std::string_view, std::size_t) { ++c.lines; });
+          },
+          [&](std::size_t, const detail::CopyChunk& c) {
+            w.lines_block(c.view, c.lines);
+            out.validation_records += c.lines;
             return c.line_numbers;
           });
       w.commit();
     } else {
       copy_file_atomic(e.path(), wdir / e.path().filename());
-      if (is_validation) {
-        const MappedFile in(e.path());
-        visit_lines(in.bytes(), 1, [&](std::string_view, std::size_t) { ++out.validation_records; });
-      }
     }
   }
   link_store_data(src, dst);
@@ -336,6 +381,13 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
   const records::BlobStore src_blobs(src / "blobs");
   const bool check_blobs = cfg.verify_sources && fs::exists(src / "blobs");
   const bool check_episodes = cfg.verify_sources && fs::exists(src / "episodes");
+  struct DirFd {
+    int fd = -1;
+    ~DirFd() {
+      if (fd >= 0) ::close(fd);
+    }
+  } blobs_fd;
+  if (check_blobs) blobs_fd.fd = src_blobs.open_dir();
   detail::SharedBlobsOk shared_blobs;
   auto verify_sources = [&](detail::AdmitWorker& me, const records::DerivedRecord& d, std::size_t line_no) {
     // The field name is built only for a refusal (GCC 12 -O2 false -Warray-bounds on
@@ -412,11 +464,10 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
               continue;
             }
           }
-          records::BlobRef r;
-          r.sha256.assign(b.sha256);
-          r.path.assign(b.path);
-          r.nbytes = b.nbytes;
-          if (!src_blobs.check(r).empty()) return false;
+          me.blob_ref.sha256.assign(b.sha256);
+          me.blob_ref.path.assign(b.path);
+          me.blob_ref.nbytes = b.nbytes;
+          if (!src_blobs.ok(me.blob_ref, blobs_fd.fd, me.blob_bytes)) return false;  // the full path names it
           me.blobs_ok.emplace(b.sha256);
           std::lock_guard<std::mutex> lock(shared_blobs.mu);
           shared_blobs.ok.emplace(b.sha256);
@@ -493,10 +544,14 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
     add_counts(c.counts, one);
     me.spelled.clear();
     if (!release) {
-      // The paper spelling is written from the whole record (read only for the written lines).
+      // The paper spelling is written from the whole record (read only for the written lines),
+      // its blob-reference members copied from the line where their bytes are the writer's
+      // own spelling of them (detail::paper_member_spans).
       if (!me.reader.read(line, me.d)) parse_derived_record_into(line, me.line_site, me.d);
       me.d.teacher_target = a.target;
-      append_derived_json(me.spelled, me.d);
+      DerivedView view = derived_view(me.d);
+      detail::paper_member_spans(view, s, line);
+      append_derived_json(me.spelled, view);
     } else if (a.anchored) {
       me.target_text = records::python_float_list(a.target);
       const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
@@ -513,18 +568,16 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
   {
     AtomicLineWriter w(wdir / "train.jsonl");
     const std::string file = train_in.string();
-    const MappedFile in(train_in);
-    const std::string_view text = in.bytes();
+    const LineChunkFile in(train_in);
     ordered_chunks<detail::AdmitChunk>(
-        line_chunk_count(text.size(), chunk_bytes), threads,
+        line_chunk_count(in.size(), chunk_bytes), threads,
         [&](unsigned wk, std::size_t i, detail::AdmitChunk& c, std::size_t first_line) {
           detail::AdmitWorker& me = workers[wk];
           records::DerivedRecord& d = me.d;
           c.clear();
           me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
-          const std::size_t b = line_chunk_start(text, chunk_bytes, i), en = line_chunk_start(text, chunk_bytes, i + 1);
-          in.prefault(b, en);
-          c.line_numbers = detail::scan_lines(text.substr(b, en - b), first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
+          const std::string_view text = in.chunk(chunk_bytes, i, me.input);
+          c.line_numbers = detail::scan_lines(text, first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
             detail::set_line_record(me.line_site, line_no);
             if (scanned && admit_scanned(me, c, line, file)) return;
             // A canonical line (what derive writes) through the fast parser; any other line (and
@@ -580,7 +633,7 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
             c.line(me.spelled);
           });
         },
-        [&](std::size_t i, const detail::AdmitChunk& c) {
+        [&](std::size_t, const detail::AdmitChunk& c) {
           // In file order: the chunk's lines, its counts, its weight terms one by one.
           w.lines_block(c.out.view(), c.written);
           st.input += c.stats.input;
@@ -595,9 +648,6 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
             out.train_counts.triggered_weight_mass += tm;
             out.train_counts.weight_mass += wm;
           }
-          // From 1 MiB back: pages a worker's fault-around mapped again behind the last release.
-          const std::size_t done = line_chunk_start(text, chunk_bytes, i);
-          in.release(done >= (std::size_t{1} << 20) ? done - (std::size_t{1} << 20) : 0, line_chunk_start(text, chunk_bytes, i + 1));
           return c.line_numbers;
         });
     if (w.lines() != st.kept)
