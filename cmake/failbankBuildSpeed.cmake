@@ -101,9 +101,10 @@ set(FAILBANK_SANITIZE_LIGHT_OPT "-O0" CACHE STRING
     "Optimisation flags of SANITIZE_LIGHT targets in FAILBANK_SANITIZE builds (empty: the build type's)")
 
 # One compiled unit of the data path per kind (FAILBANK_SEPARATE_OWN), made on first use: the
-# programs' at the programs' level, the tests' at the tests'. Sanitizer builds compile both at the
-# SANITIZE_LIGHT level: the tools are light, the examples whose loops compute are not built
-# there, and the tests that use it run small stores through it.
+# programs' at the programs' level, the tests' at the tests'. Sanitizer builds compile the
+# programs' at the SANITIZE_LIGHT level (the tools are light; the examples whose loops compute are
+# not built there) and the tests' at the build type's: the arena-loop tests run three rounds of
+# derive, admit and merge through it (one took 54 s under ASan at -O0, 22 s at -O1).
 function(_failbank_src_target kind out)
   set(_t failbank_src_${kind})
   if(NOT TARGET ${_t})
@@ -115,7 +116,7 @@ function(_failbank_src_target kind out)
     target_link_libraries(${_t} PUBLIC failbank::failbank)
     target_compile_definitions(${_t} PRIVATE FAILBANK_SEPARATE_COMPILATION)
     _failbank_apply_flags(${_t} ${kind})
-    if(FAILBANK_SANITIZE AND NOT FAILBANK_SANITIZE_LIGHT_OPT STREQUAL "")
+    if(kind STREQUAL "program" AND FAILBANK_SANITIZE AND NOT FAILBANK_SANITIZE_LIGHT_OPT STREQUAL "")
       separate_arguments(_light_opt UNIX_COMMAND "${FAILBANK_SANITIZE_LIGHT_OPT}")
       target_compile_options(${_t} PRIVATE ${_light_opt})
     elseif(FAILBANK_PCH)
