@@ -16,6 +16,19 @@
 // FAILBANK_SOURCE). Templates, and everything your own env, policy and solver instantiate, stay in
 // the headers either way. Without the macro nothing changes: FAILBANK_DECL is `inline` and every
 // definition is in the header.
+//
+// A function of the data path is written where it always was, as
+//
+//   FAILBANK_DECL R f(args)
+//   #if FAILBANK_DEFINITIONS
+//   { body }
+//   #else
+//   ;
+//   #endif
+//
+// and a member function as a FAILBANK_DECL declaration in the class with its definition after the
+// class, under #if FAILBANK_DEFINITIONS. failbank/src.hpp includes every header that has one
+// (ctest core.separate_compilation_list checks it).
 #pragma once
 
 #define FAILBANK_COMPILATION_HPP_INCLUDED 1
