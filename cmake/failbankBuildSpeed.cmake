@@ -68,9 +68,6 @@ function(_failbank_pch_target kind out)
     elseif(kind STREQUAL "program")
       target_link_libraries(${_t} PRIVATE CLI11::CLI11)
       list(APPEND _headers <CLI/CLI.hpp>)
-      if(FAILBANK_SEPARATE_OWN)
-        target_compile_definitions(${_t} PRIVATE FAILBANK_SEPARATE_COMPILATION)  # as its users
-      endif()
     elseif(kind STREQUAL "benchmark")
       target_link_libraries(${_t} PRIVATE benchmark::benchmark)
       list(APPEND _headers <benchmark/benchmark.h>)
@@ -132,13 +129,16 @@ function(_failbank_src_target kind out)
   set(${out} ${_t} PARENT_SCOPE)
 endfunction()
 
-# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE]): warnings,
-# optimisation level and the kind's precompiled header for one of our own targets; programs, and
-# tests marked SEPARATE, are compiled with FAILBANK_SEPARATE_COMPILATION against their kind's unit.
+# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE] [HEADER_ONLY]):
+# warnings, optimisation level and the kind's precompiled header for one of our own targets;
+# programs (unless HEADER_ONLY), and tests marked SEPARATE, are compiled with
+# FAILBANK_SEPARATE_COMPILATION against their kind's unit. HEADER_ONLY is for a program that is
+# built alone (the README's demo command): make builds a target's dependencies before it, so the
+# shared unit would be compiled first, in series, instead of beside the rest of the build.
 function(failbank_own_target target kind)
-  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE" "" "" ${ARGN})
+  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE;HEADER_ONLY" "" "" ${ARGN})
   _failbank_apply_flags(${target} ${kind})
-  if(FAILBANK_SEPARATE_OWN AND (kind STREQUAL "program" OR ARG_SEPARATE))
+  if(FAILBANK_SEPARATE_OWN AND NOT ARG_HEADER_ONLY AND (kind STREQUAL "program" OR ARG_SEPARATE))
     _failbank_src_target(${kind} _src)
     target_compile_definitions(${target} PRIVATE FAILBANK_SEPARATE_COMPILATION)
     target_link_libraries(${target} PRIVATE ${_src})

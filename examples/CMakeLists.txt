@@ -44,7 +44,12 @@ foreach(_src IN LISTS _examples)
     add_executable(${_name} EXCLUDE_FROM_ALL ${_src})
   endif()
   target_link_libraries(${_name} PRIVATE ${_libs} CLI11::CLI11)
-  failbank_own_target(${_name} program)
+  if(_name STREQUAL "00_demo")
+    # The README's demo command builds it alone: one header-only unit, no shared unit before it.
+    failbank_own_target(${_name} program HEADER_ONLY)
+  else()
+    failbank_own_target(${_name} program)
+  endif()
   # Every example takes --help and exits 0 (checked where every example is built).
   if(FAILBANK_BUILD_ALL_EXAMPLES)
     # Exit 0 and a usage text: an example that ignored --help would run its whole job instead.
