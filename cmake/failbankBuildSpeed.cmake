@@ -101,7 +101,8 @@ set(FAILBANK_SANITIZE_LIGHT_OPT "-O0" CACHE STRING
 # programs' at the programs' level, the tests' at the tests'. Sanitizer builds compile the
 # programs' at the SANITIZE_LIGHT level (the tools are light; the examples whose loops compute are
 # not built there) and the tests' at the build type's: the arena-loop tests run three rounds of
-# derive, admit and merge through it (one took 54 s under ASan at -O0, 22 s at -O1).
+# derive, admit and merge through it (one took 54 s under ASan with it at -O0, 16 s at -O1:
+# benchmarks/build/RESULTS.md, session 10).
 function(_failbank_src_target kind out)
   set(_t failbank_src_${kind})
   if(NOT TARGET ${_t})
