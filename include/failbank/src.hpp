@@ -15,7 +15,7 @@
 
 #define FAILBANK_SOURCE 1
 
-// Every header with FAILBANK_DECL functions (tests/core/separate_compilation checks the list).
+// Every header with FAILBANK_DECL functions or a FAILBANK_EXTERN_TEMPLATE (tests/core/separate_compilation checks the list).
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/controls.hpp"
@@ -30,12 +30,14 @@
 #include "failbank/collect/runner.hpp"
 #include "failbank/loop/loop.hpp"
 #include "failbank/loop/store_stages.hpp"
+#include "failbank/policy/mlp_flow_policy.hpp"
 #include "failbank/records/episode_store.hpp"
 #include "failbank/records/npy.hpp"
 #include "failbank/records/output_guard.hpp"
 #include "failbank/records/raw_step_json.hpp"
 #include "failbank/records/schema.hpp"
 #include "failbank/records/store_sweep.hpp"
+#include "failbank/shield/active_set_qp.hpp"
 #include "failbank/update/external_guard.hpp"
 #include "failbank/update/guard.hpp"
 #include "failbank/update/safetensors.hpp"

@@ -27,8 +27,16 @@
 //   #endif
 //
 // and a member function as a FAILBANK_DECL declaration in the class with its definition after the
-// class, under #if FAILBANK_DEFINITIONS. failbank/src.hpp includes every header that has one
-// (ctest core.separate_compilation_list checks it).
+// class, under #if FAILBANK_DEFINITIONS. A class template's default instantiation (the bundled
+// policy, BasicMlpFlowPolicy<double>) is compiled once the same way: its heavy members are defined
+// after the class (not inline, so an explicit instantiation declaration keeps them out of the
+// unit), and
+//
+//   FAILBANK_EXTERN_TEMPLATE(class BasicMlpFlowPolicy<double>);
+//
+// is nothing header-only, `extern template` in separate mode and the explicit instantiation in
+// failbank/src.hpp's unit. failbank/src.hpp includes every header that has either (ctest
+// core.separate_compilation_list checks it).
 #pragma once
 
 #define FAILBANK_COMPILATION_HPP_INCLUDED 1
@@ -37,10 +45,13 @@
 #define FAILBANK_DECL
 #if defined(FAILBANK_SOURCE)
 #define FAILBANK_DEFINITIONS 1
+#define FAILBANK_EXTERN_TEMPLATE(...) template __VA_ARGS__
 #else
 #define FAILBANK_DEFINITIONS 0
+#define FAILBANK_EXTERN_TEMPLATE(...) extern template __VA_ARGS__
 #endif
 #else
 #define FAILBANK_DECL inline
 #define FAILBANK_DEFINITIONS 1
+#define FAILBANK_EXTERN_TEMPLATE(...) static_assert(true)
 #endif

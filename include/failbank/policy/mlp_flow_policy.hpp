@@ -31,6 +31,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/concepts.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
@@ -114,16 +115,7 @@ class BasicMlpFlowPolicy {
   using ConstVectorMap = Eigen::Map<const Eigen::Matrix<Scalar, Eigen::Dynamic, 1>>;
 
   /// A base with LeCun-normal weights (N(0, 1/fan_in)) and zero biases, no adapter.
-  BasicMlpFlowPolicy(const MlpFlowConfig& cfg, Rng& init_rng) : cfg_(cfg) {
-    cfg_.validate();
-    layout();
-    for (int l = 0; l < cfg_.num_layers(); ++l) {
-      MatrixMap w = weight(l);
-      const double sd = 1.0 / std::sqrt(static_cast<double>(w.rows()));
-      for (Eigen::Index j = 0; j < w.cols(); ++j)
-        for (Eigen::Index i = 0; i < w.rows(); ++i) w(i, j) = static_cast<Scalar>(sd * init_rng.normal());
-    }
-  }
+  BasicMlpFlowPolicy(const MlpFlowConfig& cfg, Rng& init_rng);
 
   // ---- shape -------------------------------------------------------------------------------
   const MlpFlowConfig& config() const { return cfg_; }
@@ -151,33 +143,7 @@ class BasicMlpFlowPolicy {
 
   /// Attach a fresh adapter (every linear layer), drawn from `rng` per `cfg.init`; the trainable
   /// set becomes the adapter. Replaces any previous adapter.
-  void reset_adapter(const update::LoraConfig& cfg, Rng& rng) {
-    cfg.validate();
-    lora_on_.assign(static_cast<std::size_t>(num_layers()), cfg.layers.empty() ? 1 : 0);
-    for (int l : cfg.layers) {
-      if (l >= num_layers())
-        throw invalid_argument(ErrorSite{"", "", "lora.layers"}, "layer " + std::to_string(l) + " does not exist");
-      lora_on_[idx(l)] = 1;
-    }
-    lora_ = cfg;
-    has_adapter_ = true;
-    std::size_t off = 0;
-    a_off_.assign(static_cast<std::size_t>(num_layers()), 0);
-    bb_off_.assign(static_cast<std::size_t>(num_layers()), 0);
-    for (int l = 0; l < num_layers(); ++l) {
-      a_off_[idx(l)] = off;
-      off += static_cast<std::size_t>(layer_in(l) * lora_rank(l));
-      bb_off_[idx(l)] = off;
-      off += static_cast<std::size_t>(lora_rank(l) * layer_out(l));
-    }
-    adapter_.assign(off, Scalar(0));
-    adapter_grad_.assign(off, Scalar(0));
-    for (int l = 0; l < num_layers(); ++l) {
-      MatrixMap a = lora_a(l), b = lora_b(l);
-      update::init_lora(a, b, lora_, rng);
-    }
-    trainable_ = Trainable::adapter;
-  }
+  void reset_adapter(const update::LoraConfig& cfg, Rng& rng);
 
   /// Drop the adapter (the policy is the base again).
   void remove_adapter() {
@@ -188,21 +154,9 @@ class BasicMlpFlowPolicy {
   }
 
   /// Merge the adapter into the base weights (W ← W + s·A·B, §6.7) and drop it.
-  void fold_adapter() {
-    if (!has_adapter_) return;
-    for (int l = 0; l < num_layers(); ++l) {
-      if (lora_rank(l) == 0) continue;
-      MatrixMap w = weight(l);
-      update::fold_lora(w, lora_a(l), lora_b(l), lora_.scale(), "layer " + std::to_string(l));
-    }
-    remove_adapter();
-  }
+  void fold_adapter();
 
-  void set_trainable(Trainable t) {
-    if (t == Trainable::adapter && !has_adapter_)
-      throw invalid_argument("MlpFlowPolicy::set_trainable: no adapter attached (call reset_adapter)");
-    trainable_ = t;
-  }
+  void set_trainable(Trainable t);
   Trainable trainable() const { return trainable_; }
 
   /// The trainable parameters as one flat span (adapter or base), and their gradient.
@@ -234,63 +188,10 @@ class BasicMlpFlowPolicy {
   /// v = f(obs_b, x_τ,b, τ_b) for a batch: `x` and `v` are B × (H·D) (update::FlowMatrix).
   /// Keeps the activations for `backward`.
   void velocity(std::span<const Observation* const> obs, const update::FlowMatrix& x, const Eigen::VectorXd& tau,
-                update::FlowMatrix& v) {
-    const Eigen::Index batch = static_cast<Eigen::Index>(obs.size());
-    if (x.rows() != batch || tau.size() != batch || x.cols() != cfg_.output_dim())
-      throw dimension_error("MlpFlowPolicy::velocity: need B observations, B x (H*D) chunks and B times");
-    prepare(batch);
-    Matrix& z0 = ws_.z[0];
-    const Eigen::Index o = cfg_.observation_dim, e = cfg_.time_embedding_dim;
-    for (Eigen::Index b = 0; b < batch; ++b) {
-      const Observation& ob = *obs[static_cast<std::size_t>(b)];
-      if (ob.size() != o) throw dimension_error(ErrorSite{"", "batch row " + std::to_string(b), "observation"}, "wrong dimension");
-      z0.row(b).head(o) = ob.transpose().template cast<Scalar>();
-      time_embedding(tau[b], z0.row(b).segment(o, e));
-      z0.row(b).tail(cfg_.output_dim()) = x.row(b).template cast<Scalar>();
-    }
-    forward_layers();
-    v = ws_.p[idx(cfg_.depth)].template cast<double>();
-  }
+                update::FlowMatrix& v);
 
   /// Accumulate ∂L/∂θ for the trainable set, given dv = ∂L/∂v (B × (H·D)) of the last `velocity`.
-  void backward(const update::FlowMatrix& dv) {
-    const Eigen::Index batch = ws_.batch;
-    if (dv.rows() != batch || dv.cols() != cfg_.output_dim())
-      throw dimension_error("MlpFlowPolicy::backward: dv must match the last velocity() batch");
-    const bool lora_grad = has_adapter_ && trainable_ == Trainable::adapter;
-    const bool base_grad = trainable_ == Trainable::base;
-    const Scalar s = static_cast<Scalar>(has_adapter_ ? lora_.scale() : 0.0);
-    ws_.dp[idx(cfg_.depth)] = dv.template cast<Scalar>();
-    for (int l = cfg_.depth; l >= 0; --l) {
-      const Matrix& z = ws_.z[idx(l)];
-      const Matrix& dp = ws_.dp[idx(l)];
-      const Eigen::Index rl = lora_rank(l);
-      Matrix& dza = ws_.dza[idx(l)];
-      if (lora_grad && rl > 0) {
-        MatrixMap ga(adapter_grad_.data() + a_off_[idx(l)], layer_in(l), rl);
-        MatrixMap gb(adapter_grad_.data() + bb_off_[idx(l)], rl, layer_out(l));
-        gb.noalias() += s * (ws_.za[idx(l)].transpose() * dp);
-        dza.noalias() = s * (dp * lora_b(l).transpose());
-        ga.noalias() += z.transpose() * dza;
-      } else if (rl > 0 && l > 0) {
-        dza.noalias() = s * (dp * lora_b(l).transpose());
-      }
-      if (base_grad) {
-        MatrixMap gw(base_grad_.data() + w_off_[idx(l)], layer_in(l), layer_out(l));
-        VectorMap gbias(base_grad_.data() + b_off_[idx(l)], layer_out(l));
-        gw.noalias() += z.transpose() * dp;
-        gbias += dp.colwise().sum().transpose();
-      }
-      if (l == 0) break;
-      Matrix& dz = ws_.dp[idx(l - 1)];  // ∂L/∂z_l, turned into ∂L/∂p_{l-1} below
-      product_panels(dz, dp, weight(l).transpose(), false);
-      if (rl > 0) dz.noalias() += dza * lora_a(l).transpose();
-      // silu'(p) = σ(p)·(1 + p·(1 − σ(p)))
-      const Matrix& p = ws_.p[idx(l - 1)];
-      const Matrix& sg = ws_.sig[idx(l - 1)];
-      dz.array() *= sg.array() * (Scalar(1) + p.array() * (Scalar(1) - sg.array()));
-    }
-  }
+  void backward(const update::FlowMatrix& dv);
 
   // ---- sampling ----------------------------------------------------------------------------
   /// A chunk (H × D) by 10-step Euler integration from `noise` (H × D) at τ = 1 to τ = 0.
@@ -302,78 +203,16 @@ class BasicMlpFlowPolicy {
   }
 
   /// As `sample`, writing into `out` (no allocation once warm).
-  void sample_into(const Observation& obs, const PaddedChunk& noise, PaddedChunk& out) const {
-    if (obs.size() != cfg_.observation_dim) throw dimension_error(ErrorSite{"", "", "observation"}, "wrong dimension");
-    if (noise.rows() != cfg_.horizon || noise.cols() != cfg_.model_dim)
-      throw dimension_error(ErrorSite{"", "", "noise"}, "must be H x D");
-    SampleWorkspace& w = sws_;
-    const Eigen::Index o = cfg_.observation_dim, e = cfg_.time_embedding_dim, hd = cfg_.output_dim();
-    const Eigen::Index r = has_adapter_ ? lora_.rank : 0;
-    w.resize(cfg_, r);
-    // The observation's share of layer 0 is the same for all Euler steps: compute it once.
-    w.ob = obs.transpose().template cast<Scalar>();
-    w.c0.noalias() = w.ob * weight(0).topRows(o);
-    w.c0 += bias(0).transpose();
-    const Eigen::Index r0 = lora_rank(0);
-    if (r0 > 0) w.ca0.head(r0).noalias() = w.ob * lora_a(0).topRows(o);
-    for (Eigen::Index i = 0; i < hd; ++i) w.x(i) = static_cast<Scalar>(noise(i / cfg_.model_dim, i % cfg_.model_dim));
-    const Scalar s = static_cast<Scalar>(r > 0 ? lora_.scale() : 0.0);
-    const int steps = cfg_.num_sampling_steps;
-    const Scalar dt = static_cast<Scalar>(-1.0 / static_cast<double>(steps));
-    for (int step = 0; step < steps; ++step) {
-      const double tau = 1.0 + static_cast<double>(step) * (-1.0 / static_cast<double>(steps));
-      time_embedding(tau, w.tx.head(e));
-      w.tx.tail(hd) = w.x;
-      // layer 0
-      w.h[0] = w.c0;
-      w.h[0].noalias() += w.tx * weight(0).bottomRows(e + hd);
-      if (r0 > 0) {
-        w.za.head(r0) = w.ca0.head(r0);
-        w.za.head(r0).noalias() += w.tx * lora_a(0).bottomRows(e + hd);
-        w.h[0].noalias() += s * (w.za.head(r0) * lora_b(0));
-      }
-      silu_inplace(w.h[0]);
-      for (int l = 1; l <= cfg_.depth; ++l) {
-        RowVector& in = w.h[idx(l - 1)];
-        RowVector& outv = w.h[idx(l)];
-        outv = bias(l).transpose();
-        outv.noalias() += in * weight(l);
-        const Eigen::Index rl = lora_rank(l);
-        if (rl > 0) {
-          w.za.head(rl).noalias() = in * lora_a(l);
-          outv.noalias() += s * (w.za.head(rl) * lora_b(l));
-        }
-        if (l < cfg_.depth) silu_inplace(outv);
-      }
-      w.x += dt * w.h[idx(cfg_.depth)];
-    }
-    out.resize(cfg_.horizon, cfg_.model_dim);
-    for (Eigen::Index i = 0; i < hd; ++i) out(i / cfg_.model_dim, i % cfg_.model_dim) = static_cast<double>(w.x(i));
-  }
+  void sample_into(const Observation& obs, const PaddedChunk& noise, PaddedChunk& out) const;
 
   // ---- save / load (safetensors) -----------------------------------------------------------
   /// Base weights: "layers.<l>.weight" [in, out], "layers.<l>.bias" [out]; config in metadata.
-  void save(const std::filesystem::path& path) const {
-    std::vector<update::Tensor> ts;
-    for (int l = 0; l < num_layers(); ++l) {
-      ts.push_back(to_tensor("layers." + std::to_string(l) + ".weight", weight(l)));
-      ts.push_back(to_tensor_vec("layers." + std::to_string(l) + ".bias", bias(l)));
-    }
-    update::write_safetensors(path, ts, config_metadata());
-  }
+  void save(const std::filesystem::path& path) const;
 
   /// Load base weights saved by `save`; the file's config must equal this policy's.
   void load(const std::filesystem::path& path) { load_from(update::read_safetensors(path)); }
   /// The same from a file already read.
-  void load_from(const update::SafetensorsFile& f) {
-    check_config(f);
-    for (int l = 0; l < num_layers(); ++l) {
-      from_tensor(f.expect("layers." + std::to_string(l) + ".weight", {layer_in(l), layer_out(l)}, dtype()), weight(l));
-      const auto& bt = f.expect("layers." + std::to_string(l) + ".bias", {layer_out(l)}, dtype());
-      VectorMap bv = bias(l);
-      for (Eigen::Index i = 0; i < bv.size(); ++i) bv(i) = static_cast<Scalar>(bt.values[static_cast<std::size_t>(i)]);
-    }
-  }
+  void load_from(const update::SafetensorsFile& f);
 
   /// A policy constructed from a file written by `save` (its config read from the metadata).
   /// Metadata is parsed strictly (the whole string, in range) and the file's tensors are checked
@@ -383,120 +222,23 @@ class BasicMlpFlowPolicy {
     return from_safetensors(update::read_safetensors(path));
   }
   /// The same from a file already read (update::parse_safetensors of bytes held in memory).
-  static BasicMlpFlowPolicy from_safetensors(const update::SafetensorsFile& f) {
-    MlpFlowConfig c;
-    auto geti = [&](const char* k, long long lo, long long hi) { return meta_int(f, k, lo, hi); };
-    constexpr long long kMax = MlpFlowConfig::kMaxExtent;
-    c.observation_dim = static_cast<Eigen::Index>(geti("observation_dim", 0, kMax));
-    c.width = static_cast<Eigen::Index>(geti("width", 1, kMax));
-    c.depth = static_cast<int>(geti("depth", 1, MlpFlowConfig::kMaxDepth));
-    c.horizon = static_cast<Eigen::Index>(geti("horizon", 1, kMax));
-    c.model_dim = static_cast<Eigen::Index>(geti("model_dim", kActionDim, kMax));
-    c.time_embedding_dim = static_cast<Eigen::Index>(geti("time_embedding_dim", 2, kMax));
-    c.min_period = meta_double(f, "min_period");
-    c.max_period = meta_double(f, "max_period");
-    c.num_sampling_steps = static_cast<int>(geti("num_sampling_steps", 1, MlpFlowConfig::kMaxSamplingSteps));
-    try {
-      c.validate();
-    } catch (const invalid_argument& e) {
-      throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, std::string("invalid policy config: ") + e.what());
-    }
-    // The tensors the config implies must be in the file (whose size bounds them) before the
-    // policy allocates its buffers.
-    for (int l = 0; l <= c.depth; ++l) {
-      const Eigen::Index in = l == 0 ? c.input_dim() : c.width, out = l == c.depth ? c.output_dim() : c.width;
-      f.expect("layers." + std::to_string(l) + ".weight", {in, out}, dtype());
-      f.expect("layers." + std::to_string(l) + ".bias", {out}, dtype());
-    }
-    Rng dummy(0);
-    BasicMlpFlowPolicy p(c, dummy);
-    p.load_from(f);
-    return p;
-  }
+  static BasicMlpFlowPolicy from_safetensors(const update::SafetensorsFile& f);
 
   /// Adapter: "layers.<l>.lora_a" [in, r], "layers.<l>.lora_b" [r, out]; rank/alpha in metadata.
-  void save_adapter(const std::filesystem::path& path) const {
-    if (!has_adapter_) throw invalid_argument(ErrorSite{path.string(), "", ""}, "save_adapter: no adapter attached");
-    std::vector<update::Tensor> ts;
-    std::string layers;
-    for (int l = 0; l < num_layers(); ++l) {
-      if (lora_rank(l) == 0) continue;
-      ts.push_back(to_tensor("layers." + std::to_string(l) + ".lora_a", lora_a(l)));
-      ts.push_back(to_tensor("layers." + std::to_string(l) + ".lora_b", lora_b(l)));
-      layers += (layers.empty() ? "" : ",") + std::to_string(l);
-    }
-    auto meta = config_metadata();
-    meta["lora_layers"] = layers;
-    meta["lora_rank"] = std::to_string(lora_.rank);
-    meta["lora_alpha"] = format_double(lora_.alpha);
-    update::write_safetensors(path, ts, meta);
-  }
+  void save_adapter(const std::filesystem::path& path) const;
 
   /// Load an adapter saved by `save_adapter`; the file's config must equal this policy's. The
   /// metadata is parsed strictly and the tensors are checked against it before the adapter is
   /// allocated (a rank of 1e9 is a format_error, never bad_alloc).
   void load_adapter(const std::filesystem::path& path) { load_adapter_from(update::read_safetensors(path)); }
   /// The same from a file already read.
-  void load_adapter_from(const update::SafetensorsFile& f) {
-    check_config(f);
-    update::LoraConfig c;
-    c.rank = static_cast<int>(meta_int(f, "lora_rank", 1, MlpFlowConfig::kMaxExtent));
-    c.alpha = meta_double(f, "lora_alpha");
-    const std::string& list = f.meta("lora_layers");
-    std::size_t pos = 0;
-    while (pos < list.size()) {
-      const std::size_t comma = std::min(list.find(',', pos), list.size());
-      long long v = 0;
-      if (!parse_int(list.substr(pos, comma - pos), v) || v < 0 || v >= num_layers())
-        throw format_error(ErrorSite{f.path, "__metadata__", "lora_layers"},
-                           "not a comma-separated list of layer indices in [0, " + std::to_string(num_layers()) + ")");
-      c.layers.push_back(static_cast<int>(v));
-      pos = comma + 1;
-    }
-    try {
-      c.validate();
-    } catch (const invalid_argument& e) {
-      throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, e.what());
-    }
-    const auto adapted = [&](int l) { return c.layers.empty() || std::find(c.layers.begin(), c.layers.end(), l) != c.layers.end(); };
-    for (int l = 0; l < num_layers(); ++l) {
-      if (!adapted(l)) continue;
-      f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype());
-      f.expect("layers." + std::to_string(l) + ".lora_b", {c.rank, layer_out(l)}, dtype());
-    }
-    Rng dummy(0);
-    reset_adapter(c, dummy);
-    for (int l = 0; l < num_layers(); ++l) {
-      if (lora_rank(l) == 0) continue;
-      from_tensor(f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype()), lora_a(l));
-      from_tensor(f.expect("layers." + std::to_string(l) + ".lora_b", {c.rank, layer_out(l)}, dtype()), lora_b(l));
-    }
-  }
+  void load_adapter_from(const update::SafetensorsFile& f);
 
  private:
   static std::size_t idx(int l) { return static_cast<std::size_t>(l); }
   static constexpr update::Dtype dtype() { return std::is_same_v<Scalar, float> ? update::Dtype::f32 : update::Dtype::f64; }
 
-  void layout() {
-    std::size_t off = 0;
-    const auto n = static_cast<std::size_t>(num_layers());
-    w_off_.assign(n, 0);
-    b_off_.assign(n, 0);
-    for (int l = 0; l < num_layers(); ++l) {
-      w_off_[idx(l)] = off;
-      off += static_cast<std::size_t>(layer_in(l) * layer_out(l));
-      b_off_[idx(l)] = off;
-      off += static_cast<std::size_t>(layer_out(l));
-    }
-    base_.assign(off, Scalar(0));
-    base_grad_.assign(off, Scalar(0));
-    const Eigen::Index half = cfg_.time_embedding_dim / 2;
-    inv_period_.resize(static_cast<std::size_t>(half));
-    for (Eigen::Index j = 0; j < half; ++j) {
-      const double frac = half > 1 ? static_cast<double>(j) / static_cast<double>(half - 1) : 0.0;
-      inv_period_[static_cast<std::size_t>(j)] = 1.0 / (cfg_.min_period * std::pow(cfg_.max_period / cfg_.min_period, frac));
-    }
-  }
+  void layout();
 
   /// dst (=|+=) lhs·rhs in column panels narrow enough that Eigen's GEMM packs the right-hand
   /// block on the stack (≤ 64 KiB, below EIGEN_STACK_ALLOCATION_LIMIT) instead of the heap, so a
@@ -520,67 +262,16 @@ class BasicMlpFlowPolicy {
   }
 
   /// Size the training workspace for `batch` rows (no-op when unchanged).
-  void prepare(Eigen::Index batch) {
-    const int L = num_layers();
-    const Eigen::Index r = has_adapter_ ? lora_.rank : 0;
-    const auto nadapt = static_cast<Eigen::Index>(adapter_.size());
-    if (ws_.batch == batch && ws_.rank == r && ws_.adapter_size == nadapt && static_cast<int>(ws_.z.size()) == L) return;
-    ws_.batch = batch;
-    ws_.rank = r;
-    ws_.adapter_size = nadapt;
-    ws_.z.assign(idx(L), Matrix());
-    ws_.p.assign(idx(L), Matrix());
-    ws_.sig.assign(idx(L), Matrix());
-    ws_.za.assign(idx(L), Matrix());
-    for (int l = 0; l < L; ++l) {
-      ws_.z[idx(l)].resize(batch, layer_in(l));
-      ws_.p[idx(l)].resize(batch, layer_out(l));
-      if (l < cfg_.depth) ws_.sig[idx(l)].resize(batch, layer_out(l));
-      ws_.za[idx(l)].resize(batch, lora_rank(l));
-    }
-    ws_.dp.assign(idx(L), Matrix());
-    for (int l = 0; l < L; ++l) ws_.dp[idx(l)].resize(batch, layer_out(l));
-    ws_.dza.assign(idx(L), Matrix());
-    for (int l = 0; l < L; ++l) ws_.dza[idx(l)].resize(batch, lora_rank(l));
-  }
+  void prepare(Eigen::Index batch);
 
-  void forward_layers() {
-    const Scalar s = static_cast<Scalar>(has_adapter_ ? lora_.scale() : 0.0);
-    for (int l = 0; l <= cfg_.depth; ++l) {
-      const Matrix& z = ws_.z[idx(l)];
-      Matrix& p = ws_.p[idx(l)];
-      product_panels(p, z, weight(l), false);
-      p.rowwise() += bias(l).transpose();
-      if (lora_rank(l) > 0) {
-        ws_.za[idx(l)].noalias() = z * lora_a(l);
-        p.noalias() += s * (ws_.za[idx(l)] * lora_b(l));
-      }
-      if (l < cfg_.depth) {
-        Matrix& sg = ws_.sig[idx(l)];
-        sg.array() = Scalar(1) / (Scalar(1) + (-p.array()).exp());
-        ws_.z[idx(l + 1)].array() = p.array() * sg.array();
-      }
-    }
-  }
+  void forward_layers();
 
   static std::string format_double(double v) {
     char buf[64];
     std::snprintf(buf, sizeof buf, "%.17g", v);
     return buf;
   }
-  std::map<std::string, std::string> config_metadata() const {
-    return {{"format", "failbank.MlpFlowPolicy/v1"},
-            {"observation_dim", std::to_string(cfg_.observation_dim)},
-            {"width", std::to_string(cfg_.width)},
-            {"depth", std::to_string(cfg_.depth)},
-            {"horizon", std::to_string(cfg_.horizon)},
-            {"model_dim", std::to_string(cfg_.model_dim)},
-            {"time_embedding_dim", std::to_string(cfg_.time_embedding_dim)},
-            {"min_period", format_double(cfg_.min_period)},
-            {"max_period", format_double(cfg_.max_period)},
-            {"num_sampling_steps", std::to_string(cfg_.num_sampling_steps)},
-            {"activation", "silu"}};
-  }
+  std::map<std::string, std::string> config_metadata() const;
   // Strict metadata parsing: the whole string must be the number (std::stoll took "24x" as 24
   // and its std::invalid_argument/out_of_range escaped the loaders); errors name file and key.
   static bool parse_int(const std::string& s, long long& v) {
@@ -589,33 +280,9 @@ class BasicMlpFlowPolicy {
     const auto r = std::from_chars(b, e, v);
     return !s.empty() && r.ec == std::errc{} && r.ptr == e;
   }
-  static long long meta_int(const update::SafetensorsFile& f, const char* k, long long lo, long long hi) {
-    long long v = 0;
-    if (!parse_int(f.meta(k), v))
-      throw format_error(ErrorSite{f.path, "__metadata__", k}, "'" + f.meta(k) + "' is not an integer");
-    if (v < lo || v > hi)
-      throw format_error(ErrorSite{f.path, "__metadata__", k},
-                         std::to_string(v) + " lies outside [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
-    return v;
-  }
-  static double meta_double(const update::SafetensorsFile& f, const char* k) {
-    const std::string& s = f.meta(k);
-    double v = 0.0;
-    const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
-    if (s.empty() || r.ec != std::errc{} || r.ptr != s.data() + s.size() || !std::isfinite(v))
-      throw format_error(ErrorSite{f.path, "__metadata__", k}, "'" + s + "' is not a finite number");
-    return v;
-  }
-  void check_config(const update::SafetensorsFile& f) const {
-    for (const auto& [k, v] : config_metadata()) {
-      if (k == "min_period" || k == "max_period") {
-        if (meta_double(f, k.c_str()) != (k == "min_period" ? cfg_.min_period : cfg_.max_period))
-          throw format_error(ErrorSite{f.path, "__metadata__", k}, "file has " + f.meta(k) + ", policy has " + v);
-      } else if (f.meta(k) != v) {
-        throw format_error(ErrorSite{f.path, "__metadata__", k}, "file has '" + f.meta(k) + "', policy has '" + v + "'");
-      }
-    }
-  }
+  static long long meta_int(const update::SafetensorsFile& f, const char* k, long long lo, long long hi);
+  static double meta_double(const update::SafetensorsFile& f, const char* k);
+  void check_config(const update::SafetensorsFile& f) const;
   template <class M>
   static update::Tensor to_tensor(const std::string& name, const M& m) {
     update::Tensor t{name, dtype(), {m.rows(), m.cols()}, {}};
@@ -672,8 +339,404 @@ class BasicMlpFlowPolicy {
   mutable SampleWorkspace sws_;  // sample() is logically const; not thread-safe (copy per thread)
 };
 
+template <class Scalar>
+BasicMlpFlowPolicy<Scalar>::BasicMlpFlowPolicy(const MlpFlowConfig& cfg, Rng& init_rng) : cfg_(cfg) {
+  cfg_.validate();
+  layout();
+  for (int l = 0; l < cfg_.num_layers(); ++l) {
+    MatrixMap w = weight(l);
+    const double sd = 1.0 / std::sqrt(static_cast<double>(w.rows()));
+    for (Eigen::Index j = 0; j < w.cols(); ++j)
+      for (Eigen::Index i = 0; i < w.rows(); ++i) w(i, j) = static_cast<Scalar>(sd * init_rng.normal());
+  }
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::reset_adapter(const update::LoraConfig& cfg, Rng& rng) {
+  cfg.validate();
+  lora_on_.assign(static_cast<std::size_t>(num_layers()), cfg.layers.empty() ? 1 : 0);
+  for (int l : cfg.layers) {
+    if (l >= num_layers())
+      throw invalid_argument(ErrorSite{"", "", "lora.layers"}, "layer " + std::to_string(l) + " does not exist");
+    lora_on_[idx(l)] = 1;
+  }
+  lora_ = cfg;
+  has_adapter_ = true;
+  std::size_t off = 0;
+  a_off_.assign(static_cast<std::size_t>(num_layers()), 0);
+  bb_off_.assign(static_cast<std::size_t>(num_layers()), 0);
+  for (int l = 0; l < num_layers(); ++l) {
+    a_off_[idx(l)] = off;
+    off += static_cast<std::size_t>(layer_in(l) * lora_rank(l));
+    bb_off_[idx(l)] = off;
+    off += static_cast<std::size_t>(lora_rank(l) * layer_out(l));
+  }
+  adapter_.assign(off, Scalar(0));
+  adapter_grad_.assign(off, Scalar(0));
+  for (int l = 0; l < num_layers(); ++l) {
+    MatrixMap a = lora_a(l), b = lora_b(l);
+    update::init_lora(a, b, lora_, rng);
+  }
+  trainable_ = Trainable::adapter;
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::fold_adapter() {
+  if (!has_adapter_) return;
+  for (int l = 0; l < num_layers(); ++l) {
+    if (lora_rank(l) == 0) continue;
+    MatrixMap w = weight(l);
+    update::fold_lora(w, lora_a(l), lora_b(l), lora_.scale(), "layer " + std::to_string(l));
+  }
+  remove_adapter();
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::set_trainable(Trainable t) {
+  if (t == Trainable::adapter && !has_adapter_)
+    throw invalid_argument("MlpFlowPolicy::set_trainable: no adapter attached (call reset_adapter)");
+  trainable_ = t;
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::velocity(std::span<const Observation* const> obs, const update::FlowMatrix& x,
+                                          const Eigen::VectorXd& tau, update::FlowMatrix& v) {
+  const Eigen::Index batch = static_cast<Eigen::Index>(obs.size());
+  if (x.rows() != batch || tau.size() != batch || x.cols() != cfg_.output_dim())
+    throw dimension_error("MlpFlowPolicy::velocity: need B observations, B x (H*D) chunks and B times");
+  prepare(batch);
+  Matrix& z0 = ws_.z[0];
+  const Eigen::Index o = cfg_.observation_dim, e = cfg_.time_embedding_dim;
+  for (Eigen::Index b = 0; b < batch; ++b) {
+    const Observation& ob = *obs[static_cast<std::size_t>(b)];
+    if (ob.size() != o) throw dimension_error(ErrorSite{"", "batch row " + std::to_string(b), "observation"}, "wrong dimension");
+    z0.row(b).head(o) = ob.transpose().template cast<Scalar>();
+    time_embedding(tau[b], z0.row(b).segment(o, e));
+    z0.row(b).tail(cfg_.output_dim()) = x.row(b).template cast<Scalar>();
+  }
+  forward_layers();
+  v = ws_.p[idx(cfg_.depth)].template cast<double>();
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::backward(const update::FlowMatrix& dv) {
+  const Eigen::Index batch = ws_.batch;
+  if (dv.rows() != batch || dv.cols() != cfg_.output_dim())
+    throw dimension_error("MlpFlowPolicy::backward: dv must match the last velocity() batch");
+  const bool lora_grad = has_adapter_ && trainable_ == Trainable::adapter;
+  const bool base_grad = trainable_ == Trainable::base;
+  const Scalar s = static_cast<Scalar>(has_adapter_ ? lora_.scale() : 0.0);
+  ws_.dp[idx(cfg_.depth)] = dv.template cast<Scalar>();
+  for (int l = cfg_.depth; l >= 0; --l) {
+    const Matrix& z = ws_.z[idx(l)];
+    const Matrix& dp = ws_.dp[idx(l)];
+    const Eigen::Index rl = lora_rank(l);
+    Matrix& dza = ws_.dza[idx(l)];
+    if (lora_grad && rl > 0) {
+      MatrixMap ga(adapter_grad_.data() + a_off_[idx(l)], layer_in(l), rl);
+      MatrixMap gb(adapter_grad_.data() + bb_off_[idx(l)], rl, layer_out(l));
+      gb.noalias() += s * (ws_.za[idx(l)].transpose() * dp);
+      dza.noalias() = s * (dp * lora_b(l).transpose());
+      ga.noalias() += z.transpose() * dza;
+    } else if (rl > 0 && l > 0) {
+      dza.noalias() = s * (dp * lora_b(l).transpose());
+    }
+    if (base_grad) {
+      MatrixMap gw(base_grad_.data() + w_off_[idx(l)], layer_in(l), layer_out(l));
+      VectorMap gbias(base_grad_.data() + b_off_[idx(l)], layer_out(l));
+      gw.noalias() += z.transpose() * dp;
+      gbias += dp.colwise().sum().transpose();
+    }
+    if (l == 0) break;
+    Matrix& dz = ws_.dp[idx(l - 1)];  // ∂L/∂z_l, turned into ∂L/∂p_{l-1} below
+    product_panels(dz, dp, weight(l).transpose(), false);
+    if (rl > 0) dz.noalias() += dza * lora_a(l).transpose();
+    // silu'(p) = σ(p)·(1 + p·(1 − σ(p)))
+    const Matrix& p = ws_.p[idx(l - 1)];
+    const Matrix& sg = ws_.sig[idx(l - 1)];
+    dz.array() *= sg.array() * (Scalar(1) + p.array() * (Scalar(1) - sg.array()));
+  }
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::sample_into(const Observation& obs, const PaddedChunk& noise, PaddedChunk& out) const {
+  if (obs.size() != cfg_.observation_dim) throw dimension_error(ErrorSite{"", "", "observation"}, "wrong dimension");
+  if (noise.rows() != cfg_.horizon || noise.cols() != cfg_.model_dim)
+    throw dimension_error(ErrorSite{"", "", "noise"}, "must be H x D");
+  SampleWorkspace& w = sws_;
+  const Eigen::Index o = cfg_.observation_dim, e = cfg_.time_embedding_dim, hd = cfg_.output_dim();
+  const Eigen::Index r = has_adapter_ ? lora_.rank : 0;
+  w.resize(cfg_, r);
+  // The observation's share of layer 0 is the same for all Euler steps: compute it once.
+  w.ob = obs.transpose().template cast<Scalar>();
+  w.c0.noalias() = w.ob * weight(0).topRows(o);
+  w.c0 += bias(0).transpose();
+  const Eigen::Index r0 = lora_rank(0);
+  if (r0 > 0) w.ca0.head(r0).noalias() = w.ob * lora_a(0).topRows(o);
+  for (Eigen::Index i = 0; i < hd; ++i) w.x(i) = static_cast<Scalar>(noise(i / cfg_.model_dim, i % cfg_.model_dim));
+  const Scalar s = static_cast<Scalar>(r > 0 ? lora_.scale() : 0.0);
+  const int steps = cfg_.num_sampling_steps;
+  const Scalar dt = static_cast<Scalar>(-1.0 / static_cast<double>(steps));
+  for (int step = 0; step < steps; ++step) {
+    const double tau = 1.0 + static_cast<double>(step) * (-1.0 / static_cast<double>(steps));
+    time_embedding(tau, w.tx.head(e));
+    w.tx.tail(hd) = w.x;
+    // layer 0
+    w.h[0] = w.c0;
+    w.h[0].noalias() += w.tx * weight(0).bottomRows(e + hd);
+    if (r0 > 0) {
+      w.za.head(r0) = w.ca0.head(r0);
+      w.za.head(r0).noalias() += w.tx * lora_a(0).bottomRows(e + hd);
+      w.h[0].noalias() += s * (w.za.head(r0) * lora_b(0));
+    }
+    silu_inplace(w.h[0]);
+    for (int l = 1; l <= cfg_.depth; ++l) {
+      RowVector& in = w.h[idx(l - 1)];
+      RowVector& outv = w.h[idx(l)];
+      outv = bias(l).transpose();
+      outv.noalias() += in * weight(l);
+      const Eigen::Index rl = lora_rank(l);
+      if (rl > 0) {
+        w.za.head(rl).noalias() = in * lora_a(l);
+        outv.noalias() += s * (w.za.head(rl) * lora_b(l));
+      }
+      if (l < cfg_.depth) silu_inplace(outv);
+    }
+    w.x += dt * w.h[idx(cfg_.depth)];
+  }
+  out.resize(cfg_.horizon, cfg_.model_dim);
+  for (Eigen::Index i = 0; i < hd; ++i) out(i / cfg_.model_dim, i % cfg_.model_dim) = static_cast<double>(w.x(i));
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::save(const std::filesystem::path& path) const {
+  std::vector<update::Tensor> ts;
+  for (int l = 0; l < num_layers(); ++l) {
+    ts.push_back(to_tensor("layers." + std::to_string(l) + ".weight", weight(l)));
+    ts.push_back(to_tensor_vec("layers." + std::to_string(l) + ".bias", bias(l)));
+  }
+  update::write_safetensors(path, ts, config_metadata());
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::load_from(const update::SafetensorsFile& f) {
+  check_config(f);
+  for (int l = 0; l < num_layers(); ++l) {
+    from_tensor(f.expect("layers." + std::to_string(l) + ".weight", {layer_in(l), layer_out(l)}, dtype()), weight(l));
+    const auto& bt = f.expect("layers." + std::to_string(l) + ".bias", {layer_out(l)}, dtype());
+    VectorMap bv = bias(l);
+    for (Eigen::Index i = 0; i < bv.size(); ++i) bv(i) = static_cast<Scalar>(bt.values[static_cast<std::size_t>(i)]);
+  }
+}
+
+template <class Scalar>
+auto BasicMlpFlowPolicy<Scalar>::from_safetensors(const update::SafetensorsFile& f) -> BasicMlpFlowPolicy {
+  MlpFlowConfig c;
+  auto geti = [&](const char* k, long long lo, long long hi) { return meta_int(f, k, lo, hi); };
+  constexpr long long kMax = MlpFlowConfig::kMaxExtent;
+  c.observation_dim = static_cast<Eigen::Index>(geti("observation_dim", 0, kMax));
+  c.width = static_cast<Eigen::Index>(geti("width", 1, kMax));
+  c.depth = static_cast<int>(geti("depth", 1, MlpFlowConfig::kMaxDepth));
+  c.horizon = static_cast<Eigen::Index>(geti("horizon", 1, kMax));
+  c.model_dim = static_cast<Eigen::Index>(geti("model_dim", kActionDim, kMax));
+  c.time_embedding_dim = static_cast<Eigen::Index>(geti("time_embedding_dim", 2, kMax));
+  c.min_period = meta_double(f, "min_period");
+  c.max_period = meta_double(f, "max_period");
+  c.num_sampling_steps = static_cast<int>(geti("num_sampling_steps", 1, MlpFlowConfig::kMaxSamplingSteps));
+  try {
+    c.validate();
+  } catch (const invalid_argument& e) {
+    throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, std::string("invalid policy config: ") + e.what());
+  }
+  // The tensors the config implies must be in the file (whose size bounds them) before the
+  // policy allocates its buffers.
+  for (int l = 0; l <= c.depth; ++l) {
+    const Eigen::Index in = l == 0 ? c.input_dim() : c.width, out = l == c.depth ? c.output_dim() : c.width;
+    f.expect("layers." + std::to_string(l) + ".weight", {in, out}, dtype());
+    f.expect("layers." + std::to_string(l) + ".bias", {out}, dtype());
+  }
+  Rng dummy(0);
+  BasicMlpFlowPolicy p(c, dummy);
+  p.load_from(f);
+  return p;
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::save_adapter(const std::filesystem::path& path) const {
+  if (!has_adapter_) throw invalid_argument(ErrorSite{path.string(), "", ""}, "save_adapter: no adapter attached");
+  std::vector<update::Tensor> ts;
+  std::string layers;
+  for (int l = 0; l < num_layers(); ++l) {
+    if (lora_rank(l) == 0) continue;
+    ts.push_back(to_tensor("layers." + std::to_string(l) + ".lora_a", lora_a(l)));
+    ts.push_back(to_tensor("layers." + std::to_string(l) + ".lora_b", lora_b(l)));
+    layers += (layers.empty() ? "" : ",") + std::to_string(l);
+  }
+  auto meta = config_metadata();
+  meta["lora_layers"] = layers;
+  meta["lora_rank"] = std::to_string(lora_.rank);
+  meta["lora_alpha"] = format_double(lora_.alpha);
+  update::write_safetensors(path, ts, meta);
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::load_adapter_from(const update::SafetensorsFile& f) {
+  check_config(f);
+  update::LoraConfig c;
+  c.rank = static_cast<int>(meta_int(f, "lora_rank", 1, MlpFlowConfig::kMaxExtent));
+  c.alpha = meta_double(f, "lora_alpha");
+  const std::string& list = f.meta("lora_layers");
+  std::size_t pos = 0;
+  while (pos < list.size()) {
+    const std::size_t comma = std::min(list.find(',', pos), list.size());
+    long long v = 0;
+    if (!parse_int(list.substr(pos, comma - pos), v) || v < 0 || v >= num_layers())
+      throw format_error(ErrorSite{f.path, "__metadata__", "lora_layers"},
+                         "not a comma-separated list of layer indices in [0, " + std::to_string(num_layers()) + ")");
+    c.layers.push_back(static_cast<int>(v));
+    pos = comma + 1;
+  }
+  try {
+    c.validate();
+  } catch (const invalid_argument& e) {
+    throw format_error(ErrorSite{f.path, "__metadata__", e.site().field}, e.what());
+  }
+  const auto adapted = [&](int l) { return c.layers.empty() || std::find(c.layers.begin(), c.layers.end(), l) != c.layers.end(); };
+  for (int l = 0; l < num_layers(); ++l) {
+    if (!adapted(l)) continue;
+    f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype());
+    f.expect("layers." + std::to_string(l) + ".lora_b", {c.rank, layer_out(l)}, dtype());
+  }
+  Rng dummy(0);
+  reset_adapter(c, dummy);
+  for (int l = 0; l < num_layers(); ++l) {
+    if (lora_rank(l) == 0) continue;
+    from_tensor(f.expect("layers." + std::to_string(l) + ".lora_a", {layer_in(l), c.rank}, dtype()), lora_a(l));
+    from_tensor(f.expect("layers." + std::to_string(l) + ".lora_b", {c.rank, layer_out(l)}, dtype()), lora_b(l));
+  }
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::layout() {
+  std::size_t off = 0;
+  const auto n = static_cast<std::size_t>(num_layers());
+  w_off_.assign(n, 0);
+  b_off_.assign(n, 0);
+  for (int l = 0; l < num_layers(); ++l) {
+    w_off_[idx(l)] = off;
+    off += static_cast<std::size_t>(layer_in(l) * layer_out(l));
+    b_off_[idx(l)] = off;
+    off += static_cast<std::size_t>(layer_out(l));
+  }
+  base_.assign(off, Scalar(0));
+  base_grad_.assign(off, Scalar(0));
+  const Eigen::Index half = cfg_.time_embedding_dim / 2;
+  inv_period_.resize(static_cast<std::size_t>(half));
+  for (Eigen::Index j = 0; j < half; ++j) {
+    const double frac = half > 1 ? static_cast<double>(j) / static_cast<double>(half - 1) : 0.0;
+    inv_period_[static_cast<std::size_t>(j)] = 1.0 / (cfg_.min_period * std::pow(cfg_.max_period / cfg_.min_period, frac));
+  }
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::prepare(Eigen::Index batch) {
+  const int L = num_layers();
+  const Eigen::Index r = has_adapter_ ? lora_.rank : 0;
+  const auto nadapt = static_cast<Eigen::Index>(adapter_.size());
+  if (ws_.batch == batch && ws_.rank == r && ws_.adapter_size == nadapt && static_cast<int>(ws_.z.size()) == L) return;
+  ws_.batch = batch;
+  ws_.rank = r;
+  ws_.adapter_size = nadapt;
+  ws_.z.assign(idx(L), Matrix());
+  ws_.p.assign(idx(L), Matrix());
+  ws_.sig.assign(idx(L), Matrix());
+  ws_.za.assign(idx(L), Matrix());
+  for (int l = 0; l < L; ++l) {
+    ws_.z[idx(l)].resize(batch, layer_in(l));
+    ws_.p[idx(l)].resize(batch, layer_out(l));
+    if (l < cfg_.depth) ws_.sig[idx(l)].resize(batch, layer_out(l));
+    ws_.za[idx(l)].resize(batch, lora_rank(l));
+  }
+  ws_.dp.assign(idx(L), Matrix());
+  for (int l = 0; l < L; ++l) ws_.dp[idx(l)].resize(batch, layer_out(l));
+  ws_.dza.assign(idx(L), Matrix());
+  for (int l = 0; l < L; ++l) ws_.dza[idx(l)].resize(batch, lora_rank(l));
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::forward_layers() {
+  const Scalar s = static_cast<Scalar>(has_adapter_ ? lora_.scale() : 0.0);
+  for (int l = 0; l <= cfg_.depth; ++l) {
+    const Matrix& z = ws_.z[idx(l)];
+    Matrix& p = ws_.p[idx(l)];
+    product_panels(p, z, weight(l), false);
+    p.rowwise() += bias(l).transpose();
+    if (lora_rank(l) > 0) {
+      ws_.za[idx(l)].noalias() = z * lora_a(l);
+      p.noalias() += s * (ws_.za[idx(l)] * lora_b(l));
+    }
+    if (l < cfg_.depth) {
+      Matrix& sg = ws_.sig[idx(l)];
+      sg.array() = Scalar(1) / (Scalar(1) + (-p.array()).exp());
+      ws_.z[idx(l + 1)].array() = p.array() * sg.array();
+    }
+  }
+}
+
+template <class Scalar>
+auto BasicMlpFlowPolicy<Scalar>::config_metadata() const -> std::map<std::string, std::string> {
+  return {{"format", "failbank.MlpFlowPolicy/v1"},
+          {"observation_dim", std::to_string(cfg_.observation_dim)},
+          {"width", std::to_string(cfg_.width)},
+          {"depth", std::to_string(cfg_.depth)},
+          {"horizon", std::to_string(cfg_.horizon)},
+          {"model_dim", std::to_string(cfg_.model_dim)},
+          {"time_embedding_dim", std::to_string(cfg_.time_embedding_dim)},
+          {"min_period", format_double(cfg_.min_period)},
+          {"max_period", format_double(cfg_.max_period)},
+          {"num_sampling_steps", std::to_string(cfg_.num_sampling_steps)},
+          {"activation", "silu"}};
+}
+
+template <class Scalar>
+auto BasicMlpFlowPolicy<Scalar>::meta_int(const update::SafetensorsFile& f, const char* k, long long lo, long long hi) -> long long {
+  long long v = 0;
+  if (!parse_int(f.meta(k), v))
+    throw format_error(ErrorSite{f.path, "__metadata__", k}, "'" + f.meta(k) + "' is not an integer");
+  if (v < lo || v > hi)
+    throw format_error(ErrorSite{f.path, "__metadata__", k},
+                       std::to_string(v) + " lies outside [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  return v;
+}
+
+template <class Scalar>
+auto BasicMlpFlowPolicy<Scalar>::meta_double(const update::SafetensorsFile& f, const char* k) -> double {
+  const std::string& s = f.meta(k);
+  double v = 0.0;
+  const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+  if (s.empty() || r.ec != std::errc{} || r.ptr != s.data() + s.size() || !std::isfinite(v))
+    throw format_error(ErrorSite{f.path, "__metadata__", k}, "'" + s + "' is not a finite number");
+  return v;
+}
+
+template <class Scalar>
+void BasicMlpFlowPolicy<Scalar>::check_config(const update::SafetensorsFile& f) const {
+  for (const auto& [k, v] : config_metadata()) {
+    if (k == "min_period" || k == "max_period") {
+      if (meta_double(f, k.c_str()) != (k == "min_period" ? cfg_.min_period : cfg_.max_period))
+        throw format_error(ErrorSite{f.path, "__metadata__", k}, "file has " + f.meta(k) + ", policy has " + v);
+    } else if (f.meta(k) != v) {
+      throw format_error(ErrorSite{f.path, "__metadata__", k}, "file has '" + f.meta(k) + "', policy has '" + v + "'");
+    }
+  }
+}
+
 /// The default reference policy (double precision).
 using MlpFlowPolicy = BasicMlpFlowPolicy<double>;
+// Compiled once in FAILBANK_SEPARATE_COMPILATION programs (failbank/core/compilation.hpp): its
+// members were 14 % of the object code of examples/11_point_mass.cpp, a program over all four
+// stages (benchmarks/build/RESULTS.md, session 11).
+FAILBANK_EXTERN_TEMPLATE(class BasicMlpFlowPolicy<double>);
 /// Single precision: the fast variant measured in benchmarks/policy.
 using MlpFlowPolicyF = BasicMlpFlowPolicy<float>;
 

@@ -66,6 +66,7 @@
 
 #include <Eigen/Geometry>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/status.hpp"
 #include "failbank/core/types.hpp"
 #include "failbank/shield/cbf_qp_problem.hpp"
@@ -107,9 +108,7 @@ class ActiveSetQp3 {
 
   /// Solves `problem` into `out`. Never throws, never writes NaN: non-finite data or a bad bound
   /// gives QpStatus::invalid_input with v = 0.
-  QpStatus solve(const Problem& problem, Solution& out) noexcept {
-    return problem.per_variable_bound ? solve_impl<true>(problem, out) : solve_impl<false>(problem, out);
-  }
+  QpStatus solve(const Problem& problem, Solution& out) noexcept;
 
  private:
   // PerAxis: one bound per axis (a template parameter, so the paper's scalar-bound path carries
@@ -936,5 +935,16 @@ class ActiveSetQp3 {
   double tol_scale_ = 1.0;  // s = 2^e of the problem being solved (see the header)
   Problem rescaled_{};      // solve_rescaled()'s copy
 };
+
+// Defined after the class, not inline, so that FAILBANK_EXTERN_TEMPLATE below keeps the solver's
+// code (solve_impl and everything it calls) out of a separately compiled program's own units.
+template <int MaxConstraints>
+QpStatus ActiveSetQp3<MaxConstraints>::solve(const Problem& problem, Solution& out) noexcept {
+  return problem.per_variable_bound ? solve_impl<true>(problem, out) : solve_impl<false>(problem, out);
+}
+
+// The shield's default instance, compiled once in FAILBANK_SEPARATE_COMPILATION programs
+// (failbank/core/compilation.hpp).
+FAILBANK_EXTERN_TEMPLATE(class ActiveSetQp3<32>);
 
 }  // namespace failbank::shield
