@@ -13,9 +13,10 @@
 //
 // With the macro, those functions are declared, not defined, in the headers (FAILBANK_DECL is
 // empty and FAILBANK_DEFINITIONS is 0) and failbank/src.hpp's unit defines them (it sets
-// FAILBANK_SOURCE). Templates, and everything your own env, policy and solver instantiate, stay in
-// the headers either way. Without the macro nothing changes: FAILBANK_DECL is `inline` and every
-// definition is in the header.
+// FAILBANK_SOURCE), with the bundled defaults' instances (MlpFlowPolicy, ActiveSetQp3<32>).
+// Other templates, and everything your own env, policy and solver instantiate, stay in the headers
+// either way. Without the macro nothing changes: FAILBANK_DECL is `inline` and every definition is
+// in the header.
 //
 // A function of the data path is written where it always was, as
 //
