@@ -18,6 +18,7 @@
 // float-repr verdicts of the tokens it checked (LazyNumberTokens::FloatTextVerdicts), both by
 // exact bytes, so a later line gets the same answer without the work
 // (tests/admit/span_memo.test.cpp: the same results as a fresh reader, byte edits included).
+#include <algorithm>
 #include <array>
 #include <charconv>
 #include <cstdint>
@@ -149,30 +150,50 @@ struct LazyNumberTokens {
     if (minus_zero_int) return false;
     auto& floats = records::detail::FloatReprCache::local();
     auto& verdicts = FloatTextVerdicts::local();
-    for (const Token& t : tokens) {
-      const std::string_view text(t.text, t.size);
-      if (!t.is_float) {
-        if (text == "-0") return false;
-        continue;
+    // Two passes over batches of tokens: the first finds each memoisable float token's verdict
+    // slot and prefetches it, the second reads the slots. A written line's ~20 distinct float
+    // tokens mostly miss the caches (the chunk being streamed evicts the 128 KiB memo), and one
+    // pass took those misses one after another (65 % of this function's samples on one load).
+    constexpr std::size_t kBatch = 64;
+    FloatTextVerdicts::Probe probe[kBatch];
+    for (std::size_t first = 0; first < tokens.size(); first += kBatch) {
+      const std::size_t last = std::min(tokens.size(), first + kBatch);
+      for (std::size_t i = first; i < last; ++i) {
+        const Token& t = tokens.data[i];
+        if (t.is_float && t.size <= FloatTextVerdicts::kMaxBytes &&
+            static_cast<std::size_t>(line_end - t.text) >= FloatTextVerdicts::kReadBytes) {
+          FloatTextVerdicts::Probe& q = probe[i - first];
+          FloatTextVerdicts::words(t.text, t.size, q.w);
+          q.slot = FloatTextVerdicts::index(q.w, t.size);
+          verdicts.prefetch(q.slot);
+        }
       }
-      const auto readable = static_cast<std::size_t>(line_end - t.text);
-      if (t.size <= FloatTextVerdicts::kMaxBytes && readable >= FloatTextVerdicts::kReadBytes) {
-        FloatTextVerdicts::Entry& e = verdicts.entry(t.text, t.size);
-        if (e.known) {
+      for (std::size_t i = first; i < last; ++i) {
+        const Token& t = tokens.data[i];
+        const std::string_view text(t.text, t.size);
+        if (!t.is_float) {
+          if (text == "-0") return false;
+          continue;
+        }
+        const auto readable = static_cast<std::size_t>(line_end - t.text);
+        if (t.size <= FloatTextVerdicts::kMaxBytes && readable >= FloatTextVerdicts::kReadBytes) {
+          FloatTextVerdicts::Entry& e = verdicts.entry(probe[i - first], t.size);
+          if (e.known) {
+            if (!e.spelled) return false;
+            continue;
+          }
+          const double v = t.has_value ? t.value : value_of(t);
+          // Most tokens are decided by integer arithmetic on the text and v (repr_verdict), not
+          // by formatting v (to_chars' shortest search and the repr layout).
+          const int fast = records::detail::repr_verdict(text, v);
+          e.spelled = fast >= 0 ? fast == 1 : floats.spells(v, text, readable);
+          e.known = true;
           if (!e.spelled) return false;
           continue;
         }
         const double v = t.has_value ? t.value : value_of(t);
-        // Most tokens are decided by integer arithmetic on the text and v (repr_verdict), not
-        // by formatting v (to_chars' shortest search and the repr layout).
-        const int fast = records::detail::repr_verdict(text, v);
-        e.spelled = fast >= 0 ? fast == 1 : floats.spells(v, text, readable);
-        e.known = true;
-        if (!e.spelled) return false;
-        continue;
+        if (!floats.spells(v, text, readable)) return false;
       }
-      const double v = t.has_value ? t.value : value_of(t);
-      if (!floats.spells(v, text, readable)) return false;
     }
     return true;
   }
@@ -187,21 +208,40 @@ struct LazyNumberTokens {
       std::uint32_t size = 0;
       bool known = false, spelled = false;
     };
-    /// The entry for the n <= 24 bytes at p (24 readable); a fresh (unknown) one if another
-    /// text held the slot.
-    Entry& entry(const char* p, std::size_t n) {
-      std::uint64_t w[3];
+    /// The n <= 24 bytes at p (24 readable), zero past n.
+    static void words(const char* p, std::size_t n, std::uint64_t (&w)[3]) {
       std::memcpy(w, p, 24);
       for (std::size_t i = 0; i < 3; ++i) {
         const std::size_t have = n > 8 * i ? n - 8 * i : 0;
         if (have < 8) w[i] &= have == 0 ? 0 : (~std::uint64_t{0} >> (64 - 8 * have));
       }
+    }
+    /// A token's bytes (words()) and its slot (index()), found before the entry is read.
+    struct Probe {
+      std::uint64_t w[3];
+      std::uint16_t slot;
+    };
+    /// The slot of a token's words(), n its byte count.
+    static std::uint16_t index(const std::uint64_t (&w)[3], std::size_t n) {
       const std::uint64_t h = (w[0] * 0x9E3779B97F4A7C15ULL) ^ (w[1] * 0xC2B2AE3D27D4EB4FULL) ^ (w[2] * 0x165667B19E3779F9ULL) ^ n;
-      Entry& e = table_[(h * 0xBF58476D1CE4E5B9ULL) >> (64 - kBits)];
-      if (!(e.known && e.size == n && e.w[0] == w[0] && e.w[1] == w[1] && e.w[2] == w[2])) {
-        e.w[0] = w[0];
-        e.w[1] = w[1];
-        e.w[2] = w[2];
+      return static_cast<std::uint16_t>((h * 0xBF58476D1CE4E5B9ULL) >> (64 - kBits));
+    }
+    void prefetch(std::uint16_t k) const { __builtin_prefetch(&table_[k]); }
+    /// The entry for the n <= 24 bytes at p (24 readable); a fresh (unknown) one if another
+    /// text held the slot.
+    Entry& entry(const char* p, std::size_t n) {
+      Probe q;
+      words(p, n, q.w);
+      q.slot = index(q.w, n);
+      return entry(q, n);
+    }
+    /// The same, from the token's probe.
+    Entry& entry(const Probe& q, std::size_t n) {
+      Entry& e = table_[q.slot];
+      if (!(e.known && e.size == n && e.w[0] == q.w[0] && e.w[1] == q.w[1] && e.w[2] == q.w[2])) {
+        e.w[0] = q.w[0];
+        e.w[1] = q.w[1];
+        e.w[2] = q.w[2];
         e.size = static_cast<std::uint32_t>(n);
         e.known = false;
       }
@@ -637,6 +677,9 @@ class CanonicalAdmitReader {
   }
   /// After a successful scan (while its line is alive): whether json.dumps keeps every number.
   bool python_spelled() const { return numbers_.python_spelled(); }
+  /// After a successful scan (while its line is alive): the teacher_target (executed_action)
+  /// array's bytes in the line, '[' to ']' (its seven tokens are numbers_.target onwards).
+  std::string_view teacher_target_text() const { return array_text(numbers_.target); }
   /// After a successful scan: convert nominal_action, teacher_target and weight into `s` (the
   /// values CanonicalDerivedReader gives; only admit's kept candidates need them).
   void values(ScannedDerived& s) {
@@ -648,14 +691,32 @@ class CanonicalAdmitReader {
       }
       return t.value;
     };
+    // A record whose target is its nominal (every uncorrected step) holds the same seven
+    // tokens twice: equal bytes, equal values, converted once.
+    const std::string_view nominal_text = array_text(numbers_.nominal), target_text = array_text(numbers_.target);
+    const bool same = nominal_text == target_text;
     for (int i = 0; i < kActionDim; ++i) {
-      s.nominal_action(i) = get(numbers_.nominal + static_cast<std::size_t>(i));
-      s.teacher_target(i) = get(numbers_.target + static_cast<std::size_t>(i));
+      const auto k = static_cast<std::size_t>(i);
+      s.nominal_action(i) = get(numbers_.nominal + k);
+      if (same) {
+        auto& t = numbers_.tokens[numbers_.target + k];
+        t.value = s.nominal_action(i);
+        t.has_value = true;
+      }
+      s.teacher_target(i) = get(numbers_.target + k);
     }
     s.weight = get(numbers_.weight);
   }
 
  private:
+  /// The bytes of the seven-number array whose first token is `first`, '[' to ']'.
+  std::string_view array_text(std::size_t first) const {
+    const detail::LazyNumberTokens::Token& a = numbers_.tokens.data[first];
+    const detail::LazyNumberTokens::Token& z = numbers_.tokens.data[first + static_cast<std::size_t>(kActionDim) - 1];
+    const char* b = a.text - 1;
+    const char* e = z.text + z.size + 1;
+    return {b, static_cast<std::size_t>(e - b)};
+  }
   detail::LazyNumberTokens numbers_;
   detail::BlobSpanMemo memo_;
 };

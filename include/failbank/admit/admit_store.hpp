@@ -24,6 +24,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
@@ -31,6 +32,7 @@
 #include <optional>
 #include <string>
 #include <mutex>
+#include <condition_variable>
 #include <thread>
 #include <unordered_set>
 #include <utility>
@@ -106,11 +108,76 @@ struct DigestHash {
 };
 using DigestSet = std::unordered_set<std::string, DigestHash, std::equal_to<>>;
 
+/// Thrown by a worker whose chunk took a blob's verdict from another worker's claim and the
+/// blob did not pass: the consumer then computes the chunk again serially (line_chunks.hpp),
+/// which checks the blob itself and refuses the first line that needs it, naming it.
+struct DeferredBlobFailed {};
+
 /// Blobs that passed their check, shared by admit's workers: each worker first asks its own
-/// set (no lock), then this one, and hashes a blob only when neither has it.
-struct SharedBlobsOk {
-  std::mutex mu;
-  DigestSet ok;
+/// set (no lock), then this one, and hashes a blob only when neither has it and no other worker
+/// is hashing it (a claim). An episode's lines span two chunks, which the two workers read at
+/// the same time: without the claims a third of the store's blobs were opened and hashed twice.
+class SharedBlobsOk {
+ public:
+  enum class Claim {
+    passed,    ///< it passed before
+    deferred,  ///< another worker is checking it; its verdict is taken later (settle)
+    check      ///< the caller holds the claim: it checks the blob, then release()s it
+  };
+  /// What a worker that meets `sha` does. With `may_defer` false (the consumer's serial re-run
+  /// of a chunk) it waits for another worker's verdict instead of deferring, and claims the
+  /// blob itself if that verdict was not a pass.
+  Claim claim(std::string_view sha, bool may_defer) {
+    std::unique_lock<std::mutex> lock(mu_);
+    if (ok_.find(sha) != ok_.end()) return Claim::passed;
+    if (claimed_.find(sha) != claimed_.end()) {
+      if (may_defer) return Claim::deferred;
+      if (wait_verdict(lock, sha)) return Claim::passed;
+    }
+    claimed_.emplace(sha);
+    return Claim::check;
+  }
+  /// The end of a claim: the blob's verdict, for the workers that deferred or wait.
+  void release(std::string_view sha, bool good) {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      claimed_.erase(claimed_.find(sha));
+      if (good) ok_.emplace(sha);
+    }
+    done_.notify_all();
+  }
+  /// Whether `sha` passed, once no worker holds a claim on it.
+  bool verdict(std::string_view sha) {
+    std::unique_lock<std::mutex> lock(mu_);
+    return wait_verdict(lock, sha);
+  }
+  /// A pass found without a claim (the full path's own check).
+  void add(std::string_view sha) {
+    std::lock_guard<std::mutex> lock(mu_);
+    ok_.emplace(sha);
+  }
+  bool has(std::string_view sha) {
+    std::lock_guard<std::mutex> lock(mu_);
+    return ok_.find(sha) != ok_.end();
+  }
+  /// The verdicts a chunk deferred, taken at its end: each passed blob joins `own`; one that
+  /// did not throws DeferredBlobFailed (the chunk's lines then stand for nothing).
+  void settle(std::vector<std::string>& deferred, DigestSet& own) {
+    for (const std::string& sha : deferred) {
+      if (!verdict(sha)) throw DeferredBlobFailed{};
+      own.emplace(sha);
+    }
+    deferred.clear();
+  }
+
+ private:
+  bool wait_verdict(std::unique_lock<std::mutex>& lock, std::string_view sha) {
+    done_.wait(lock, [&] { return claimed_.find(sha) == claimed_.end(); });
+    return ok_.find(sha) != ok_.end();
+  }
+  std::mutex mu_;
+  std::condition_variable done_;
+  DigestSet ok_, claimed_;
 };
 
 /// One chunk of a fold file's lines, computed by a worker of admit_store: the lines it writes
@@ -151,6 +218,7 @@ struct AdmitChunk {
     stats = {};
     counts = {};
     mass.clear();
+    readable_end = nullptr;
   }
   void line(std::string_view text) {
     char* o = out.room(text.size() + 1);
@@ -159,15 +227,29 @@ struct AdmitChunk {
     out.size += text.size() + 1;
     ++written;
   }
+  /// A member value of a written line replaced by other bytes (already in json.dumps spelling):
+  /// the anchored target in place of executed_action (`r["executed_action"] = new`).
+  struct Replace {
+    std::size_t begin = 0, size = 0;  ///< the old value's bytes in the line
+    std::string_view bytes;
+  };
+  /// Where the scanned line may be read past its end (the end of its chunk's bytes): the parts'
+  /// python_dumps_plain then runs its 64-byte blocks to each part's end.
+  const char* readable_end = nullptr;
   /// plain_line of a scanned line whose blob-reference members are kept by the scan's memo:
   /// the parts between the members through python_dumps_plain, each member's json.dumps bytes
   /// from its memo entry (computed once per entry). The same bytes as plain_line(line): the
   /// parts are cut outside strings, and json.dumps by copying spells each part on its own.
-  bool plain_line(std::string_view line, const ScannedDerived& s) {
+  /// With `replace`, that member's value is written as its bytes (what append_python_dumps with
+  /// the same PythonDumpsSet writes; the caller checked the rest of the line as for plain_line).
+  bool plain_line(std::string_view line, const ScannedDerived& s, const Replace* replace = nullptr) {
     constexpr std::size_t npos = static_cast<std::size_t>(-1);
-    char* const o = out.room(line.size() + line.size() / 2 + 16 * (s.span_count + 1) + 17);
-    char* w = o;
-    std::size_t pos = 0;
+    struct Cut {
+      std::size_t begin, size;
+      std::string_view bytes;
+    };
+    std::array<Cut, 4> cuts{};
+    std::size_t n_cuts = 0, extra = 0;
     for (std::size_t k = 0; k < s.span_count; ++k) {
       const ScannedSpan& sp = s.spans[k];
       BlobSpanEntry* e = sp.memo;
@@ -183,14 +265,33 @@ struct AdmitChunk {
         }
       }
       if (e->dumps_state != 1) return false;
-      const std::size_t n = records::python_dumps_plain(w, line.substr(pos, sp.begin - pos));
+      cuts[n_cuts++] = Cut{sp.begin, sp.size, e->dumps};
+    }
+    if (replace) {
+      // Into its place in line order (the members do not overlap it: each is a value of its own).
+      std::size_t at = n_cuts;
+      while (at > 0 && cuts[at - 1].begin > replace->begin) {
+        cuts[at] = cuts[at - 1];
+        --at;
+      }
+      cuts[at] = Cut{replace->begin, replace->size, replace->bytes};
+      ++n_cuts;
+      extra = replace->bytes.size();
+    }
+    char* const o = out.room(line.size() + line.size() / 2 + 48 * (n_cuts + 1) + extra + 17);
+    char* w = o;
+    std::size_t pos = 0;
+    const char* const readable = readable_end ? readable_end : line.data() + line.size();
+    for (std::size_t k = 0; k < n_cuts; ++k) {
+      const Cut& cut = cuts[k];
+      const std::size_t n = records::python_dumps_plain(w, line.substr(pos, cut.begin - pos), readable);
       if (n == npos) return false;
       w += n;
-      std::memcpy(w, e->dumps.data(), e->dumps.size());
-      w += e->dumps.size();
-      pos = sp.begin + sp.size;
+      std::memcpy(w, cut.bytes.data(), cut.bytes.size());
+      w += cut.bytes.size();
+      pos = cut.begin + cut.size;
     }
-    const std::size_t n = records::python_dumps_plain(w, line.substr(pos));
+    const std::size_t n = records::python_dumps_plain(w, line.substr(pos), readable);
     if (n == npos) return false;
     w += n;
     *w++ = '\n';
@@ -250,6 +351,11 @@ struct AdmitWorker {
   DigestSet blobs_ok;
   std::unordered_set<std::string> episodes_ok;
   std::string last_episode_key, episode_key;
+  /// Blobs of the current chunk another worker was hashing when this one met them: their
+  /// verdicts are taken at the chunk's end (settle_deferred). Only a worker's own pass defers;
+  /// the consumer's serial re-run of a chunk waits for the verdict instead.
+  std::vector<std::string> deferred;
+  bool may_defer = false;
   records::detail::ByteBuffer input;  ///< the chunk being computed (LineChunkFile::chunk)
   records::BlobRef blob_ref;              ///< scratch of the scanned path's blob check
   records::detail::ByteBuffer blob_bytes;
@@ -336,6 +442,7 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
             c.clear();
             me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
             const std::string_view text = in.chunk(chunk_bytes, i, me.input);
+            c.readable_end = text.data() + text.size();
             c.line_numbers = detail::scan_lines(text, first_line ? first_line : 1, me, [&](std::string_view line, std::size_t n, bool scanned) {
               // A canonical derived line whose numbers json.dumps keeps: copied with its separators.
               if (scanned && me.scanner.python_spelled() && c.plain_line(line, me.scanned)) return;
@@ -395,12 +502,9 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
     auto blob = [&](const records::BlobRef& r, std::string_view map, const std::string* key) {
       if (r.sha256.empty() && r.path.empty()) return;
       if (me.blobs_ok.find(std::string_view(r.sha256)) != me.blobs_ok.end()) return;
-      {
-        std::lock_guard<std::mutex> lock(shared_blobs.mu);
-        if (shared_blobs.ok.find(std::string_view(r.sha256)) != shared_blobs.ok.end()) {
-          me.blobs_ok.insert(r.sha256);
-          return;
-        }
+      if (shared_blobs.has(r.sha256)) {
+        me.blobs_ok.insert(r.sha256);
+        return;
       }
       const std::string why = src_blobs.check(r);
       if (!why.empty()) {
@@ -413,8 +517,7 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
                            "line " + std::to_string(line_no) + ": " + why);
       }
       me.blobs_ok.insert(r.sha256);
-      std::lock_guard<std::mutex> lock(shared_blobs.mu);
-      shared_blobs.ok.insert(r.sha256);
+      shared_blobs.add(r.sha256);
     };
     if (check_blobs) {
       for (const auto& [k, r] : d.observation_refs) blob(r, records::keys::observation_refs, &k);
@@ -453,26 +556,36 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
         // same references: they were checked then.
         const ScannedSpan& sp = s.spans[k];
         if (sp.memo && sp.memo->sources_ok) continue;
+        bool all_settled = true;
         for (std::size_t j = sp.first_blob; j < sp.first_blob + sp.blob_count; ++j) {
           const ScannedBlob& b = s.blobs[j];
           if (b.sha256.empty() && b.path.empty()) continue;
           if (me.blobs_ok.find(b.sha256) != me.blobs_ok.end()) continue;
-          {
-            std::lock_guard<std::mutex> lock(shared_blobs.mu);
-            if (shared_blobs.ok.find(b.sha256) != shared_blobs.ok.end()) {
-              me.blobs_ok.emplace(b.sha256);
-              continue;
-            }
+          const auto state = shared_blobs.claim(b.sha256, me.may_defer);
+          if (state == detail::SharedBlobsOk::Claim::passed) {
+            me.blobs_ok.emplace(b.sha256);
+            continue;
           }
+          if (state == detail::SharedBlobsOk::Claim::deferred) {
+            // Another worker is hashing it: its verdict is taken at this chunk's end.
+            me.deferred.emplace_back(b.sha256);
+            all_settled = false;
+            continue;
+          }
+          struct Release {  // the claim ends whatever the check does (a throw included)
+            detail::SharedBlobsOk& shared;
+            std::string_view sha;
+            bool good = false;
+            ~Release() { shared.release(sha, good); }
+          } claim{shared_blobs, b.sha256};
           me.blob_ref.sha256.assign(b.sha256);
           me.blob_ref.path.assign(b.path);
           me.blob_ref.nbytes = b.nbytes;
           if (!src_blobs.ok(me.blob_ref, blobs_fd.fd, me.blob_bytes)) return false;  // the full path names it
+          claim.good = true;
           me.blobs_ok.emplace(b.sha256);
-          std::lock_guard<std::mutex> lock(shared_blobs.mu);
-          shared_blobs.ok.emplace(b.sha256);
         }
-        if (sp.memo) sp.memo->sources_ok = true;
+        if (sp.memo && all_settled) sp.memo->sources_ok = true;
       }
     if (!check_episodes) return true;
     std::string& episode_key = me.episode_key;
@@ -554,6 +667,14 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
       append_derived_json(me.spelled, view);
     } else if (a.anchored) {
       me.target_text = records::python_float_list(a.target);
+      // The anchored target in place of executed_action, the rest of the line copied as for a
+      // line kept as it is (it was the token-by-token re-spelling of the whole line: 8 % of
+      // admit's instructions for the 5 % of its lines that are anchored).
+      if (me.scanner.python_spelled()) {
+        const std::string_view old = me.scanner.teacher_target_text();
+        const detail::AdmitChunk::Replace r{static_cast<std::size_t>(old.data() - line.data()), old.size(), me.target_text};
+        if (c.plain_line(line, me.scanned, &r)) return true;
+      }
       const records::PythonDumpsSet set{records::keys::teacher_target, me.target_text};
       records::append_python_dumps(me.spelled, line, std::span<const records::PythonDumpsSet>(&set, 1), me.line_site);
     } else {
@@ -577,6 +698,9 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
           c.clear();
           me.line_site = ErrorSite{file, "", ""};  // one site for every line (no allocation per line)
           const std::string_view text = in.chunk(chunk_bytes, i, me.input);
+          c.readable_end = text.data() + text.size();
+          me.deferred.clear();
+          me.may_defer = first_line == 0;  // a worker's own pass (not the consumer's re-run)
           c.line_numbers = detail::scan_lines(text, first_line ? first_line : 1, me, [&](std::string_view line, std::size_t line_no, bool scanned) {
             detail::set_line_record(me.line_site, line_no);
             if (scanned && admit_scanned(me, c, line, file)) return;
@@ -632,6 +756,9 @@ FAILBANK_DECL AdmitStoreSummary admit_store(const fs::path& src, const fs::path&
             }
             c.line(me.spelled);
           });
+          // The verdicts this chunk took from other workers' claims: a blob that failed there
+          // fails this chunk, and the consumer's serial re-run refuses its line.
+          shared_blobs.settle(me.deferred, me.blobs_ok);
         },
         [&](std::size_t, const detail::AdmitChunk& c) {
           // In file order: the chunk's lines, its counts, its weight terms one by one.

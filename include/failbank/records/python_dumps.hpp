@@ -239,7 +239,13 @@ class PythonDumps {
 /// it: it returns npos and the caller takes append_python_dumps. The line must be valid JSON
 /// (the caller has parsed it). Writes at `out`, which needs line.size() * 3 / 2 + 16 bytes;
 /// returns the bytes written.
-inline std::size_t python_dumps_plain(char* out, std::string_view line) {
+///
+/// With `readable_end` past the line's end (the line is a part of a larger buffer that may be
+/// read, not written, up to there), the 64-byte blocks go on to the line's end (the last block
+/// masked at it) instead of leaving the last 96 bytes or fewer to the byte loop: admit cuts a
+/// written line into parts around its memoised members, and those tails were a third of the
+/// parts' bytes. `out` then needs line.size() * 3 / 2 + 48 bytes.
+inline std::size_t python_dumps_plain(char* out, std::string_view line, const char* readable_end = nullptr) {
   constexpr std::size_t npos = static_cast<std::size_t>(-1);
   char* o = out;
   const char* p = line.data();
@@ -249,14 +255,15 @@ inline std::size_t python_dumps_plain(char* out, std::string_view line) {
   // printable ASCII below DEL (a canonical line; the loop below does any other): with no
   // backslash, a byte is inside a string iff an odd number of quotes precede it (the prefix XOR
   // of the quote bits), so the structural ',' and ':' are found without walking the strings,
-  // and the segments between them are copied 16 bytes at a time. Reads stay below `end` (a
-  // block is taken only with 32 bytes after it), and writes stay inside `out` (1.5 bytes per
-  // byte read, plus 16).
+  // and the segments between them are copied 16 bytes at a time. Reads stay below `end`, or
+  // `readable_end` (a block is taken only with 32 bytes after it), and writes stay inside `out`
+  // (1.5 bytes per byte read, plus 16; plus 48 when the last block is masked at `end`).
   {
     const char* base = p;
     bool in_string = false;
     auto bits = [](__m128i m) { return static_cast<std::uint64_t>(static_cast<unsigned>(_mm_movemask_epi8(m))); };
-    while (end - base >= 64 + 32) {
+    const char* const limit = readable_end && readable_end > end ? readable_end : end;
+    while (base < end && limit - base >= 64 + 32) {
       std::uint64_t quote = 0, sep = 0, odd = 0, space = 0;
       for (int k = 0; k < 4; ++k) {
         const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(base + 16 * k));
@@ -267,6 +274,13 @@ inline std::size_t python_dumps_plain(char* out, std::string_view line) {
                                  _mm_cmplt_epi8(v, _mm_set1_epi8(0x20))))
                << (16 * k);
         space |= bits(_mm_cmpeq_epi8(v, _mm_set1_epi8(' '))) << (16 * k);
+      }
+      if (end - base < 64) {  // the last block: the bytes past the line's end do not count
+        const std::uint64_t valid = (std::uint64_t{1} << (end - base)) - 1;
+        quote &= valid;
+        sep &= valid;
+        odd &= valid;
+        space &= valid;
       }
       std::uint64_t inside = quote;
       inside ^= inside << 1;
@@ -293,6 +307,16 @@ inline std::size_t python_dumps_plain(char* out, std::string_view line) {
       }
       in_string = (inside >> 63) != 0;
       base += 64;
+    }
+    if (base >= end) {
+      // The blocks reached the line's end (only with readable_end): the bytes after its last
+      // separator hold none (a number, a literal, brackets, a closed string) and are copied.
+      // A string still open there is not a valid line's: the byte loop's verdict decides it.
+      if (!in_string) {
+        const auto n = static_cast<std::size_t>(end - p);
+        std::memcpy(o, p, n);
+        return static_cast<std::size_t>(o + n - out);
+      }
     }
   }
 #endif
