@@ -228,7 +228,7 @@ TEST_CASE("blob claims: one check per blob, deferred verdicts settled, a failed 
     shared.release(b, false);
   });
   deferred = {b};
-  REQUIRE_THROWS_AS(shared.settle(deferred, own), wlfa::detail::DeferredBlobFailed);  // (after the wait)
+  CHECK_THROWS_AS(shared.settle(deferred, own), wlfa::detail::DeferredBlobFailed);  // (after the wait)
   r.join();
   REQUIRE(own.count(b) == 0);
   REQUIRE_FALSE(shared.verdict(b));
