@@ -8,7 +8,6 @@
 #include <bit>
 #include <cstdint>
 #include <filesystem>
-#include <fstream>
 #include <random>
 #include <string>
 #include <vector>
@@ -57,18 +56,6 @@ fa::AdmitConfig chunks_cfg(bool release, unsigned threads, std::size_t chunk_byt
   c.threads = threads;
   c.chunk_bytes = chunk_bytes;
   return c;
-}
-
-std::vector<std::string> chunks_lines(const cfs::path& p) {
-  std::vector<std::string> out;
-  std::ifstream in(p);
-  for (std::string l; std::getline(in, l);) out.push_back(l);
-  return out;
-}
-
-void chunks_write_lines(const cfs::path& p, const std::vector<std::string>& lines) {
-  std::ofstream out(p, std::ios::trunc | std::ios::binary);
-  for (const auto& l : lines) out << l << '\n';
 }
 
 std::string chunks_error(const cfs::path& src, const fa::AdmitConfig& cfg, const std::string& tag) {
@@ -147,9 +134,9 @@ TEST_CASE("the scanned path and the full parser's path give the same round", "[a
   const cfs::path scanned_dst = failbank::test::fresh_dir("admit-chunks-scanned");
   const auto scanned = fa::admit_store(derived, scanned_dst, "offset_0", chunks_cfg(false, 2, 20000));
   const cfs::path train = derived / "derived" / "folds" / "offset_0" / "train.jsonl";
-  auto lines = chunks_lines(train);
+  auto lines = failbank::test::read_lines(train);
   for (auto& l : lines) l.insert(l.find(':') + 1, " ");
-  chunks_write_lines(train, lines);
+  failbank::test::write_lines(train, lines);
   const cfs::path general_dst = failbank::test::fresh_dir("admit-chunks-general");
   const auto general = fa::admit_store(derived, general_dst, "offset_0", chunks_cfg(false, 2, 20000));
   REQUIRE(failbank::test::tree_digest(general_dst / "derived") == failbank::test::tree_digest(scanned_dst / "derived"));
@@ -164,7 +151,7 @@ TEST_CASE("a malformed line in the middle of a chunk is refused with its file, l
     INFO("release " << release);
     const cfs::path derived = chunks_derived(release ? "bad-rel" : "bad-paper", release);
     const cfs::path fold = derived / "derived" / "folds" / "offset_0";
-    auto train = chunks_lines(fold / "train.jsonl");
+    auto train = failbank::test::read_lines(fold / "train.jsonl");
     REQUIRE(train.size() > 120);
     // Line 37 loses its curriculum_stage (a key the scan would read); line 90 is cut short.
     const std::string key = "\"curriculum_stage\":";
@@ -173,7 +160,7 @@ TEST_CASE("a malformed line in the middle of a chunk is refused with its file, l
     REQUIRE(at != std::string::npos);
     train[36].replace(at, key.size(), "\"curriculum_stag\":");
     train[89].resize(train[89].size() / 2);
-    chunks_write_lines(fold / "train.jsonl", train);
+    failbank::test::write_lines(fold / "train.jsonl", train);
     const std::string serial = chunks_error(derived, chunks_cfg(release, 1, std::size_t{1} << 30), "s");
     // ~4 KB lines in 20 KB chunks: line 37 sits inside a chunk, numbered from 1 by its worker.
     const std::string par = chunks_error(derived, chunks_cfg(release, 2, 20000), "p");
@@ -183,17 +170,17 @@ TEST_CASE("a malformed line in the middle of a chunk is refused with its file, l
 
     // Fixed, the cut line 90 is the first failure, also named.
     train[36] = line37;
-    chunks_write_lines(fold / "train.jsonl", train);
+    failbank::test::write_lines(fold / "train.jsonl", train);
     const std::string cut = chunks_error(derived, chunks_cfg(release, 2, 9000), "c");
     CHECK_THAT(cut, Catch::Contains((fold / "train.jsonl").string()) && Catch::Contains("line 90"));
     REQUIRE(cut == chunks_error(derived, chunks_cfg(release, 1, std::size_t{1} << 30), "c1"));
 
     if (release) {
       // Release spelling re-writes validation.jsonl in chunks too: a bad line there is named.
-      auto val = chunks_lines(fold / "validation.jsonl");
+      auto val = failbank::test::read_lines(fold / "validation.jsonl");
       REQUIRE(val.size() > 12);
       val[11] = "{\"record_id\": tru}";
-      chunks_write_lines(fold / "validation.jsonl", val);
+      failbank::test::write_lines(fold / "validation.jsonl", val);
       const std::string v = chunks_error(derived, chunks_cfg(true, 2, 9000), "v");
       CHECK_THAT(v, Catch::Contains((fold / "validation.jsonl").string()) && Catch::Contains("line 12"));
       REQUIRE(v == chunks_error(derived, chunks_cfg(true, 1, std::size_t{1} << 30), "v1"));
@@ -203,7 +190,7 @@ TEST_CASE("a malformed line in the middle of a chunk is refused with its file, l
 
 TEST_CASE("the admit scan accepts exactly the canonical lines and reads their fields", "[admit][chunks]") {
   const cfs::path derived = chunks_derived("scan", true);
-  const auto lines = chunks_lines(derived / "derived" / "folds" / "offset_0" / "train.jsonl");
+  const auto lines = failbank::test::read_lines(derived / "derived" / "folds" / "offset_0" / "train.jsonl");
   REQUIRE(lines.size() > 100);
   std::mt19937_64 rng(7);
   const std::string alphabet = "0123456789eE.-+\",:{}[] x\\\x7f";
@@ -266,7 +253,7 @@ TEST_CASE("the admit scan accepts exactly the canonical lines and reads their fi
 
 TEST_CASE("json.dumps by copying: the 64-byte blocks give the byte-wise copy's bytes", "[admit][chunks]") {
   const cfs::path derived = chunks_derived("dumps", true);
-  const auto lines = chunks_lines(derived / "derived" / "folds" / "offset_0" / "validation.jsonl");
+  const auto lines = failbank::test::read_lines(derived / "derived" / "folds" / "offset_0" / "validation.jsonl");
   REQUIRE(!lines.empty());
   std::mt19937_64 rng(3);
   std::size_t copied = 0, stopped = 0;

@@ -53,10 +53,7 @@ std::vector<std::string> span_memo_derived_lines(const std::string& tag, std::si
   opt.thresholds = smfa::release_thresholds();
   const smfs::path derived = failbank::test::fresh_dir("span-memo-derived-" + tag);
   smfa::derive_store(root, opt, derived);
-  std::vector<std::string> out;
-  std::ifstream in(derived / "derived" / "folds" / "offset_0" / "train.jsonl");
-  for (std::string l; std::getline(in, l);) out.push_back(l);
-  return out;
+  return failbank::test::read_lines(derived / "derived" / "folds" / "offset_0" / "train.jsonl");
 }
 
 /// Raw step lines of one synthetic episode whose steps cycle through `sets` blob sets.

@@ -9,7 +9,6 @@
 #include <atomic>
 #include <chrono>
 #include <filesystem>
-#include <fstream>
 #include <random>
 #include <string>
 #include <thread>
@@ -65,18 +64,6 @@ wlfa::AdmitConfig written_lines_cfg(wlfa::AdmissionMode mode, unsigned threads, 
   return c;
 }
 
-std::vector<std::string> written_lines_read(const wlfs::path& p) {
-  std::vector<std::string> out;
-  std::ifstream in(p);
-  for (std::string l; std::getline(in, l);) out.push_back(l);
-  return out;
-}
-
-void written_lines_write(const wlfs::path& p, const std::vector<std::string>& lines) {
-  std::ofstream out(p, std::ios::trunc | std::ios::binary);
-  for (const auto& l : lines) out << l << '\n';
-}
-
 /// Offsets just past every structural ',' and ':' of a canonical line (outside strings), and 0.
 std::vector<std::size_t> written_lines_cuts(const std::string& line) {
   std::vector<std::size_t> cuts{0};
@@ -111,13 +98,13 @@ TEST_CASE("an anchored target written into the copied line equals the token-by-t
     const wlfs::path scanned_dst = failbank::test::fresh_dir("admit-written-anchored-scanned");
     const auto scanned = wlfa::admit_store(st.derived, scanned_dst, "offset_0", written_lines_cfg(mode, 2, 30000));
     REQUIRE(scanned.stats.anchored > 0);
-    const auto original = written_lines_read(train);
+    const auto original = failbank::test::read_lines(train);
     auto spaced = original;
     for (auto& l : spaced) l.insert(l.find(':') + 1, " ");
-    written_lines_write(train, spaced);
+    failbank::test::write_lines(train, spaced);
     const wlfs::path general_dst = failbank::test::fresh_dir("admit-written-anchored-general");
     const auto general = wlfa::admit_store(st.derived, general_dst, "offset_0", written_lines_cfg(mode, 2, 30000));
-    written_lines_write(train, original);
+    failbank::test::write_lines(train, original);
     REQUIRE(general.stats.anchored == scanned.stats.anchored);
     REQUIRE(failbank::test::tree_digest(general_dst / "derived") == failbank::test::tree_digest(scanned_dst / "derived"));
   }
@@ -126,7 +113,7 @@ TEST_CASE("an anchored target written into the copied line equals the token-by-t
 TEST_CASE("json.dumps by copying with a readable end past the part gives the bytes of the copy without",
           "[admit][written]") {
   const auto st = written_lines_store("dumps");
-  const auto lines = written_lines_read(st.derived / "derived" / "folds" / "offset_0" / "validation.jsonl");
+  const auto lines = failbank::test::read_lines(st.derived / "derived" / "folds" / "offset_0" / "validation.jsonl");
   REQUIRE(!lines.empty());
   std::mt19937_64 rng(11);
   std::size_t parts = 0, stopped = 0;
@@ -240,7 +227,7 @@ TEST_CASE("a damaged blob shared by chunks read at once is refused as the serial
   const auto st = written_lines_store("blob");
   // Damage the chunk-ref blob of a record in the middle of the train fold (its episode's other
   // steps name it too).
-  const auto lines = written_lines_read(st.derived / "derived" / "folds" / "offset_0" / "train.jsonl");
+  const auto lines = failbank::test::read_lines(st.derived / "derived" / "folds" / "offset_0" / "train.jsonl");
   REQUIRE(lines.size() > 100);
   const std::string& mid = lines[lines.size() / 2];
   const auto ref = mid.find("\"nominal_action_chunk_ref\":{");

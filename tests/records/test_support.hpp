@@ -1,6 +1,7 @@
 #pragma once
-// Helpers shared by the records/ and bank/ tests: a fresh temp directory per test, running the
-// Debian python3 (with numpy) as an oracle, and hashing a whole directory tree.
+// Helpers shared by the records/, bank/ and admit/ tests: a fresh temp directory per test, a
+// file's lines, running the Debian python3 (with numpy) as an oracle, and hashing a whole
+// directory tree.
 #include <sys/wait.h>
 
 #include <cstdio>
@@ -8,6 +9,7 @@
 #include <fstream>
 #include <map>
 #include <string>
+#include <vector>
 
 #include "failbank/records/file_io.hpp"
 #include "failbank/records/sha256.hpp"
@@ -24,6 +26,19 @@ inline fs::path fresh_dir(const std::string& tag) {
   fs::remove_all(p);
   fs::create_directories(p);
   return p;
+}
+
+/// The lines of a text file (without their newlines), and a file written from lines (each
+/// followed by a newline): what the store-format tests edit by hand.
+inline std::vector<std::string> read_lines(const fs::path& p) {
+  std::vector<std::string> out;
+  std::ifstream in(p);
+  for (std::string l; std::getline(in, l);) out.push_back(l);
+  return out;
+}
+inline void write_lines(const fs::path& p, const std::vector<std::string>& lines) {
+  std::ofstream out(p, std::ios::trunc | std::ios::binary);
+  for (const auto& l : lines) out << l << '\n';
 }
 
 struct PyResult {
