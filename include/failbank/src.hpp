@@ -15,7 +15,8 @@
 
 #define FAILBANK_SOURCE 1
 
-// Every header with FAILBANK_DECL functions or a FAILBANK_EXTERN_TEMPLATE (tests/core/separate_compilation checks the list).
+// Every header with FAILBANK_DECL functions or a FAILBANK_EXTERN_TEMPLATE
+// (tests/core/separate_compilation_list.sh checks the list).
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/controls.hpp"
