@@ -13,6 +13,7 @@
 #include "failbank/admit/admission.hpp"
 #include "failbank/admit/staging.hpp"
 #include "failbank/admit/teacher_quality.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/records/schema.hpp"
 
 namespace failbank::admit {
@@ -76,8 +77,10 @@ struct BankCounts {
   double weight_mass = 0.0;               ///< Σ w with the given λ_q
 };
 
-inline BankCounts count_bank(std::span<const records::DerivedRecord> bank, double quiet_weight = 0.0,
-                             const Thresholds& th = {}) {
+FAILBANK_DECL BankCounts count_bank(std::span<const records::DerivedRecord> bank, double quiet_weight = 0.0,
+                                    const Thresholds& th = {})
+#if FAILBANK_DEFINITIONS
+{
   BankCounts c;
   c.records = bank.size();
   for (const auto& d : bank) {
@@ -93,6 +96,9 @@ inline BankCounts count_bank(std::span<const records::DerivedRecord> bank, doubl
   }
   return c;
 }
+#else
+;
+#endif
 
 struct AdmitStats {
   std::size_t input = 0;
@@ -123,7 +129,9 @@ inline void count_eta(AdmitStats& s, const records::DerivedRecord& d) {
 /// The η-histogram warning of an admission: one bucket holds more than `limit` (95 %) of the
 /// gated records, so outcome-aware weighting has degenerated into a constant (issue 12: a
 /// unitless barrier divided by a metric margin put every record in "high"). Empty when fine.
-inline std::optional<std::string> eta_histogram_warning(const AdmitStats& s, double limit = 0.95) {
+FAILBANK_DECL std::optional<std::string> eta_histogram_warning(const AdmitStats& s, double limit = 0.95)
+#if FAILBANK_DEFINITIONS
+{
   std::size_t total = 0;
   for (auto n : s.eta_buckets) total += n;
   if (total == 0) return std::nullopt;
@@ -136,6 +144,9 @@ inline std::optional<std::string> eta_histogram_warning(const AdmitStats& s, dou
          " %): outcome-aware weighting is degenerate; check the barrier scale (Thresholds::margin_safe / "
          "margin_safe_unitless, the teacher's barrier_scale()) and the env's progress and cost signals";
 }
+#else
+;
+#endif
 
 struct AdmitResult {
   std::vector<records::DerivedRecord> records;
@@ -143,8 +154,10 @@ struct AdmitResult {
 };
 
 /// Stage 2b on a train fold: keep_record, then assign_target for the kept records.
-inline AdmitResult admit_train(std::span<const records::DerivedRecord> train, const AdmitConfig& cfg = {},
-                               const std::string& file = {}) {
+FAILBANK_DECL AdmitResult admit_train(std::span<const records::DerivedRecord> train, const AdmitConfig& cfg = {},
+                                      const std::string& file = {})
+#if FAILBANK_DEFINITIONS
+{
   cfg.thresholds.validate();
   AdmitResult out;
   out.stats.input = train.size();
@@ -167,12 +180,17 @@ inline AdmitResult admit_train(std::span<const records::DerivedRecord> train, co
   out.stats.kept = out.records.size();
   return out;
 }
+#else
+;
+#endif
 
 namespace detail {
 /// The self-check of one admitted record from its fields (verify_round's body; the store
 /// pipeline calls it without building a DerivedRecord).
-inline void verify_admitted(Stage s, bool eventual_success, bool triggered, const Action& nominal, const Action& target,
-                            const AdmitConfig& cfg, const std::string& file, std::string_view record_id) {
+FAILBANK_DECL void verify_admitted(Stage s, bool eventual_success, bool triggered, const Action& nominal, const Action& target,
+                                   const AdmitConfig& cfg, const std::string& file, std::string_view record_id)
+#if FAILBANK_DEFINITIONS
+{
   namespace k = records::keys;
   const std::string stage(stage_name(s));
   auto site = [&](const char* field) { return ErrorSite{file, std::string(record_id), field}; };
@@ -189,15 +207,23 @@ inline void verify_admitted(Stage s, bool eventual_success, bool triggered, cons
     throw format_error(site(k::teacher_target), "self-check: stage " + stage + " carries a nonzero delta outside mode " +
                                                     std::string(mode_name(cfg.mode)));
 }
+#else
+;
+#endif
 }  // namespace detail
 
 /// The release's self-check after writing a round (§4.5 step 6). Throws format_error naming the
 /// file, the first offending record and the field.
-inline void verify_round(std::span<const records::DerivedRecord> admitted, const AdmitConfig& cfg = {},
-                         const std::string& file = {}) {
+FAILBANK_DECL void verify_round(std::span<const records::DerivedRecord> admitted, const AdmitConfig& cfg = {},
+                                const std::string& file = {})
+#if FAILBANK_DEFINITIONS
+{
   for (const auto& d : admitted)
     detail::verify_admitted(stage_of(d, file), d.eventual_success, d.triggered, d.nominal_action, d.teacher_target, cfg,
                             file, d.record_id);
 }
+#else
+;
+#endif
 
 }  // namespace failbank::admit

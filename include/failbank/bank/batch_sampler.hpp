@@ -22,6 +22,7 @@
 #include <utility>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
 
@@ -55,22 +56,7 @@ class PositiveAnchoredSampler {
  public:
   /// `weights[i]` is record i's loss weight w_i (η or λ_q, §6.1); it must be finite and ≥ 0, and
   /// at least one must be > 0. `batch_size` ≥ 1 (the release uses 32).
-  PositiveAnchoredSampler(std::span<const double> weights, std::size_t batch_size, SamplerOptions options = {})
-      : n_(weights.size()), batch_size_(batch_size), options_(options) {
-    if (batch_size_ == 0) throw invalid_argument(ErrorSite{"", "", "batch_size"}, "PositiveAnchoredSampler: batch size must be >= 1");
-    if (n_ == 0) throw invalid_argument(ErrorSite{"", "", "weights"}, "PositiveAnchoredSampler: the bank is empty");
-    for (std::size_t i = 0; i < n_; ++i) {
-      const double w = weights[i];
-      if (!std::isfinite(w) || w < 0.0)
-        throw invalid_argument(ErrorSite{"", std::to_string(i), "weight"},
-                               "PositiveAnchoredSampler: weight must be finite and >= 0, got " + std::to_string(w));
-      if (w > 0.0) positives_.push_back(i);
-    }
-    if (positives_.empty())
-      throw invalid_argument(ErrorSite{"", "", "weights"},
-                             "PositiveAnchoredSampler: the bank has zero positive weight (no record with w > 0, " +
-                                 std::to_string(n_) + " records); a positive-anchored batch cannot be formed");
-  }
+  FAILBANK_DECL PositiveAnchoredSampler(std::span<const double> weights, std::size_t batch_size, SamplerOptions options = {});
 
   std::size_t size() const noexcept { return n_; }
   std::size_t batch_size() const noexcept { return batch_size_; }
@@ -83,25 +69,7 @@ class PositiveAnchoredSampler {
 
   /// Write the next batch (batch_size() record indices) into `out`. Deterministic given the
   /// Rng's state; see the header comment for the replay option.
-  void next(Rng& rng, std::span<std::size_t> out) {
-    if (out.size() != batch_size_)
-      throw dimension_error(ErrorSite{"", "", "out"}, "PositiveAnchoredSampler::next: out has " + std::to_string(out.size()) +
-                                                         " slots, batch size is " + std::to_string(batch_size_));
-    if (batch_ == 0) start_epoch(rng);
-    out[0] = positive_perm_[batch_ % positive_perm_.size()];
-    for (std::size_t k = 1; k < batch_size_; ++k) {
-      if (fill_pos_ == fill_perm_.size()) {
-        fill_perm_ = detail::permutation(n_, rng);
-        fill_pos_ = 0;
-      }
-      out[k] = fill_perm_[fill_pos_++];
-    }
-    detail::shuffle(out, rng);
-    if (++batch_ == batches_per_epoch()) {
-      batch_ = 0;
-      ++epoch_;
-    }
-  }
+  FAILBANK_DECL void next(Rng& rng, std::span<std::size_t> out);
 
   /// Convenience: the next batch as a new vector.
   std::vector<std::size_t> next(Rng& rng) {
@@ -133,5 +101,47 @@ class PositiveAnchoredSampler {
   std::size_t batch_ = 0;
   std::optional<Rng::State> epoch0_state_;
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL void PositiveAnchoredSampler::next(Rng& rng, std::span<std::size_t> out) {
+  if (out.size() != batch_size_)
+    throw dimension_error(ErrorSite{"", "", "out"}, "PositiveAnchoredSampler::next: out has " + std::to_string(out.size()) +
+                                                       " slots, batch size is " + std::to_string(batch_size_));
+  if (batch_ == 0) start_epoch(rng);
+  out[0] = positive_perm_[batch_ % positive_perm_.size()];
+  for (std::size_t k = 1; k < batch_size_; ++k) {
+    if (fill_pos_ == fill_perm_.size()) {
+      fill_perm_ = detail::permutation(n_, rng);
+      fill_pos_ = 0;
+    }
+    out[k] = fill_perm_[fill_pos_++];
+  }
+  detail::shuffle(out, rng);
+  if (++batch_ == batches_per_epoch()) {
+    batch_ = 0;
+    ++epoch_;
+  }
+}
+#endif
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL PositiveAnchoredSampler::PositiveAnchoredSampler(std::span<const double> weights, std::size_t batch_size,
+                                                               SamplerOptions options)
+    : n_(weights.size()), batch_size_(batch_size), options_(options) {
+  if (batch_size_ == 0) throw invalid_argument(ErrorSite{"", "", "batch_size"}, "PositiveAnchoredSampler: batch size must be >= 1");
+  if (n_ == 0) throw invalid_argument(ErrorSite{"", "", "weights"}, "PositiveAnchoredSampler: the bank is empty");
+  for (std::size_t i = 0; i < n_; ++i) {
+    const double w = weights[i];
+    if (!std::isfinite(w) || w < 0.0)
+      throw invalid_argument(ErrorSite{"", std::to_string(i), "weight"},
+                             "PositiveAnchoredSampler: weight must be finite and >= 0, got " + std::to_string(w));
+    if (w > 0.0) positives_.push_back(i);
+  }
+  if (positives_.empty())
+    throw invalid_argument(ErrorSite{"", "", "weights"},
+                           "PositiveAnchoredSampler: the bank has zero positive weight (no record with w > 0, " +
+                               std::to_string(n_) + " records); a positive-anchored batch cannot be formed");
+}
+#endif
 
 }  // namespace failbank::bank

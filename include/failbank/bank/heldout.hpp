@@ -47,8 +47,10 @@ struct HeldoutBatch {
 
 /// V from explicit per-record weights: the first batch of a fresh sampler seeded with `seed`.
 /// Throws invalid_argument if no weight is positive.
-inline std::vector<std::size_t> select_heldout_indices(std::span<const double> weights, std::size_t batch_size,
-                                                       std::uint64_t seed) {
+FAILBANK_DECL std::vector<std::size_t> select_heldout_indices(std::span<const double> weights, std::size_t batch_size,
+                                                              std::uint64_t seed)
+#if FAILBANK_DEFINITIONS
+{
   if (weights.empty()) throw invalid_argument(ErrorSite{"", "", "validation"}, "held-out batch V: the validation fold is empty");
   std::size_t positive = 0;
   for (double w : weights) positive += (w > 0.0);
@@ -60,10 +62,15 @@ inline std::vector<std::size_t> select_heldout_indices(std::span<const double> w
   Rng rng(seed);
   return sampler.next(rng);
 }
+#else
+;
+#endif
 
 /// V from validation records with the release's weights (w = η if triggered, λ_q if quiet, §6.1).
-inline HeldoutBatch select_heldout_batch(std::span<const records::DerivedRecord> validation, double quiet_weight,
-                                         std::size_t batch_size, std::uint64_t seed) {
+FAILBANK_DECL HeldoutBatch select_heldout_batch(std::span<const records::DerivedRecord> validation, double quiet_weight,
+                                                std::size_t batch_size, std::uint64_t seed)
+#if FAILBANK_DEFINITIONS
+{
   std::vector<double> w;
   w.reserve(validation.size());
   for (const auto& d : validation) w.push_back(admit::record_weight(d, quiet_weight));
@@ -75,6 +82,9 @@ inline HeldoutBatch select_heldout_batch(std::span<const records::DerivedRecord>
   for (auto i : v.indices) v.record_ids.push_back(validation[i].record_id);
   return v;
 }
+#else
+;
+#endif
 
 FAILBANK_DECL nlohmann::json to_json_value(const HeldoutBatch& v)
 #if FAILBANK_DEFINITIONS
@@ -133,8 +143,10 @@ FAILBANK_DECL HeldoutBatch read_heldout(const std::filesystem::path& path)
 /// Resolve a persisted V against the current validation records by record_id: the positions of
 /// V's records in `validation`. Throws format_error if a record of V is no longer there (the
 /// validation fold changed under a fixed V).
-inline std::vector<std::size_t> resolve_heldout(const HeldoutBatch& v, std::span<const records::DerivedRecord> validation,
-                                                const std::string& where = {}) {
+FAILBANK_DECL std::vector<std::size_t> resolve_heldout(const HeldoutBatch& v, std::span<const records::DerivedRecord> validation,
+                                                       const std::string& where = {})
+#if FAILBANK_DEFINITIONS
+{
   std::unordered_map<std::string, std::size_t> pos;
   for (std::size_t i = 0; i < validation.size(); ++i) pos.emplace(validation[i].record_id, i);
   std::vector<std::size_t> out;
@@ -145,11 +157,16 @@ inline std::vector<std::size_t> resolve_heldout(const HeldoutBatch& v, std::span
   }
   return out;
 }
+#else
+;
+#endif
 
 /// Load V from `path` if it exists (checking that its seed, batch size and λ_q match the request
 /// and that every record is still in `validation`); otherwise select it and persist it there.
-inline HeldoutBatch load_or_select_heldout(const std::filesystem::path& path, std::span<const records::DerivedRecord> validation,
-                                           double quiet_weight, std::size_t batch_size, std::uint64_t seed) {
+FAILBANK_DECL HeldoutBatch load_or_select_heldout(const std::filesystem::path& path, std::span<const records::DerivedRecord> validation,
+                                                  double quiet_weight, std::size_t batch_size, std::uint64_t seed)
+#if FAILBANK_DEFINITIONS
+{
   if (std::filesystem::exists(path)) {
     HeldoutBatch v = read_heldout(path);
     if (v.seed != seed || v.batch_size != batch_size || v.quiet_weight != quiet_weight)
@@ -163,5 +180,8 @@ inline HeldoutBatch load_or_select_heldout(const std::filesystem::path& path, st
   write_heldout(path, v);
   return v;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::bank

@@ -34,6 +34,7 @@
 #include "failbank/collect/episode.hpp"
 #include "failbank/collect/runner.hpp"
 #include "failbank/collect/step_hook.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/types.hpp"
 #include "failbank/records/blob_store.hpp"
 #include "failbank/records/episode_store.hpp"
@@ -207,7 +208,9 @@ class EpisodeRecorder {
 };
 
 /// The smallest result.json Stage 2 reads (§3.3): episodes[0].success and init_state_offset.
-inline nlohmann::json episode_result_json(const EpisodeStats& stats, int offset) {
+FAILBANK_DECL nlohmann::json episode_result_json(const EpisodeStats& stats, int offset)
+#if FAILBANK_DEFINITIONS
+{
   CellResult r;
   r.cell.offset = offset;
   r.ok = true;
@@ -221,6 +224,9 @@ inline nlohmann::json episode_result_json(const EpisodeStats& stats, int offset)
   p.host = "";
   return result_json(r, p);
 }
+#else
+;
+#endif
 
 /// One recorded episode of any env: reset to `offset`, run it through `hook` with the nominal
 /// source, record every step with `mapping` and commit it (result inline). Returns the episode's

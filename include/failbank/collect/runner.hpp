@@ -49,14 +49,19 @@ struct Cell {
 
 /// Every (task, level, offset) of `tasks` × `levels` × [0, offsets) for one condition; the seed
 /// of each cell is base_seed + its offset (the openpi evaluator's seed = 7 + episode index idea).
-inline std::vector<Cell> make_cells(const std::vector<int>& tasks, const std::vector<int>& levels, int offsets,
-                                    const std::string& condition, std::uint64_t base_seed) {
+FAILBANK_DECL std::vector<Cell> make_cells(const std::vector<int>& tasks, const std::vector<int>& levels, int offsets,
+                                           const std::string& condition, std::uint64_t base_seed)
+#if FAILBANK_DEFINITIONS
+{
   std::vector<Cell> out;
   for (int t : tasks)
     for (int l : levels)
       for (int o = 0; o < offsets; ++o) out.push_back({t, l, o, condition, base_seed + static_cast<std::uint64_t>(o)});
   return out;
 }
+#else
+;
+#endif
 
 /// Where a run's numbers came from (written into every result file).
 struct Provenance {
@@ -69,11 +74,16 @@ struct Provenance {
   std::string failbank_version = failbank::version_string;
 };
 
-inline std::string host_name() {
+FAILBANK_DECL std::string host_name()
+#if FAILBANK_DEFINITIONS
+{
   char buf[256] = {0};
   if (::gethostname(buf, sizeof buf - 1) != 0) return "unknown";
   return buf;
 }
+#else
+;
+#endif
 
 /// What one cell produced.
 struct CellResult {
@@ -136,7 +146,9 @@ struct RunSummary {
 };
 
 /// One progress line: "collect: 12/50 cells (1 failed) | 8.3k steps/s | ETA 00:01:10".
-inline std::string progress_line(std::size_t done, std::size_t total, int failed, long steps, double seconds) {
+FAILBANK_DECL std::string progress_line(std::size_t done, std::size_t total, int failed, long steps, double seconds)
+#if FAILBANK_DEFINITIONS
+{
   const double rate = seconds > 0.0 ? static_cast<double>(steps) / seconds : 0.0;
   const double eta = done > 0 ? seconds * static_cast<double>(total - done) / static_cast<double>(done) : 0.0;
   const long e = std::lround(eta);
@@ -145,6 +157,9 @@ inline std::string progress_line(std::size_t done, std::size_t total, int failed
                 failed, rate / 1000.0, e / 3600, (e / 60) % 60, e % 60);
   return buf;
 }
+#else
+;
+#endif
 
 /// Run `cells` on `options.threads` threads. `run_cell(cell, worker_index)` returns the cell's
 /// result (it may throw: the cell is then recorded as failed with the message, and the run goes

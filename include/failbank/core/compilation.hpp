@@ -1,11 +1,11 @@
 // failbank/core/compilation.hpp: header-only by default, or the data path compiled once.
 //
 // The library is header-only: include a header and its code is compiled into your unit. The
-// data path's large non-template functions (the store reader and writer, derive, admit, merge,
-// calibration, the safetensors files, the JSON reports) are then compiled again in every unit and
-// every program that uses them, which is most of a program's compile time (benchmarks/build/
-// RESULTS.md). A program that is rebuilt often can compile them once instead, the way Asio and
-// Beast offer it:
+// data path's large non-template functions (the store reader and writer, the blob store, derive,
+// admit, merge, calibration, the held-out batch, the flow-matching loss, the safetensors files, the
+// JSON reports) are then compiled again in every unit and every program that uses them, which is
+// most of a program's compile time (benchmarks/build/RESULTS.md). A program that is rebuilt often
+// can compile them once instead, the way Asio and Beast offer it:
 //
 //   - define FAILBANK_SEPARATE_COMPILATION for every unit of the program (e.g.
 //     target_compile_definitions(app PRIVATE FAILBANK_SEPARATE_COMPILATION));
@@ -13,10 +13,10 @@
 //
 // With the macro, those functions are declared, not defined, in the headers (FAILBANK_DECL is
 // empty and FAILBANK_DEFINITIONS is 0) and failbank/src.hpp's unit defines them (it sets
-// FAILBANK_SOURCE), with the bundled defaults' instances (MlpFlowPolicy, ActiveSetQp3<32>).
-// Other templates, and everything your own env, policy and solver instantiate, stay in the headers
-// either way. Without the macro nothing changes: FAILBANK_DECL is `inline` and every definition is
-// in the header.
+// FAILBANK_SOURCE), with the bundled defaults' instances (MlpFlowPolicy, its train_base and
+// update, ActiveSetQp3<32>). Other templates, and everything your own env, policy and solver
+// instantiate, stay in the headers either way. Without the macro nothing changes: FAILBANK_DECL is
+// `inline` and every definition is in the header.
 //
 // A function of the data path is written where it always was, as
 //

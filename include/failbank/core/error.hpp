@@ -6,6 +6,8 @@
 #include <string>
 #include <string_view>
 
+#include "failbank/core/compilation.hpp"
+
 namespace failbank {
 
 /// Where a problem was found. Any part may be empty; the message prints the non-empty ones.
@@ -16,7 +18,9 @@ struct ErrorSite {
 };
 
 namespace detail {
-inline std::string format_site(const ErrorSite& site, std::string_view what) {
+FAILBANK_DECL std::string format_site(const ErrorSite& site, std::string_view what)
+#if FAILBANK_DEFINITIONS
+{
   std::string msg;
   if (!site.file.empty()) msg += site.file;
   if (!site.record.empty()) msg += (msg.empty() ? "" : ": ") + std::string("record ") + site.record;
@@ -25,6 +29,9 @@ inline std::string format_site(const ErrorSite& site, std::string_view what) {
   msg += what;
   return msg;
 }
+#else
+;
+#endif
 }  // namespace detail
 
 /// Base of every exception failbank throws.

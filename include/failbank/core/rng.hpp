@@ -8,6 +8,7 @@
 #include <limits>
 #include <numbers>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 
 namespace failbank {
@@ -83,26 +84,7 @@ class Rng {
   double normal(double mean, double stddev) { return mean + stddev * normal(); }
 
   /// Gamma(shape, 1) by Marsaglia & Tsang (2000); shape < 1 via the u^(1/shape) boost.
-  double gamma(double shape) {
-    if (!(shape > 0.0) || !std::isfinite(shape)) throw invalid_argument("Rng::gamma: shape must be finite and > 0");
-    if (shape < 1.0) {
-      const double u = uniform01();
-      return gamma(shape + 1.0) * std::pow(u > 0.0 ? u : std::numeric_limits<double>::min(), 1.0 / shape);
-    }
-    const double d = shape - 1.0 / 3.0;
-    const double c = 1.0 / std::sqrt(9.0 * d);
-    for (;;) {
-      double x, v;
-      do {
-        x = normal();
-        v = 1.0 + c * x;
-      } while (v <= 0.0);
-      v = v * v * v;
-      const double u = uniform01();
-      if (u < 1.0 - 0.0331 * x * x * x * x) return d * v;
-      if (std::log(u) < 0.5 * x * x + d * (1.0 - v + std::log(v))) return d * v;
-    }
-  }
+  FAILBANK_DECL double gamma(double shape);
 
   /// Beta(a, b) = X / (X + Y) with X ~ Gamma(a), Y ~ Gamma(b).
   double beta(double a, double b) {
@@ -138,5 +120,28 @@ class Rng {
   bool has_spare_normal_ = false;
   double spare_normal_ = 0.0;
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL double Rng::gamma(double shape) {
+  if (!(shape > 0.0) || !std::isfinite(shape)) throw invalid_argument("Rng::gamma: shape must be finite and > 0");
+  if (shape < 1.0) {
+    const double u = uniform01();
+    return gamma(shape + 1.0) * std::pow(u > 0.0 ? u : std::numeric_limits<double>::min(), 1.0 / shape);
+  }
+  const double d = shape - 1.0 / 3.0;
+  const double c = 1.0 / std::sqrt(9.0 * d);
+  for (;;) {
+    double x, v;
+    do {
+      x = normal();
+      v = 1.0 + c * x;
+    } while (v <= 0.0);
+    v = v * v * v;
+    const double u = uniform01();
+    if (u < 1.0 - 0.0331 * x * x * x * x) return d * v;
+    if (std::log(u) < 0.5 * x * x + d * (1.0 - v + std::log(v))) return d * v;
+  }
+}
+#endif
 
 }  // namespace failbank

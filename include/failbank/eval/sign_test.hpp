@@ -21,6 +21,7 @@
 #include <string>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/eval/metrics.hpp"
 
@@ -30,7 +31,9 @@ namespace failbank::eval {
 inline constexpr double kSignTestTieTolerance = 1e-10;
 
 /// log Σ_{i=0}^{k} C(n, i) − n·log 2, i.e. log P(X ≤ k) for X ~ Binomial(n, ½). Requires k ≤ n.
-inline double log_binomial_half_cdf(std::uint64_t n, std::uint64_t k) {
+FAILBANK_DECL double log_binomial_half_cdf(std::uint64_t n, std::uint64_t k)
+#if FAILBANK_DEFINITIONS
+{
   if (k > n) throw invalid_argument(ErrorSite{"", "", "k"}, "log_binomial_half_cdf: k > n");
   const double nd = static_cast<double>(n);
   const double log_n_fact = std::lgamma(nd + 1.0);
@@ -48,6 +51,9 @@ inline double log_binomial_half_cdf(std::uint64_t n, std::uint64_t k) {
   for (double t : terms) s += std::exp(t - mx);
   return mx + std::log(s) - nd * std::numbers::ln2;
 }
+#else
+;
+#endif
 
 /// log of the exact two-sided sign-test p-value, min(0, log 2 + log P(X ≤ min(w, l))). Stays
 /// finite where p itself underflows a double (e.g. 0 wins, 2000 losses: p = 2^-1999).
@@ -76,8 +82,10 @@ struct SignTestResult {
 };
 
 /// Sign test on paired differences d = method − base. `higher_better` orients favourable/adverse.
-inline SignTestResult sign_test(std::span<const double> differences, bool higher_better,
-                                double tie_tolerance = kSignTestTieTolerance) {
+FAILBANK_DECL SignTestResult sign_test(std::span<const double> differences, bool higher_better,
+                                       double tie_tolerance = kSignTestTieTolerance)
+#if FAILBANK_DEFINITIONS
+{
   SignTestResult r;
   double sum = 0.0;
   for (std::size_t i = 0; i < differences.size(); ++i) {
@@ -96,6 +104,9 @@ inline SignTestResult sign_test(std::span<const double> differences, bool higher
   r.mean_difference = differences.empty() ? 0.0 : sum / static_cast<double>(differences.size());
   return r;
 }
+#else
+;
+#endif
 
 /// Matched initial states of two arms: per-state means of one metric.
 struct PairedStates {
@@ -113,8 +124,10 @@ struct PairedStates {
 /// Pair two arms by initial state. An offset is kept only if both arms have a valid episode for
 /// every sampler condition that either arm has at that offset (release rule: "all its repeats
 /// exist in both arms"); the kept offsets' episodes are averaged within the state.
-inline PairedStates pair_by_offset(std::span<const EpisodeOutcome> method, std::span<const EpisodeOutcome> base,
-                                   Metric metric) {
+FAILBANK_DECL PairedStates pair_by_offset(std::span<const EpisodeOutcome> method, std::span<const EpisodeOutcome> base,
+                                          Metric metric)
+#if FAILBANK_DEFINITIONS
+{
   struct Acc {
     std::set<int> conditions;
     double sum = 0.0;
@@ -165,6 +178,9 @@ inline PairedStates pair_by_offset(std::span<const EpisodeOutcome> method, std::
   }
   return out;
 }
+#else
+;
+#endif
 
 /// The paper's paired test of one metric: pair by offset, average within state, sign test.
 inline SignTestResult paired_sign_test(std::span<const EpisodeOutcome> method, std::span<const EpisodeOutcome> base,

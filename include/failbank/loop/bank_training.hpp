@@ -20,6 +20,7 @@
 #include "failbank/admit/round.hpp"
 #include "failbank/bank/heldout.hpp"
 #include "failbank/bank/merge.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/types.hpp"
 #include "failbank/records/blob_store.hpp"
@@ -29,13 +30,18 @@
 namespace failbank::loop {
 
 namespace detail {
-inline std::vector<double> doubles_of(const records::NpyArray& a, const ErrorSite& at) {
+FAILBANK_DECL std::vector<double> doubles_of(const records::NpyArray& a, const ErrorSite& at)
+#if FAILBANK_DEFINITIONS
+{
   if (a.dtype != "<f8") throw format_error(at, "expected a float64 blob, got " + a.dtype);
   std::vector<double> v(static_cast<std::size_t>(a.element_count()));
   if (a.data.size() != v.size() * sizeof(double)) throw format_error(at, "blob data size mismatch");
   std::memcpy(v.data(), a.data.data(), a.data.size());
   return v;
 }
+#else
+;
+#endif
 }  // namespace detail
 
 /// The shape a bank's records must have for a policy: its feature count (0 = any), chunk horizon

@@ -139,24 +139,44 @@ struct LoopResult {
 };
 
 namespace detail {
-inline std::string round_dir_name(int k) {
+FAILBANK_DECL std::string round_dir_name(int k)
+#if FAILBANK_DEFINITIONS
+{
   std::string s = "round_";   // appends, not "round_" + …: GCC 12 -Wrestrict false positive
   s += std::to_string(k);
   return s;
 }
-inline std::filesystem::path marker_path(const std::filesystem::path& round_dir, Stage s) {
+#else
+;
+#endif
+FAILBANK_DECL std::filesystem::path marker_path(const std::filesystem::path& round_dir, Stage s)
+#if FAILBANK_DEFINITIONS
+{
   return round_dir / (std::string(stage_name(s)) + ".done.json");
 }
-inline nlohmann::json read_json(const std::filesystem::path& p) {
+#else
+;
+#endif
+FAILBANK_DECL nlohmann::json read_json(const std::filesystem::path& p)
+#if FAILBANK_DEFINITIONS
+{
   try {
     return nlohmann::json::parse(eval::read_file(p));
   } catch (const nlohmann::json::exception& ex) {
     throw format_error(ErrorSite{p.string(), "", ""}, std::string("not valid JSON: ") + ex.what());
   }
 }
-inline void write_json(const std::filesystem::path& p, const nlohmann::json& j) {
+#else
+;
+#endif
+FAILBANK_DECL void write_json(const std::filesystem::path& p, const nlohmann::json& j)
+#if FAILBANK_DEFINITIONS
+{
   eval::write_file_atomic(p, j.dump(2) + "\n");
 }
+#else
+;
+#endif
 
 /// Create run.json, or check that an existing one describes the same run.
 FAILBANK_DECL void open_run(const LoopConfig& cfg)

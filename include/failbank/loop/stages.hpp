@@ -23,6 +23,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 
 namespace failbank::loop {
@@ -75,14 +76,31 @@ struct GuardDecision {
   bool operator==(const GuardDecision&) const = default;
 };
 
-inline void to_json(nlohmann::json& j, const BankCounts& b) {
+FAILBANK_DECL void to_json(nlohmann::json& j, const BankCounts& b)
+#if FAILBANK_DEFINITIONS
+{
   j = {{"records", b.records},         {"added", b.added},          {"corrections", b.corrections},
        {"anchors", b.anchors},         {"validation", b.validation}, {"extra", b.extra}};
 }
-inline void to_json(nlohmann::json& j, const Candidate& c) { j = {{"policy", c.policy}, {"metrics", c.metrics}}; }
-inline void to_json(nlohmann::json& j, const GuardDecision& g) {
+#else
+;
+#endif
+FAILBANK_DECL void to_json(nlohmann::json& j, const Candidate& c)
+#if FAILBANK_DEFINITIONS
+{
+  j = {{"policy", c.policy}, {"metrics", c.metrics}};
+}
+#else
+;
+#endif
+FAILBANK_DECL void to_json(nlohmann::json& j, const GuardDecision& g)
+#if FAILBANK_DEFINITIONS
+{
   j = {{"accepted", g.accepted}, {"reason", g.reason}, {"metrics", g.metrics}};
 }
+#else
+;
+#endif
 
 namespace detail {
 inline const nlohmann::json& field(const nlohmann::json& j, const char* key, const ErrorSite& where) {
@@ -110,7 +128,9 @@ T typed(const nlohmann::json& j, const char* key, const ErrorSite& where) {
 }
 }  // namespace detail
 
-inline BankCounts bank_counts_from_json(const nlohmann::json& j, const ErrorSite& where) {
+FAILBANK_DECL BankCounts bank_counts_from_json(const nlohmann::json& j, const ErrorSite& where)
+#if FAILBANK_DEFINITIONS
+{
   BankCounts b;
   b.records = detail::typed<std::uint64_t>(j, "records", where);
   b.added = detail::typed<std::uint64_t>(j, "added", where);
@@ -120,13 +140,26 @@ inline BankCounts bank_counts_from_json(const nlohmann::json& j, const ErrorSite
   b.extra = detail::field(j, "extra", where);
   return b;
 }
-inline Candidate candidate_from_json(const nlohmann::json& j, const ErrorSite& where) {
+#else
+;
+#endif
+FAILBANK_DECL Candidate candidate_from_json(const nlohmann::json& j, const ErrorSite& where)
+#if FAILBANK_DEFINITIONS
+{
   return {detail::typed<std::string>(j, "policy", where), detail::field(j, "metrics", where)};
 }
-inline GuardDecision guard_decision_from_json(const nlohmann::json& j, const ErrorSite& where) {
+#else
+;
+#endif
+FAILBANK_DECL GuardDecision guard_decision_from_json(const nlohmann::json& j, const ErrorSite& where)
+#if FAILBANK_DEFINITIONS
+{
   return {detail::typed<bool>(j, "accepted", where), detail::typed<std::string>(j, "reason", where),
           detail::field(j, "metrics", where)};
 }
+#else
+;
+#endif
 
 /// Everything a stage may know about where it runs. Paths are absolute or relative to the
 /// process's working directory as given in LoopConfig::run_dir.

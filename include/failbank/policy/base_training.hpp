@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "failbank/bank/batch_sampler.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/concepts.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
@@ -97,5 +98,11 @@ BaseTrainingResult train_base(P& policy, const std::vector<Demonstration<typenam
   }
   return out;
 }
+
+// The bundled policy's instance, compiled once in failbank/src.hpp's unit in separate mode
+// (core/compilation.hpp).
+FAILBANK_EXTERN_TEMPLATE(BaseTrainingResult train_base<MlpFlowPolicy>(MlpFlowPolicy&,
+                                                                      const std::vector<Demonstration<MlpFlowPolicy::Observation>>&,
+                                                                      const BaseTrainingConfig&, Rng&));
 
 }  // namespace failbank::policy

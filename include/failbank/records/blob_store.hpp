@@ -20,6 +20,7 @@
 #include <string>
 #include <string_view>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/records/file_io.hpp"
 #include "failbank/records/npy.hpp"
@@ -83,36 +84,7 @@ class BlobStore {
 
   /// Store already-encoded .npy bytes (whose dtype/shape the caller states for the reference).
   /// The reference's nbytes is the data size the header announces (numpy's `nbytes`).
-  BlobRef put_encoded(std::string_view npy_bytes, std::string dtype, std::vector<std::int64_t> shape) {
-    const auto data_bytes = detail::npy_data_bytes(npy_bytes);
-    if (!data_bytes) throw invalid_argument(ErrorSite{"", "", keys::nbytes}, "BlobStore::put_encoded: bytes are not a .npy file");
-    BlobRef ref;
-    ref.kind = "npy";
-    ref.sha256 = sha256_hex(npy_bytes);
-    ref.path = relative_path(ref.sha256);
-    ref.dtype = std::move(dtype);
-    ref.shape = std::move(shape);
-    ref.nbytes = static_cast<std::int64_t>(*data_bytes);
-    const std::filesystem::path final_path = dir_ / ref.path;
-    struct stat st {};
-    if (::stat(final_path.c_str(), &st) == 0) {
-      if (static_cast<std::size_t>(st.st_size) != npy_bytes.size())
-        throw format_error(ErrorSite{final_path.string(), "", ""},
-                           "existing blob has " + std::to_string(st.st_size) + " bytes, its content needs " +
-                               std::to_string(npy_bytes.size()) + " (corrupt store; not overwriting)");
-      return ref;  // already stored (content addressing: same name, same bytes)
-    }
-    const std::filesystem::path shard = final_path.parent_path();
-    detail::make_dirs(shard);
-    const std::filesystem::path tmp = shard / (".tmp-" + ref.sha256.substr(0, 8) + "-" + detail::unique_suffix());
-    detail::write_new_file(tmp, npy_bytes, options_.durable);
-    const int rc = ::link(tmp.c_str(), final_path.c_str());
-    const int e = errno;
-    ::unlink(tmp.c_str());
-    if (rc != 0 && e != EEXIST) detail::throw_io(final_path, "cannot link blob into place", e);
-    if (rc == 0 && options_.durable) detail::fsync_dir(shard);
-    return ref;
-  }
+  FAILBANK_DECL BlobRef put_encoded(std::string_view npy_bytes, std::string dtype, std::vector<std::int64_t> shape);
 
   /// Check that a referenced blob exists with the right size and SHA-256. Returns "" when good,
   /// else the reason (the store is only read).
@@ -181,24 +153,59 @@ class BlobStore {
   }
 
   /// Load and verify a blob; throws format_error/io_error naming the blob's path.
-  NpyArray get(const BlobRef& ref) const {
-    if (!is_lower_hex(ref.sha256, 64) || ref.path != relative_path(ref.sha256))
-      throw format_error(ErrorSite{(dir_ / ref.path).string(), "", keys::sha256}, "malformed blob reference");
-    const std::filesystem::path p = dir_ / ref.path;
-    const std::string bytes = detail::read_file(p);
-    const ErrorSite site{p.string(), "", ""};
-    if (!detail::nbytes_matches(ref.nbytes, bytes))
-      throw format_error(ErrorSite{p.string(), "", keys::nbytes},
-                         "reference nbytes " + std::to_string(ref.nbytes) + " is neither the blob's data bytes (" +
-                             std::to_string(detail::npy_data_bytes(bytes).value_or(0)) + ") nor its file size (" +
-                             std::to_string(bytes.size()) + ")");
-    if (sha256_hex(bytes) != ref.sha256) throw format_error(site, "blob fails its sha256 check");
-    return npy_decode(bytes, site);
-  }
+  FAILBANK_DECL NpyArray get(const BlobRef& ref) const;
 
  private:
   std::filesystem::path dir_;
   BlobStoreOptions options_;
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL BlobRef BlobStore::put_encoded(std::string_view npy_bytes, std::string dtype, std::vector<std::int64_t> shape) {
+  const auto data_bytes = detail::npy_data_bytes(npy_bytes);
+  if (!data_bytes) throw invalid_argument(ErrorSite{"", "", keys::nbytes}, "BlobStore::put_encoded: bytes are not a .npy file");
+  BlobRef ref;
+  ref.kind = "npy";
+  ref.sha256 = sha256_hex(npy_bytes);
+  ref.path = relative_path(ref.sha256);
+  ref.dtype = std::move(dtype);
+  ref.shape = std::move(shape);
+  ref.nbytes = static_cast<std::int64_t>(*data_bytes);
+  const std::filesystem::path final_path = dir_ / ref.path;
+  struct stat st {};
+  if (::stat(final_path.c_str(), &st) == 0) {
+    if (static_cast<std::size_t>(st.st_size) != npy_bytes.size())
+      throw format_error(ErrorSite{final_path.string(), "", ""},
+                         "existing blob has " + std::to_string(st.st_size) + " bytes, its content needs " +
+                             std::to_string(npy_bytes.size()) + " (corrupt store; not overwriting)");
+    return ref;  // already stored (content addressing: same name, same bytes)
+  }
+  const std::filesystem::path shard = final_path.parent_path();
+  detail::make_dirs(shard);
+  const std::filesystem::path tmp = shard / (".tmp-" + ref.sha256.substr(0, 8) + "-" + detail::unique_suffix());
+  detail::write_new_file(tmp, npy_bytes, options_.durable);
+  const int rc = ::link(tmp.c_str(), final_path.c_str());
+  const int e = errno;
+  ::unlink(tmp.c_str());
+  if (rc != 0 && e != EEXIST) detail::throw_io(final_path, "cannot link blob into place", e);
+  if (rc == 0 && options_.durable) detail::fsync_dir(shard);
+  return ref;
+}
+
+FAILBANK_DECL NpyArray BlobStore::get(const BlobRef& ref) const {
+  if (!is_lower_hex(ref.sha256, 64) || ref.path != relative_path(ref.sha256))
+    throw format_error(ErrorSite{(dir_ / ref.path).string(), "", keys::sha256}, "malformed blob reference");
+  const std::filesystem::path p = dir_ / ref.path;
+  const std::string bytes = detail::read_file(p);
+  const ErrorSite site{p.string(), "", ""};
+  if (!detail::nbytes_matches(ref.nbytes, bytes))
+    throw format_error(ErrorSite{p.string(), "", keys::nbytes},
+                       "reference nbytes " + std::to_string(ref.nbytes) + " is neither the blob's data bytes (" +
+                           std::to_string(detail::npy_data_bytes(bytes).value_or(0)) + ") nor its file size (" +
+                           std::to_string(bytes.size()) + ")");
+  if (sha256_hex(bytes) != ref.sha256) throw format_error(site, "blob fails its sha256 check");
+  return npy_decode(bytes, site);
+}
+#endif
 
 }  // namespace failbank::records

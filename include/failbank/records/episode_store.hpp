@@ -68,9 +68,14 @@ inline std::string utc_now_iso() { return detail::utc_now_iso(); }
 /// A fresh episode id for a new episode of run `label`: sha256("{label}|{pid}|{utc now}")[:24],
 /// as the release does (§3.1). Two calls in one process differ by their microsecond timestamps;
 /// for ids that must not depend on the clock, use episode_id(label, pid, any string).
-inline std::string new_episode_id(std::string_view label) {
+FAILBANK_DECL std::string new_episode_id(std::string_view label)
+#if FAILBANK_DEFINITIONS
+{
   return episode_id(label, static_cast<long>(::getpid()), detail::utc_now_iso());
 }
+#else
+;
+#endif
 
 inline constexpr const char* kEpisodeManifestFile = "episode.json";
 inline constexpr const char* kCompleteFile = "COMPLETE";
@@ -110,22 +115,7 @@ struct EpisodeWriterOptions {
 class EpisodeWriter {
  public:
   /// `header.episode_id` must be 24 lowercase hex characters (it names the shard and directory).
-  EpisodeWriter(std::filesystem::path root, EpisodeRaw header, EpisodeWriterOptions options = {})
-      : layout_{std::move(root)}, header_(std::move(header)), options_(options) {
-    if (!is_lower_hex(header_.episode_id, 24))
-      throw invalid_argument(ErrorSite{"", header_.episode_id, keys::episode_id}, "episode_id must be 24 lowercase hex characters");
-    dir_ = layout_.partial_dir(header_.episode_id);
-    if (std::filesystem::exists(layout_.episode_dir(header_.episode_id)))
-      throw invalid_argument(ErrorSite{layout_.episode_dir(header_.episode_id).string(), header_.episode_id, ""},
-                             "an episode with this id is already committed");
-    std::error_code ec;
-    std::filesystem::remove_all(dir_, ec);  // a stale partial of a crashed writer with this id
-    detail::make_dirs(dir_);
-    const std::filesystem::path steps = dir_ / header_.steps_file;
-    fd_ = ::open(steps.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
-    if (fd_ < 0) detail::throw_io(steps, "cannot create", errno);
-    buffer_.reserve(kFlushBytes + (64u << 10));  // never regrown: appends stay copies, not reallocations
-  }
+  FAILBANK_DECL EpisodeWriter(std::filesystem::path root, EpisodeRaw header, EpisodeWriterOptions options = {});
 
   EpisodeWriter(const EpisodeWriter&) = delete;
   EpisodeWriter& operator=(const EpisodeWriter&) = delete;
@@ -144,19 +134,7 @@ class EpisodeWriter {
 
   /// Append one step (serialised canonically, one line). Throws invalid_argument on NaN/Inf or a
   /// step of another episode; io_error if the disk refuses.
-  void append(const RawStep& step) {
-    if (committed_) throw invalid_argument("EpisodeWriter::append after commit");
-    if (step.episode_id != header_.episode_id)
-      throw invalid_argument(ErrorSite{"", "row " + std::to_string(steps_), keys::episode_id},
-                             "step belongs to episode '" + step.episode_id + "', writer is for '" + header_.episode_id + "'");
-    // Into a scratch line first: a NaN throws midway and must not leave half a line behind.
-    line_.clear();
-    append_raw_step_json(line_, step);  // = canonical_json(to_json_value(step)), without the tree
-    buffer_ += line_;
-    buffer_ += '\n';
-    ++steps_;
-    if (buffer_.size() >= kFlushBytes) flush();
-  }
+  FAILBANK_DECL void append(const RawStep& step);
 
   /// Append an already-serialised canonical line (without '\n'); for tools that copy stores.
   void append_line(std::string_view canonical_line) {
@@ -215,6 +193,39 @@ class EpisodeWriter {
   bool committed_ = false;
   bool indexed_ = false;
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL EpisodeWriter::EpisodeWriter(std::filesystem::path root, EpisodeRaw header, EpisodeWriterOptions options)
+    : layout_{std::move(root)}, header_(std::move(header)), options_(options) {
+  if (!is_lower_hex(header_.episode_id, 24))
+    throw invalid_argument(ErrorSite{"", header_.episode_id, keys::episode_id}, "episode_id must be 24 lowercase hex characters");
+  dir_ = layout_.partial_dir(header_.episode_id);
+  if (std::filesystem::exists(layout_.episode_dir(header_.episode_id)))
+    throw invalid_argument(ErrorSite{layout_.episode_dir(header_.episode_id).string(), header_.episode_id, ""},
+                           "an episode with this id is already committed");
+  std::error_code ec;
+  std::filesystem::remove_all(dir_, ec);  // a stale partial of a crashed writer with this id
+  detail::make_dirs(dir_);
+  const std::filesystem::path steps = dir_ / header_.steps_file;
+  fd_ = ::open(steps.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  if (fd_ < 0) detail::throw_io(steps, "cannot create", errno);
+  buffer_.reserve(kFlushBytes + (64u << 10));  // never regrown: appends stay copies, not reallocations
+}
+
+FAILBANK_DECL void EpisodeWriter::append(const RawStep& step) {
+  if (committed_) throw invalid_argument("EpisodeWriter::append after commit");
+  if (step.episode_id != header_.episode_id)
+    throw invalid_argument(ErrorSite{"", "row " + std::to_string(steps_), keys::episode_id},
+                           "step belongs to episode '" + step.episode_id + "', writer is for '" + header_.episode_id + "'");
+  // Into a scratch line first: a NaN throws midway and must not leave half a line behind.
+  line_.clear();
+  append_raw_step_json(line_, step);  // = canonical_json(to_json_value(step)), without the tree
+  buffer_ += line_;
+  buffer_ += '\n';
+  ++steps_;
+  if (buffer_.size() >= kFlushBytes) flush();
+}
+#endif
 
 #if FAILBANK_DEFINITIONS
 FAILBANK_DECL std::filesystem::path EpisodeWriter::commit(std::optional<Json> inline_result) {

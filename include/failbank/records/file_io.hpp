@@ -19,6 +19,7 @@
 #include <string_view>
 #include <thread>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 
 namespace failbank::records::detail {
@@ -32,7 +33,9 @@ inline std::string errno_text(int e) { return std::strerror(e); }
 }
 
 /// Read a whole file. Throws io_error naming the path.
-inline std::string read_file(const fs::path& p) {
+FAILBANK_DECL std::string read_file(const fs::path& p)
+#if FAILBANK_DEFINITIONS
+{
   const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
   if (fd < 0) throw_io(p, "cannot open for reading", errno);
   std::string out;
@@ -53,6 +56,9 @@ inline std::string read_file(const fs::path& p) {
   ::close(fd);
   return out;
 }
+#else
+;
+#endif
 
 /// A growable byte buffer whose growth does not zero-fill (std::string::resize would write every
 /// byte once more before read(2) overwrites it). Reused across files by the store reader, so a
@@ -88,7 +94,9 @@ class ByteBuffer {
 /// Read a whole file into `out` (replacing its contents) with one read(2) per call in the common
 /// case: the size comes from fstat and the loop only continues if the file turns out longer.
 /// Throws io_error naming the path.
-inline void read_file_into(const fs::path& p, ByteBuffer& out) {
+FAILBANK_DECL void read_file_into(const fs::path& p, ByteBuffer& out)
+#if FAILBANK_DEFINITIONS
+{
   const int fd = ::open(p.c_str(), O_RDONLY | O_CLOEXEC);
   if (fd < 0) throw_io(p, "cannot open for reading", errno);
   struct stat st {};
@@ -110,8 +118,13 @@ inline void read_file_into(const fs::path& p, ByteBuffer& out) {
   }
   ::close(fd);
 }
+#else
+;
+#endif
 
-inline void write_all(int fd, std::string_view bytes, const fs::path& p) {
+FAILBANK_DECL void write_all(int fd, std::string_view bytes, const fs::path& p)
+#if FAILBANK_DEFINITIONS
+{
   const char* d = bytes.data();
   std::size_t left = bytes.size();
   while (left > 0) {
@@ -124,6 +137,9 @@ inline void write_all(int fd, std::string_view bytes, const fs::path& p) {
     left -= static_cast<std::size_t>(n);
   }
 }
+#else
+;
+#endif
 
 /// Disk blocks reserved ahead of a file written front to back (fallocate with
 /// FALLOC_FL_KEEP_SIZE: the length stays that of the bytes written). ext4's delayed allocation
@@ -182,7 +198,9 @@ inline void fsync_dir(const fs::path& dir) {
 
 /// A name suffix unique across processes and threads: pid, a hash of the thread id, a process-wide
 /// counter and the clock.
-inline std::string unique_suffix() {
+FAILBANK_DECL std::string unique_suffix()
+#if FAILBANK_DEFINITIONS
+{
   static std::atomic<std::uint64_t> counter{0};
   const auto tid = std::hash<std::thread::id>{}(std::this_thread::get_id());
   timespec ts{};
@@ -190,11 +208,16 @@ inline std::string unique_suffix() {
   return std::to_string(::getpid()) + "-" + std::to_string(tid % 1000000007ULL) + "-" +
          std::to_string(counter.fetch_add(1)) + "-" + std::to_string(ts.tv_nsec);
 }
+#else
+;
+#endif
 
 /// Create `p` exclusively and write `bytes` (fsync'd if `durable`). Fails if `p` exists. On any
 /// failure after the create, `p` is removed again: O_EXCL made it ours, and a half-written file
 /// must neither pass for a finished one nor (as a temp file) be left behind.
-inline void write_new_file(const fs::path& p, std::string_view bytes, bool durable) {
+FAILBANK_DECL void write_new_file(const fs::path& p, std::string_view bytes, bool durable)
+#if FAILBANK_DEFINITIONS
+{
   const int fd = ::open(p.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
   if (fd < 0) throw_io(p, "cannot create", errno);
   try {
@@ -211,9 +234,14 @@ inline void write_new_file(const fs::path& p, std::string_view bytes, bool durab
     throw_io(p, "close failed", e);
   }
 }
+#else
+;
+#endif
 
 /// Atomically replace `p` with `bytes`: write a temp file beside it, fsync, rename, fsync the dir.
-inline void atomic_write_file(const fs::path& p, std::string_view bytes, bool durable = true) {
+FAILBANK_DECL void atomic_write_file(const fs::path& p, std::string_view bytes, bool durable = true)
+#if FAILBANK_DEFINITIONS
+{
   std::string name(1, '.');  // appends, not operator+: GCC 12 -Wrestrict false positive
   name += p.filename().string();
   name += ".tmp-";
@@ -232,6 +260,9 @@ inline void atomic_write_file(const fs::path& p, std::string_view bytes, bool du
   }
   if (durable) fsync_dir(p.parent_path().empty() ? fs::path(".") : p.parent_path());
 }
+#else
+;
+#endif
 
 inline void make_dirs(const fs::path& p) {
   std::error_code ec;
@@ -240,7 +271,9 @@ inline void make_dirs(const fs::path& p) {
 }
 
 /// ISO-8601 UTC time with microseconds, as Python's datetime.now(timezone.utc).isoformat().
-inline std::string utc_now_iso() {
+FAILBANK_DECL std::string utc_now_iso()
+#if FAILBANK_DEFINITIONS
+{
   timespec ts{};
   ::clock_gettime(CLOCK_REALTIME, &ts);
   std::tm tm{};
@@ -251,5 +284,8 @@ inline std::string utc_now_iso() {
   std::snprintf(us, sizeof(us), ".%06ld+00:00", static_cast<long>(ts.tv_nsec / 1000));
   return std::string(buf) + us;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::records::detail

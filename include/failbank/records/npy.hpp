@@ -148,7 +148,9 @@ std::vector<T> npy_values(const NpyArray& a, const ErrorSite& site = {}) {
 
 namespace detail {
 /// Parse the Python-literal header dict of a .npy file (only what np.save writes).
-inline void parse_npy_header(std::string_view h, NpyArray& a, const ErrorSite& site) {
+FAILBANK_DECL void parse_npy_header(std::string_view h, NpyArray& a, const ErrorSite& site)
+#if FAILBANK_DEFINITIONS
+{
   auto fail = [&](const std::string& what) -> void { throw format_error(site, "npy header: " + what); };
   auto find_value = [&](std::string_view key) -> std::size_t {
     std::string k1(1, '\'');  // built by appends: GCC 12 warns falsely (-Wrestrict) on "'" + std::string
@@ -206,11 +208,16 @@ inline void parse_npy_header(std::string_view h, NpyArray& a, const ErrorSite& s
     }
   }
 }
+#else
+;
+#endif
 }  // namespace detail
 
 /// Parse .npy bytes (format 1.0, 2.0 or 3.0, C order, plain dtypes). Throws format_error naming
 /// `site` on anything else, including a data size that does not match dtype × shape.
-inline NpyArray npy_decode(std::string_view bytes, const ErrorSite& site = {}) {
+FAILBANK_DECL NpyArray npy_decode(std::string_view bytes, const ErrorSite& site = {})
+#if FAILBANK_DEFINITIONS
+{
   if (bytes.size() < 10 || bytes.substr(0, 6) != detail::kNpyMagic) throw format_error(site, "npy: bad magic (not a .npy file)");
   const auto major = static_cast<unsigned char>(bytes[6]);
   std::size_t header_len = 0;
@@ -242,5 +249,8 @@ inline NpyArray npy_decode(std::string_view bytes, const ErrorSite& site = {}) {
   a.data = std::string(bytes.substr(prefix + header_len));
   return a;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::records

@@ -13,6 +13,7 @@
 #include <string>
 #include <string_view>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 
 namespace failbank::records {
@@ -121,7 +122,9 @@ inline std::string record_id(std::string_view episode_id, std::size_t row) {
 }
 
 /// episode_id = sha256("{label}|{pid}|{utc_now}")[:24] (§3.1): random per run in the release.
-inline std::string episode_id(std::string_view label, long pid, std::string_view utc_now) {
+FAILBANK_DECL std::string episode_id(std::string_view label, long pid, std::string_view utc_now)
+#if FAILBANK_DEFINITIONS
+{
   std::string key(label);
   key += '|';
   key += std::to_string(pid);
@@ -129,6 +132,9 @@ inline std::string episode_id(std::string_view label, long pid, std::string_view
   key.append(utc_now);
   return sha256_hex(key).substr(0, 24);
 }
+#else
+;
+#endif
 
 /// True iff `s` is `n` lowercase hex characters (the form every id and digest here has).
 inline bool is_lower_hex(std::string_view s, std::size_t n) {

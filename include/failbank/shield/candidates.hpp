@@ -9,6 +9,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/types.hpp"
 #include "failbank/shield/cbf_config.hpp"
 
@@ -43,7 +44,9 @@ struct Candidate {
   nlohmann::json parameters = nlohmann::json::object();
 };
 
-inline nlohmann::json candidate_parameters(const CandidateSpec& spec) {
+FAILBANK_DECL nlohmann::json candidate_parameters(const CandidateSpec& spec)
+#if FAILBANK_DEFINITIONS
+{
   if (spec.kind == CandidateKind::identity) return {{"oracle_radius", spec.config.obstacle_radius}};
   return {{"alpha", spec.config.alpha},
           {"max_translation", spec.config.max_translation},
@@ -51,11 +54,16 @@ inline nlohmann::json candidate_parameters(const CandidateSpec& spec) {
           {"oracle_radius", spec.config.obstacle_radius},
           {"margin", spec.config.margin}};
 }
+#else
+;
+#endif
 
 /// The five candidates of §2.6, derived from the formal config (defaults: the release's table):
 /// nominal; late_margin (formal); late_min (margin 0); late_soft (α 1, margin 0);
 /// eef_wide (eef radius 0.06, margin 0).
-inline std::vector<CandidateSpec> default_candidates(const CbfConfig& formal = {}) {
+FAILBANK_DECL std::vector<CandidateSpec> default_candidates(const CbfConfig& formal = {})
+#if FAILBANK_DEFINITIONS
+{
   CbfConfig late_min = formal;
   late_min.margin = 0.0;
   CbfConfig late_soft = late_min;
@@ -68,5 +76,8 @@ inline std::vector<CandidateSpec> default_candidates(const CbfConfig& formal = {
           {"late_soft", CandidateKind::shadow, late_soft},
           {"eef_wide", CandidateKind::shadow, eef_wide}};
 }
+#else
+;
+#endif
 
 }  // namespace failbank::shield

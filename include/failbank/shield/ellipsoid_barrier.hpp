@@ -10,6 +10,7 @@
 
 #include <Eigen/Cholesky>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/shield/barrier.hpp"
 #include "failbank/shield/cbf_config.hpp"
 
@@ -23,26 +24,7 @@ struct EllipsoidQuadraticBarrier {
 
   /// From an explicit shape matrix P. Throws invalid_argument (naming `where` and field "shape")
   /// unless P is finite, symmetric to 1e-9 relative and positive definite.
-  static EllipsoidQuadraticBarrier from_shape(const Vec3& c, const Mat3& p, const ErrorSite& where = {}) {
-    auto fail = [&](const char* field, const char* what) {
-      ErrorSite site = where;
-      site.field = site.field.empty() ? field : site.field + "." + field;
-      failbank::detail::throw_invalid(site, what);
-    };
-    if (!all_finite(c)) fail("center", "must be finite");
-    if (!p.allFinite()) fail("shape", "must be finite");
-    const double magnitude = p.cwiseAbs().maxCoeff();
-    if (!(magnitude > 0.0) || !((p - p.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * magnitude))
-      fail("shape", "must be symmetric and non-zero");
-    const Mat3 sym = 0.5 * (p + p.transpose());
-    const Eigen::LLT<Mat3> llt(sym);
-    // A Cholesky factor exists for positive definite P; also refuse P that is PD only in rounding.
-    if (llt.info() != Eigen::Success || !(llt.matrixL().toDenseMatrix().diagonal().minCoeff() > 1e-9 * std::sqrt(magnitude)))
-      fail("shape", "must be positive definite");
-    Mat3 inv = llt.solve(Mat3::Identity());
-    inv = 0.5 * (inv + inv.transpose());
-    return {c, inv};
-  }
+  FAILBANK_DECL static EllipsoidQuadraticBarrier from_shape(const Vec3& c, const Mat3& p, const ErrorSite& where = {});
 
   /// The barrier of `obstacle` inflated by r_eef + m under `cfg` (see the header comment).
   static EllipsoidQuadraticBarrier make(const Ellipsoid& obstacle, const CbfConfig& cfg) {
@@ -59,6 +41,29 @@ struct EllipsoidQuadraticBarrier {
     return {d.dot(w) - 1.0, 2.0 * w};
   }
 };
+
+#if FAILBANK_DEFINITIONS
+FAILBANK_DECL EllipsoidQuadraticBarrier EllipsoidQuadraticBarrier::from_shape(const Vec3& c, const Mat3& p, const ErrorSite& where) {
+  auto fail = [&](const char* field, const char* what) {
+    ErrorSite site = where;
+    site.field = site.field.empty() ? field : site.field + "." + field;
+    failbank::detail::throw_invalid(site, what);
+  };
+  if (!all_finite(c)) fail("center", "must be finite");
+  if (!p.allFinite()) fail("shape", "must be finite");
+  const double magnitude = p.cwiseAbs().maxCoeff();
+  if (!(magnitude > 0.0) || !((p - p.transpose()).cwiseAbs().maxCoeff() <= 1e-9 * magnitude))
+    fail("shape", "must be symmetric and non-zero");
+  const Mat3 sym = 0.5 * (p + p.transpose());
+  const Eigen::LLT<Mat3> llt(sym);
+  // A Cholesky factor exists for positive definite P; also refuse P that is PD only in rounding.
+  if (llt.info() != Eigen::Success || !(llt.matrixL().toDenseMatrix().diagonal().minCoeff() > 1e-9 * std::sqrt(magnitude)))
+    fail("shape", "must be positive definite");
+  Mat3 inv = llt.solve(Mat3::Identity());
+  inv = 0.5 * (inv + inv.transpose());
+  return {c, inv};
+}
+#endif
 
 static_assert(Barrier<EllipsoidQuadraticBarrier>);
 

@@ -13,6 +13,7 @@
 #include <cmath>
 #include <cstddef>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/core/types.hpp"
@@ -49,18 +50,28 @@ void fill_normal(Eigen::MatrixBase<Derived>& m, Rng& rng) {
 }
 
 /// x_τ = τ·ε + (1 − τ)·a per row, with τ one value per row.
-inline void make_xt(const FlowMatrix& actions, const FlowMatrix& noise, const Eigen::VectorXd& tau,
-                    FlowMatrix& xt) {
+FAILBANK_DECL void make_xt(const FlowMatrix& actions, const FlowMatrix& noise, const Eigen::VectorXd& tau,
+                           FlowMatrix& xt)
+#if FAILBANK_DEFINITIONS
+{
   xt.resize(actions.rows(), actions.cols());
   for (Eigen::Index b = 0; b < actions.rows(); ++b)
     xt.row(b) = tau[b] * noise.row(b) + (1.0 - tau[b]) * actions.row(b);
 }
+#else
+;
+#endif
 
 /// Target velocity u = ε − a.
-inline void flow_target(const FlowMatrix& actions, const FlowMatrix& noise, FlowMatrix& u) {
+FAILBANK_DECL void flow_target(const FlowMatrix& actions, const FlowMatrix& noise, FlowMatrix& u)
+#if FAILBANK_DEFINITIONS
+{
   u.resize(actions.rows(), actions.cols());
   u.noalias() = noise - actions;
 }
+#else
+;
+#endif
 
 /// Number of dims the per-(b,h) mean divides by.
 inline Eigen::Index counted_dims(Eigen::Index model_dim, PaddedDims mode) {
@@ -68,8 +79,10 @@ inline Eigen::Index counted_dims(Eigen::Index model_dim, PaddedDims mode) {
 }
 
 /// ℓ[b,h] = mean over the counted action dims of (v − u)²; `losses` becomes B × H.
-inline void per_step_losses(const FlowMatrix& v, const FlowMatrix& u, Eigen::Index horizon,
-                            Eigen::Index model_dim, PaddedDims mode, Eigen::MatrixXd& losses) {
+FAILBANK_DECL void per_step_losses(const FlowMatrix& v, const FlowMatrix& u, Eigen::Index horizon,
+                                   Eigen::Index model_dim, PaddedDims mode, Eigen::MatrixXd& losses)
+#if FAILBANK_DEFINITIONS
+{
   if (v.cols() != horizon * model_dim || u.cols() != v.cols() || u.rows() != v.rows())
     throw dimension_error("per_step_losses: v and u must both be B x (H*D)");
   const Eigen::Index dc = counted_dims(model_dim, mode);
@@ -79,10 +92,15 @@ inline void per_step_losses(const FlowMatrix& v, const FlowMatrix& u, Eigen::Ind
       losses(b, h) = (v.row(b).segment(h * model_dim, dc) - u.row(b).segment(h * model_dim, dc)).squaredNorm() /
                      static_cast<double>(dc);
 }
+#else
+;
+#endif
 
 /// dL/dv for L = Σ c[b,h]·ℓ[b,h]: c[b,h]·2(v − u)/D_counted on the counted dims, 0 elsewhere.
-inline void velocity_gradient(const FlowMatrix& v, const FlowMatrix& u, const Eigen::MatrixXd& coeff,
-                              Eigen::Index model_dim, PaddedDims mode, FlowMatrix& dv) {
+FAILBANK_DECL void velocity_gradient(const FlowMatrix& v, const FlowMatrix& u, const Eigen::MatrixXd& coeff,
+                                     Eigen::Index model_dim, PaddedDims mode, FlowMatrix& dv)
+#if FAILBANK_DEFINITIONS
+{
   const Eigen::Index horizon = coeff.cols();
   const Eigen::Index dc = counted_dims(model_dim, mode);
   dv.resize(v.rows(), v.cols());
@@ -96,6 +114,9 @@ inline void velocity_gradient(const FlowMatrix& v, const FlowMatrix& u, const Ei
           (f * c) * (v.row(b).segment(h * model_dim, dc) - u.row(b).segment(h * model_dim, dc));
     }
 }
+#else
+;
+#endif
 
 /// Euler integration of dx/dτ = v(x, τ) from τ = 1 (x = noise) to τ = 0 in `num_steps` steps:
 /// x ← x + dt·v(x, τ_i), τ_i = 1 + i·dt, dt = −1/num_steps (openpi's loop runs while τ ≥ −dt/2,

@@ -137,8 +137,10 @@ struct GuardPoint {
 };
 
 /// Compare a candidate with the reference (paper Eq. 6).
-inline GuardPoint compare_to_reference(const GuardEvaluation& cand, const GuardEvaluation& ref, const GuardConfig& cfg,
-                                       int step) {
+FAILBANK_DECL GuardPoint compare_to_reference(const GuardEvaluation& cand, const GuardEvaluation& ref, const GuardConfig& cfg,
+                                              int step)
+#if FAILBANK_DEFINITIONS
+{
   if (cand.first_actions.rows() != ref.first_actions.rows() || cand.first_actions.cols() != ref.first_actions.cols())
     throw dimension_error("compare_to_reference: candidate and reference were evaluated on different batches");
   GuardPoint p;
@@ -151,6 +153,9 @@ inline GuardPoint compare_to_reference(const GuardEvaluation& cand, const GuardE
   p.accepted = p.finite && p.flow_ratio <= cfg.flow_ratio_limit && p.drift <= cfg.drift_limit;
   return p;
 }
+#else
+;
+#endif
 
 /// The run's bookkeeping over validation points (§6.6).
 class GuardState {

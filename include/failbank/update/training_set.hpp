@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/types.hpp"
 
@@ -26,13 +27,18 @@ using TrainingSet = std::vector<TrainingExample<Observation>>;
 
 /// §6.1 make_training_chunk: the nominal chunk (H × 7) padded to D, with chunk[0] replaced by the
 /// teacher/anchor target when the record is triggered; chunk[1:] stay nominal.
-inline PaddedChunk make_training_chunk(const ActionChunk& nominal, const Action& teacher_target, bool triggered,
-                                       Eigen::Index model_dim) {
+FAILBANK_DECL PaddedChunk make_training_chunk(const ActionChunk& nominal, const Action& teacher_target, bool triggered,
+                                              Eigen::Index model_dim)
+#if FAILBANK_DEFINITIONS
+{
   if (nominal.rows() < 1) throw dimension_error(ErrorSite{"", "", "nominal_chunk"}, "chunk has no rows");
   PaddedChunk out = padded(nominal, model_dim);
   if (triggered) out.row(0).head<kActionDim>() = teacher_target.transpose();
   return out;
 }
+#else
+;
+#endif
 
 /// §6.1 record_weight: η for a triggered record, λ_q for a quiet one, otherwise 0.
 inline double record_weight(bool triggered, double eta, bool quiet, double quiet_weight) {

@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "failbank/bank/batch_sampler.hpp"
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/concepts.hpp"
 #include "failbank/core/error.hpp"
 #include "failbank/core/rng.hpp"
@@ -62,9 +63,14 @@ struct UpdateResult {
 /// Write metrics JSON atomically (temp file + rename), pretty-printed with sorted keys. The release
 /// names it metrics.json when accepted and metrics_rejected.json otherwise (§6.5); `metrics_file_name`
 /// gives that name.
-inline void write_metrics(const std::filesystem::path& path, const nlohmann::json& metrics) {
+FAILBANK_DECL void write_metrics(const std::filesystem::path& path, const nlohmann::json& metrics)
+#if FAILBANK_DEFINITIONS
+{
   detail::write_file_atomic(path, metrics.dump(2) + "\n");
 }
+#else
+;
+#endif
 inline const char* metrics_file_name(bool accepted) { return accepted ? "metrics.json" : "metrics_rejected.json"; }
 
 namespace detail {
@@ -169,3 +175,15 @@ UpdateResult<P> update(const P& base, const TrainingSet<typename P::Observation>
 }
 
 }  // namespace failbank::update
+
+#if defined(FAILBANK_SEPARATE_COMPILATION)
+// The bundled policy's update, compiled once in failbank/src.hpp's unit (core/compilation.hpp). Only
+// in separate mode: a header-only program that adapts its own policy does not need this header.
+#include "failbank/policy/mlp_flow_policy.hpp"
+
+namespace failbank::update {
+FAILBANK_EXTERN_TEMPLATE(UpdateResult<policy::MlpFlowPolicy> update<policy::MlpFlowPolicy>(
+    const policy::MlpFlowPolicy&, const TrainingSet<policy::MlpFlowPolicy::Observation>&,
+    const TrainingSet<policy::MlpFlowPolicy::Observation>&, const UpdateRecipe&, Rng&));
+}  // namespace failbank::update
+#endif

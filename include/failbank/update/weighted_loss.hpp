@@ -19,6 +19,7 @@
 #include <cstddef>
 #include <span>
 
+#include "failbank/core/compilation.hpp"
 #include "failbank/core/error.hpp"
 
 namespace failbank::update {
@@ -52,9 +53,11 @@ inline double bank_denominator(std::span<const double> bank_weights, int k, Eige
 
 /// L and c[b,h] = ∂L/∂ℓ[b,h]. `losses` is B × H, `weights` has B entries (m_b = [w_b > 0]).
 /// `bank_denom` is only read for Normaliser::bank (from `bank_denominator`).
-inline double weighted_first_k_loss(const Eigen::MatrixXd& losses, std::span<const double> weights,
-                                    const WeightedLossConfig& cfg, double bank_denom,
-                                    Eigen::MatrixXd* coeff = nullptr) {
+FAILBANK_DECL double weighted_first_k_loss(const Eigen::MatrixXd& losses, std::span<const double> weights,
+                                           const WeightedLossConfig& cfg, double bank_denom,
+                                           Eigen::MatrixXd* coeff = nullptr)
+#if FAILBANK_DEFINITIONS
+{
   const Eigen::Index batch = losses.rows();
   const Eigen::Index horizon = losses.cols();
   if (static_cast<Eigen::Index>(weights.size()) != batch)
@@ -85,5 +88,8 @@ inline double weighted_first_k_loss(const Eigen::MatrixXd& losses, std::span<con
   }
   return num / denom;
 }
+#else
+;
+#endif
 
 }  // namespace failbank::update
