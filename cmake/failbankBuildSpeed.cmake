@@ -130,14 +130,17 @@ function(_failbank_src_target kind out)
   set(${out} ${_t} PARENT_SCOPE)
 endfunction()
 
-# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE] [HEADER_ONLY]):
+# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE] [HEADER_ONLY]
+#                     [NO_PCH]):
 # warnings, optimisation level and the kind's precompiled header for one of our own targets;
 # programs (unless HEADER_ONLY), and tests marked SEPARATE, are compiled with
 # FAILBANK_SEPARATE_COMPILATION against their kind's unit. HEADER_ONLY is for a program that is
 # built alone (the README's demo command): make builds a target's dependencies before it, so the
-# shared unit would be compiled first, in series, instead of beside the rest of the build.
+# shared unit would be compiled first, in series, instead of beside the rest of the build. NO_PCH
+# is for a support library such a program links (examples/cli.cpp): reusing the PCH would order
+# it after the PCH, so it could not be compiled beside it.
 function(failbank_own_target target kind)
-  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE;HEADER_ONLY" "" "" ${ARGN})
+  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE;HEADER_ONLY;NO_PCH" "" "" ${ARGN})
   _failbank_apply_flags(${target} ${kind})
   if(FAILBANK_SEPARATE_OWN AND NOT ARG_HEADER_ONLY AND (kind STREQUAL "program" OR ARG_SEPARATE))
     _failbank_src_target(${kind} _src)
@@ -152,7 +155,7 @@ function(failbank_own_target target kind)
   get_target_property(_opts ${target} COMPILE_OPTIONS)
   # A target with its own -m flags (e.g. -march=native) cannot use the shared PCH, nor one with
   # another optimisation level than the PCH's (GCC refuses a PCH whose __OPTIMIZE__ differs).
-  if(FAILBANK_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=" AND NOT _light_opt)
+  if(FAILBANK_PCH AND NOT ARG_NO_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=" AND NOT _light_opt)
     _failbank_pch_target(${kind} _pch)
     target_precompile_headers(${target} REUSE_FROM ${_pch})
   endif()

@@ -16,8 +16,7 @@
 #include <iostream>
 #include <string>
 
-#include <CLI/CLI.hpp>
-
+#include "cli.hpp"
 #include "failbank/eval/report.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/envs/arena/loop/arena_eval.hpp"
@@ -25,13 +24,15 @@
 #include "failbank/loop/loop.hpp"
 #include "support.hpp"
 
+namespace cli = failbank::examples::cli;
+
 using namespace failbank;
 using namespace failbank::examples::support;
 namespace fs = std::filesystem;
 
 namespace {
 int run(int argc, char** argv) {
-  CLI::App app{"FailBank on the arena: the loop and the paper's evaluation (reduced by default)"};
+  cli::App app{"FailBank on the arena: the loop and the paper's evaluation (reduced by default)"};
   bool full = false;
   fs::path out = "failbank_demo";
   fs::path cache = "failbank_cache";
@@ -41,13 +42,13 @@ int run(int argc, char** argv) {
   app.add_flag("--full", full, "run the whole protocol of the paper (hours)");
   app.add_option("--out", out, "results directory");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
-  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection noise, update and evaluation");
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
-  app.add_option("--rounds", rounds, "override: loop rounds")->check(CLI::PositiveNumber);
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
-  CLI11_PARSE(app, argc, argv);
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(cli::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(cli::PositiveNumber);
+  app.add_option("--rounds", rounds, "override: loop rounds")->check(cli::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(cli::PositiveNumber);
+  FAILBANK_CLI_PARSE(app, argc, argv);
 
   const Stopwatch since;
   absolute_dirs(out, cache);

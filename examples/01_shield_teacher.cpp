@@ -3,15 +3,17 @@
 // correction (z_t). Nothing is executed here: in observe-only collection the env runs the nominal.
 #include <failbank/shield/teacher.hpp>  // what it uses: a third of the umbrella header's compile time
 
-#include <CLI/CLI.hpp>
-
 #include <cstdio>
+
+#include "cli.hpp"
+
+namespace cli = failbank::examples::cli;
 
 int main(int argc, char** argv) {
   using namespace failbank;
-  CLI::App app{"01: one observe-only CBF teacher proposal for a nominal action heading into two obstacles "
+  cli::App app{"01: one observe-only CBF teacher proposal for a nominal action heading into two obstacles "
                "(exit 0 iff the teacher triggers)"};
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   shield::PaperCbfTeacher teacher;  // ellipsoid barrier (paper) + exact joint QP
   shield::TeacherContext ctx;
   ctx.eef_position = Vec3(0.35, 0.00, 0.20);  // m

@@ -3,22 +3,23 @@
 // VLA-Arena's metrics (aegis-arena-openpi.md §B.7): SR = successes / episodes, CC = mean
 // cumulative cost over all episodes; "init" counts episodes whose first counted step already cost
 // something (CC_init).
-#include <CLI/CLI.hpp>
-
 #include <cstdio>
 
+#include "cli.hpp"
 #include "failbank/envs/arena/arena.hpp"
 #include "failbank/envs/arena/expert.hpp"
 
+namespace cli = failbank::examples::cli;
+
 int main(int argc, char** argv) {
   using namespace failbank;
-  CLI::App app{"05: the arena's scripted expert, SR / CC per task at one level"};
+  cli::App app{"05: the arena's scripted expert, SR / CC per task at one level"};
   app.option_defaults()->always_capture_default();  // --help shows every default
   int level = 0;
   int offsets = arena::kOffsetsPerTask;
-  app.add_option("--level", level, "arena level (L0 no obstacles, L1, L2)")->check(CLI::Range(0, arena::kNumLevels - 1));
-  app.add_option("--offsets", offsets, "initial states per task (the suite has 50)")->check(CLI::Range(1, arena::kOffsetsPerTask));
-  CLI11_PARSE(app, argc, argv);
+  app.add_option("--level", level, "arena level (L0 no obstacles, L1, L2)")->check(cli::Range(0, arena::kNumLevels - 1));
+  app.add_option("--offsets", offsets, "initial states per task (the suite has 50)")->check(cli::Range(1, arena::kOffsetsPerTask));
+  FAILBANK_CLI_PARSE(app, argc, argv);
   std::printf("level L%d, %d offsets per task, scripted expert (obstacle-blind)\n", level, offsets);
   for (int task = 0; task < arena::kNumTasks; ++task) {
     arena::Arena env(task, level);

@@ -8,31 +8,32 @@
 //                                              is missing or failed (collect/slice.hpp)
 // By default every blob and episode is fsynced (crash-safe, fsync-bound); --no-durable is for
 // throwaway runs.
-#include <CLI/CLI.hpp>
-
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
 
+#include "cli.hpp"
 #include "failbank/collect/runner.hpp"
 #include "failbank/collect/slice.hpp"
 #include "failbank/envs/arena/collect.hpp"
 #include "failbank/shield/teacher.hpp"
 
+namespace cli = failbank::examples::cli;
+
 int main(int argc, char** argv) {
   using namespace failbank;
-  CLI::App app{"06: observe-only Stage 1 collection on arena L1 into an episode store (<out>/store, <out>/cells)"};
+  cli::App app{"06: observe-only Stage 1 collection on arena L1 into an episode store (<out>/store, <out>/cells)"};
   app.option_defaults()->always_capture_default();  // --help shows every default
   std::filesystem::path out;
   int offsets = 10, threads = 2;
   std::string execute = "nominal";
   bool durable = true;
   app.add_option("--out", out, "output directory (the store and the cell results go under it)")->required();
-  app.add_option("--offsets", offsets, "L1 initial states per task")->check(CLI::Range(1, arena::kOffsetsPerTask));
-  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--offsets", offsets, "L1 initial states per task")->check(cli::Range(1, arena::kOffsetsPerTask));
+  app.add_option("--threads", threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--execute", execute, "what the env executes: the nominal action (observe-only), the teacher's, or stacked")
-      ->check(CLI::IsMember({"nominal", "observe_only", "teacher", "stacked"}));
+      ->check(cli::IsMember({"nominal", "observe_only", "teacher", "stacked"}));
   app.add_flag("!--no-durable", durable, "do not fsync blobs and episodes (throwaway runs)");
   std::string slice;
   bool gather = false;
@@ -41,7 +42,7 @@ int main(int argc, char** argv) {
                                    "passing result are skipped, a committed episode without one is adopted");
   app.add_flag("--gather", gather, "collect nothing: report every cell's result from DIR/cells (after the slices)")
       ->excludes(slice_opt);
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   const auto mode = collect::parse_execute_mode(execute);
 
   arena::CellOptions opt;

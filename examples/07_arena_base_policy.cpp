@@ -22,9 +22,9 @@
 #include <map>
 #include <vector>
 
-#include <CLI/CLI.hpp>
 #include <nlohmann/json.hpp>
 
+#include "cli.hpp"
 #include "failbank/collect/nominal_source.hpp"
 #include "failbank/collect/runner.hpp"
 #include "failbank/envs/arena/arena.hpp"
@@ -34,6 +34,8 @@
 #include "failbank/policy/mlp_flow_policy.hpp"
 #include "failbank/eval/atomic_file.hpp"
 #include "failbank/records/sha256.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 
@@ -48,7 +50,7 @@ struct Normaliser {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"07: train the base MlpFlowPolicy on the scripted expert's demonstrations, then evaluate it on L0-L2 "
+  cli::App app{"07: train the base MlpFlowPolicy on the scripted expert's demonstrations, then evaluate it on L0-L2 "
                "without a shield (writes <out>/base.safetensors and <out>/normaliser.json)"};
   app.option_defaults()->always_capture_default();  // --help shows every default
   std::filesystem::path out;
@@ -57,11 +59,11 @@ int main(int argc, char** argv) {
   std::string demo_levels = "0", physics = "default";
   app.add_option("--out", out, "output directory")->required();
   app.add_option("--seed", seed, "seed of the demonstrations, the initialisation and the training");
-  app.add_option("--train-steps", train_steps, "full-parameter training steps")->check(CLI::PositiveNumber);
-  app.add_option("--eval-offsets", eval_offsets, "evaluation offsets per level and task")->check(CLI::Range(1, arena::kOffsetsPerTask));
-  app.add_option("--threads", threads, "evaluation worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--train-steps", train_steps, "full-parameter training steps")->check(cli::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "evaluation offsets per level and task")->check(cli::Range(1, arena::kOffsetsPerTask));
+  app.add_option("--threads", threads, "evaluation worker threads")->check(cli::PositiveNumber);
   app.add_option("--demo-levels", demo_levels, "levels the expert demonstrates on, as digits (0, or 012 for L0-L2)")
-      ->check(CLI::Validator(
+      ->check(cli::Validator(
           [](std::string& v) -> std::string {
             if (v.empty()) return "at least one level";
             for (char c : v)
@@ -70,7 +72,7 @@ int main(int argc, char** argv) {
           },
           "LEVELS"));
   app.add_option("--physics", physics, "default, five_substeps or four_substeps (optionally ,timestep=...)")
-      ->check(CLI::Validator(
+      ->check(cli::Validator(
           [](std::string& v) -> std::string {
             try {
               (void)arena::physics_by_name(v);
@@ -80,7 +82,7 @@ int main(int argc, char** argv) {
             return {};
           },
           "PHYSICS"));
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   arena::ArenaOptions arena_options;
   arena_options.physics = arena::physics_by_name(physics);
   std::filesystem::create_directories(out);

@@ -21,13 +21,14 @@
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-
+#include "cli.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/envs/arena/loop/arena_stages.hpp"
 #include "paper/bank_ablations.hpp"
 #include "failbank/loop/loop.hpp"
 #include "support.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 using namespace failbank::examples::support;
@@ -35,7 +36,7 @@ namespace fs = std::filesystem;
 
 namespace {
 int run(int argc, char** argv) {
-  CLI::App app{"FailBank bank-variant ablations on the arena (small by default, --full for the real run)"};
+  cli::App app{"FailBank bank-variant ablations on the arena (small by default, --full for the real run)"};
   bool full = false;
   fs::path out = "failbank_bank_ablations";
   fs::path cache = "failbank_cache";
@@ -49,17 +50,17 @@ int run(int argc, char** argv) {
   app.add_option("--out", out, "results directory");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--loop-dir", loop_dir, "loop run directory (default <out>/loop; resumed or reused)");
-  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection, updates and evaluation");
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
-  app.add_option("--conditions", conditions, "override: sampler conditions per evaluated level")->check(CLI::PositiveNumber);
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(cli::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(cli::PositiveNumber);
+  app.add_option("--conditions", conditions, "override: sampler conditions per evaluated level")->check(cli::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(cli::PositiveNumber);
   app.add_option("--anchor-quiet-weight", anchor_qw, "λ_q of the '+ quiet anchors' arm (paper: 0.2)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(cli::NonNegativeNumber);
   app.add_option("--variants", variant_names, "subset of failbank quiet_anchors correction_only sft0 sham sftpos")
-      ->check(CLI::IsMember({"failbank", "quiet_anchors", "correction_only", "sft0", "sham", "sftpos"}));
-  CLI11_PARSE(app, argc, argv);
+      ->check(cli::IsMember({"failbank", "quiet_anchors", "correction_only", "sft0", "sham", "sftpos"}));
+  FAILBANK_CLI_PARSE(app, argc, argv);
 
   const std::string command = command_line(argc, argv);
   const Stopwatch since;

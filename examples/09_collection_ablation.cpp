@@ -21,13 +21,14 @@
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-
+#include "cli.hpp"
 #include "failbank/eval/report.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "paper/collection_ablation.hpp"
 #include "paper/policy_comparison.hpp"
 #include "support.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 using namespace failbank::loop;
@@ -36,7 +37,7 @@ namespace fs = std::filesystem;
 
 namespace {
 int run(int argc, char** argv) {
-  CLI::App app{"Shield-in-loop vs observe-only collection on the arena (paper §5.3 Stage 1 ablation)"};
+  cli::App app{"Shield-in-loop vs observe-only collection on the arena (paper §5.3 Stage 1 ablation)"};
   bool full = false, figures = true;
   fs::path out = "failbank_collection_ablation";
   fs::path cache = "failbank_cache";
@@ -46,13 +47,13 @@ int run(int argc, char** argv) {
   app.add_flag("--full", full, "the paper-sized run: 50 collection offsets, 50 evaluation offsets x paper conditions");
   app.add_option("--out", out, "results directory (re-running with the same one resumes)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (shared with 00_demo; trained there if missing)");
-  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection noise, update and evaluation");
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets on L1-T2 (offset 0 held out)")->check(cli::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(cli::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(cli::PositiveNumber);
   app.add_flag("!--no-figures", figures, "do not render the figures");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   const std::string command = command_line(argc, argv);
 
   const Stopwatch since;

@@ -17,13 +17,14 @@
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-
+#include "cli.hpp"
 #include "failbank/eval/report.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "paper/policy_comparison.hpp"
 #include "paper/rounds_ablation.hpp"
 #include "support.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 using namespace failbank::loop;
@@ -32,7 +33,7 @@ namespace fs = std::filesystem;
 
 namespace {
 int run(int argc, char** argv) {
-  CLI::App app{"Accumulated self-evolution rounds on the arena (paper §5.4, Fig. rounds)"};
+  cli::App app{"Accumulated self-evolution rounds on the arena (paper §5.4, Fig. rounds)"};
   bool full = false, figures = true;
   fs::path out = "failbank_rounds";
   fs::path cache = "failbank_cache";
@@ -45,16 +46,16 @@ int run(int argc, char** argv) {
   app.add_flag("--full", full, "the paper-sized run: 5 rounds x 50 offsets, evaluation 50 offsets x 2 conditions");
   app.add_option("--out", out, "results directory (re-running with the same one resumes; more --rounds continues)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (shared with 00_demo; trained there if missing)");
-  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, collection noise, update and evaluation");
-  app.add_option("--rounds", rounds, "override: number of rounds")->check(CLI::PositiveNumber);
-  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets per round on L1-T2 (offset 0 held out)")->check(CLI::PositiveNumber);
-  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(CLI::PositiveNumber);
-  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(CLI::PositiveNumber);
+  app.add_option("--rounds", rounds, "override: number of rounds")->check(cli::PositiveNumber);
+  app.add_option("--collect-offsets", collect_offsets, "override: collection offsets per round on L1-T2 (offset 0 held out)")->check(cli::PositiveNumber);
+  app.add_option("--eval-offsets", eval_offsets, "override: evaluation offsets per task")->check(cli::PositiveNumber);
+  app.add_option("--base-steps", base_steps, "override: base training steps (if it is trained)")->check(cli::PositiveNumber);
   app.add_flag("!--no-figures", figures, "do not render the figures");
   app.add_option("--quiet-weight", quiet_weight, "λ_q, the quiet-anchor weight (paper's round-curve family: 0.2; main update: 0)")
-      ->check(CLI::NonNegativeNumber);
-  CLI11_PARSE(app, argc, argv);
+      ->check(cli::NonNegativeNumber);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   const std::string command = command_line(argc, argv);
 
   const Stopwatch since;

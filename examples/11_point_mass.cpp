@@ -15,8 +15,6 @@
 //   ./11_point_mass --out /tmp/pm            (--tiny: the ctest configuration, --check: exit 1
 //                                             unless the bank has blobs, η is not degenerate and
 //                                             the guard's verdict matches its limits)
-#include <CLI/CLI.hpp>
-
 #include <algorithm>
 #include <array>
 #include <iostream>
@@ -30,6 +28,7 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/loop/store_stages.hpp"  // first: its include-order note
+#include "cli.hpp"
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/derive_store.hpp"
@@ -48,6 +47,8 @@
 #include "failbank/shield/teacher.hpp"
 #include "failbank/update/update.hpp"
 #include "point_mass.hpp"  // the env, its record mapping, the demonstrator and the teacher's constants
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 namespace fs = std::filesystem;
@@ -114,16 +115,16 @@ std::vector<std::pair<bool, double>> evaluate(Source& source, int offsets, std::
 
 int main(int argc, char** argv) try {
   std::setvbuf(stdout, nullptr, _IOLBF, 0);
-  CLI::App app{"11_point_mass: your own env and policy through all four FailBank stages (no MuJoCo)"};
+  cli::App app{"11_point_mass: your own env and policy through all four FailBank stages (no MuJoCo)"};
   Config cfg;
   bool tiny = false;
   app.add_option("--out", cfg.out, "output directory (replaced if an earlier run of this program wrote it)");
   app.add_option("--offsets", cfg.offsets, "initial states per collection round (offset 0 is held out)")
-      ->check(CLI::Range(2, 100000));
+      ->check(cli::Range(2, 100000));
   app.add_option("--seed", cfg.seed, "seed of every random draw");
   app.add_flag("--tiny", tiny, "the ctest configuration: fewer training steps");
   app.add_flag("--check", cfg.check, "exit 1 unless the bank has blobs, eta is not degenerate and the guard is consistent");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   if (tiny) {
     cfg.base_steps = 1000;
     cfg.update_steps = 100;

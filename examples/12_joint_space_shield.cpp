@@ -6,8 +6,6 @@
 // (shield::ActiveSetQp<7>). Observe-only: the nominal q̇ is executed, the teacher only logs what it
 // would have done and whether that counts as a correction (z_t). For comparison the same episode
 // is then run executing the teacher's q̇ (a runtime shield), which keeps every clearance ≥ 0.
-#include <CLI/CLI.hpp>
-
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -17,10 +15,13 @@
 
 #include <Eigen/Geometry>
 
+#include "cli.hpp"
 #include "failbank/core/rng.hpp"
 #include "failbank/shield/jacobian_teacher.hpp"
 #include "failbank/shield/sphere_barrier.hpp"
 #include "seven_dof_arm.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 using examples::Chain;
@@ -49,19 +50,19 @@ struct Episode {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"12: a joint-space CBF teacher on a 7-DoF arm with capsule links, observe-only"};
+  cli::App app{"12: a joint-space CBF teacher on a 7-DoF arm with capsule links, observe-only"};
   int steps = 150;
   double dt = 0.02, alpha = 3.0, gain = 2.0, speed = 1.0;
   std::uint64_t seed = 12;
   bool verbose = false;
-  app.add_option("--steps", steps, "control steps per episode")->check(CLI::PositiveNumber);
-  app.add_option("--dt", dt, "control period, s")->check(CLI::PositiveNumber);
-  app.add_option("--alpha", alpha, "CBF class-K gain α")->check(CLI::PositiveNumber);
-  app.add_option("--gain", gain, "P gain of the nominal joint-velocity controller")->check(CLI::PositiveNumber);
-  app.add_option("--max-speed", speed, "joint-velocity box |q̇_i| ≤ T, rad/s")->check(CLI::PositiveNumber);
+  app.add_option("--steps", steps, "control steps per episode")->check(cli::PositiveNumber);
+  app.add_option("--dt", dt, "control period, s")->check(cli::PositiveNumber);
+  app.add_option("--alpha", alpha, "CBF class-K gain α")->check(cli::PositiveNumber);
+  app.add_option("--gain", gain, "P gain of the nominal joint-velocity controller")->check(cli::PositiveNumber);
+  app.add_option("--max-speed", speed, "joint-velocity box |q̇_i| ≤ T, rad/s")->check(cli::PositiveNumber);
   app.add_option("--seed", seed, "seed of the obstacle placement jitter");
   app.add_flag("--verbose", verbose, "print every triggered step");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
 
   const Chain chain;
   Joints q_start, q_goal;

@@ -5,8 +5,6 @@
 // ∇h(p)ᵀ J_p(q) q̇ ≥ −α h with J_p the Jacobian of the link's witness point, and the teacher solves
 // the 7-variable QP with a velocity limit per joint. Observe-only first (the nominal runs, the
 // teacher logs), then the teacher's q̇ executed for comparison, which keeps every clearance ≥ 0.
-#include <CLI/CLI.hpp>
-
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -20,10 +18,13 @@
 #include <fcl/geometry/shape/box.h>
 #include <fcl/geometry/shape/convex.h>
 
+#include "cli.hpp"
 #include "failbank/geometry/fcl_links.hpp"
 #include "failbank/shield/jacobian_teacher.hpp"
 #include "failbank/shield/sphere_barrier.hpp"
 #include "seven_dof_arm.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 using examples::Chain;
@@ -53,18 +54,18 @@ std::shared_ptr<fcl::Convexd> crate(const Vec3& side) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"13: joint-space CBF rows for capsule links against FCL shapes (box, convex mesh), per-joint limits"};
+  cli::App app{"13: joint-space CBF rows for capsule links against FCL shapes (box, convex mesh), per-joint limits"};
   int steps = 150;
   double dt = 0.02, alpha = 3.0, gain = 2.0;
   std::vector<double> limits{1.0, 1.0, 1.2, 1.2, 1.5, 1.5, 2.0};
   bool verbose = false;
-  app.add_option("--steps", steps, "control steps per episode")->check(CLI::PositiveNumber);
-  app.add_option("--dt", dt, "control period, s")->check(CLI::PositiveNumber);
-  app.add_option("--alpha", alpha, "CBF class-K gain α")->check(CLI::PositiveNumber);
-  app.add_option("--gain", gain, "P gain of the nominal joint-velocity controller")->check(CLI::PositiveNumber);
+  app.add_option("--steps", steps, "control steps per episode")->check(cli::PositiveNumber);
+  app.add_option("--dt", dt, "control period, s")->check(cli::PositiveNumber);
+  app.add_option("--alpha", alpha, "CBF class-K gain α")->check(cli::PositiveNumber);
+  app.add_option("--gain", gain, "P gain of the nominal joint-velocity controller")->check(cli::PositiveNumber);
   app.add_option("--limits", limits, "per-joint velocity limits |q̇_i| ≤ T_i, rad/s (7 values)")->expected(7);
   app.add_flag("--verbose", verbose, "print every triggered step");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
 
   const Chain chain;
   Joints q_start, q_goal, limit;

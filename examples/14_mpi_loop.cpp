@@ -6,8 +6,6 @@
 //   mpirun -np 4 ./14_mpi_loop --out run          (as root: --allow-run-as-root; on 2 cores: --oversubscribe)
 //   ./14_mpi_loop --serial --out run              the same program in one process, no MPI
 // Rerunning the same command resumes: finished stages are not run again (loop::run_loop).
-#include <CLI/CLI.hpp>
-
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
@@ -17,6 +15,7 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/loop/store_stages.hpp"  // first: its include-order note
+#include "cli.hpp"
 #include "failbank/envs/arena/loop/arena_base.hpp"
 #include "failbank/envs/arena/loop/arena_eval.hpp"
 #include "failbank/envs/arena/loop/arena_stages.hpp"
@@ -24,26 +23,28 @@
 #include "failbank/loop/loop.hpp"
 #include "failbank/mpi/runner.hpp"
 
+namespace cli = failbank::examples::cli;
+
 using namespace failbank;
 namespace fs = std::filesystem;
 
 int main(int argc, char** argv) try {
-  CLI::App app{"14_mpi_loop: a FailBank round (collect, derive, admit, merge, update, guard, evaluate) across MPI ranks"};
+  cli::App app{"14_mpi_loop: a FailBank round (collect, derive, admit, merge, update, guard, evaluate) across MPI ranks"};
   fs::path out = "mpi_loop_run", base_dir;
   bool serial = false;
   int offsets = 10, rounds = 1, eval_offsets = 4, base_steps = 1500, update_steps = 20;
   std::uint64_t seed = 5;
   app.add_option("--out", out, "run folder (shared by every rank)");
   app.add_flag("--serial", serial, "one process, no MPI (the reference the ranks must equal)");
-  app.add_option("--offsets", offsets, "collection offsets of L1-T2 per round (offset 0 held out)")->check(CLI::Range(2, 1000));
-  app.add_option("--rounds", rounds, "self-evolution rounds")->check(CLI::Range(1, 20));
-  app.add_option("--eval-offsets", eval_offsets, "evaluation offsets per task, level and arm")->check(CLI::Range(1, 1000));
+  app.add_option("--offsets", offsets, "collection offsets of L1-T2 per round (offset 0 held out)")->check(cli::Range(2, 1000));
+  app.add_option("--rounds", rounds, "self-evolution rounds")->check(cli::Range(1, 20));
+  app.add_option("--eval-offsets", eval_offsets, "evaluation offsets per task, level and arm")->check(cli::Range(1, 1000));
   app.add_option("--base-steps", base_steps, "behaviour-cloning steps of the base (trained once, cached in --out)")
-      ->check(CLI::Range(1, 1000000));
+      ->check(cli::Range(1, 1000000));
   app.add_option("--base", base_dir, "the base's cache folder (default: OUT/base)");
-  app.add_option("--update-steps", update_steps, "LoRA update steps per round")->check(CLI::Range(1, 100000));
+  app.add_option("--update-steps", update_steps, "LoRA update steps per round")->check(cli::Range(1, 100000));
   app.add_option("--seed", seed, "seed of every random draw");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
 
   std::optional<mpi::Environment> env;
   if (!serial) env.emplace(argc, argv);

@@ -56,9 +56,8 @@
 #include <tuple>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-
 #include "failbank/admit/thresholds.hpp"  // first: the include-order note of loop/store_stages.hpp
+#include "cli.hpp"
 #include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/derived_io.hpp"
 #include "failbank/admit/round.hpp"
@@ -71,6 +70,8 @@
 #include "failbank/loop/loop.hpp"
 #include "study_stats.hpp"
 #include "support.hpp"
+
+namespace cli = failbank::examples::cli;
 
 using namespace failbank;
 using namespace failbank::examples::support;
@@ -336,7 +337,7 @@ json cpu_seconds_json() {
 }
 
 int run(int argc, char** argv) {
-  CLI::App app{"Issue 18's study on the arena: signal, learning, transfer, headroom, time scale (tuning split 0-49)"};
+  cli::App app{"Issue 18's study on the arena: signal, learning, transfer, headroom, time scale (tuning split 0-49)"};
   bool full = false, test_split = false;
   fs::path out = "failbank_study", cache = "failbank_cache";
   // The source tree: __FILE__ is relative to the build's examples/ dir when ccache's base dir
@@ -355,7 +356,7 @@ int run(int argc, char** argv) {
   app.add_option("--out", out, "study directory (resumable)");
   app.add_option("--cache", cache, "where the base checkpoint is kept (trained there if missing)");
   app.add_option("--report", report, "where the report generator writes the Markdown (figures next to it)");
-  app.add_option("--threads", threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--threads", threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--seed", seed, "seed of the base, the collection and the placebo draws");
   app.add_flag("--test-split", test_split,
                "after the tuning study: evaluate the chosen recipe ONCE on the test split (offsets 50-99); a second "
@@ -365,10 +366,10 @@ int run(int argc, char** argv) {
   app.add_option("--point-mass", point_mass,
                  "the generic second env's study (17_point_mass_study next to this binary, into <out>/point_mass): "
                  "run (default), skip")
-      ->check(CLI::IsMember({"run", "skip"}));
+      ->check(cli::IsMember({"run", "skip"}));
   app.add_option("--headroom-offsets", headroom_offsets,
                  "override: base offsets per task and level for links 3 and 4 (default 50, the whole tuning split)");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   if (cap <= 0) cap = full ? 1000 : 150;
   if (collect_offsets <= 0) collect_offsets = full ? 50 : 30;
   if (headroom_offsets <= 0) headroom_offsets = 50;  // the whole tuning split: link 3 needs the power

@@ -8,14 +8,13 @@
 //                                                                 cells without a passing result
 //   16_openpi_arena eval --base-port 8000 --candidate-port 8001 --out results/ [--offsets 2]
 //   16_openpi_arena init-policy --export export/ --out base.safetensors
-#include <CLI/CLI.hpp>
-
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
 #include <string>
 #include <vector>
 
+#include "cli.hpp"
 #include "failbank/collect/resume.hpp"
 #include "failbank/collect/runner.hpp"
 #include "failbank/envs/arena/collect.hpp"
@@ -27,25 +26,27 @@
 #include "failbank/shield/teacher.hpp"
 #include "failbank/update/safetensors.hpp"
 
+namespace cli = failbank::examples::cli;
+
 int main(int argc, char** argv) {
   using namespace failbank;
   namespace fs = std::filesystem;
-  CLI::App app{"16: a served openpi policy on the arena: observe-only collection, the paired evaluation, a torch start policy"};
+  cli::App app{"16: a served openpi policy on the arena: observe-only collection, the paired evaluation, a torch start policy"};
   app.option_defaults()->always_capture_default();
   app.require_subcommand(1);
   std::string host = "127.0.0.1";
   int replan = 5, horizon = 0, threads = 1, request_ms = 30000;
   bool images = false;
   std::vector<int> tasks{2};
-  auto server_options = [&](CLI::App* c) {
+  auto server_options = [&](cli::App* c) {
     c->add_option("--host", host, "server host");
     c->add_option("--replan", replan, "request a new chunk every k actions (openpi's LIBERO client: 5; 0 = whole chunk)")
-        ->check(CLI::NonNegativeNumber);
-    c->add_option("--horizon", horizon, "required chunk rows H (0: any)")->check(CLI::NonNegativeNumber);
+        ->check(cli::NonNegativeNumber);
+    c->add_option("--horizon", horizon, "required chunk rows H (0: any)")->check(cli::NonNegativeNumber);
     c->add_flag("--images", images, "also send black uint8 224x224x3 observation/image and wrist_image (the arena renders none)");
-    c->add_option("--request-timeout-ms", request_ms, "per-request timeout")->check(CLI::PositiveNumber);
-    c->add_option("--tasks", tasks, "arena tasks")->check(CLI::Range(0, arena::kNumTasks - 1));
-    c->add_option("--threads", threads, "worker threads (one connection each)")->check(CLI::PositiveNumber);
+    c->add_option("--request-timeout-ms", request_ms, "per-request timeout")->check(cli::PositiveNumber);
+    c->add_option("--tasks", tasks, "arena tasks")->check(cli::Range(0, arena::kNumTasks - 1));
+    c->add_option("--threads", threads, "worker threads (one connection each)")->check(cli::PositiveNumber);
   };
   auto client_at = [&](int port) {
     serve::OpenpiClientOptions o;
@@ -67,11 +68,11 @@ int main(int argc, char** argv) {
   int port = 8000, offsets = 3, level = 1, max_steps = 300;
   fs::path out;
   bool durable = true;
-  col->add_option("--port", port, "the policy server's port")->check(CLI::Range(1, 65535));
+  col->add_option("--port", port, "the policy server's port")->check(cli::Range(1, 65535));
   col->add_option("--out", out, "output directory (<out>/store, <out>/cells)")->required();
-  col->add_option("--offsets", offsets, "initial states per task")->check(CLI::Range(1, arena::kOffsetsPerTask));
-  col->add_option("--level", level, "arena level")->check(CLI::Range(0, 2));
-  col->add_option("--max-steps", max_steps, "step limit per episode")->check(CLI::PositiveNumber);
+  col->add_option("--offsets", offsets, "initial states per task")->check(cli::Range(1, arena::kOffsetsPerTask));
+  col->add_option("--level", level, "arena level")->check(cli::Range(0, 2));
+  col->add_option("--max-steps", max_steps, "step limit per episode")->check(cli::PositiveNumber);
   col->add_flag("!--no-durable", durable, "do not fsync (throwaway runs)");
   server_options(col);
 
@@ -80,12 +81,12 @@ int main(int argc, char** argv) {
   int base_port = 8000, candidate_port = 8000, eval_offsets = 2;
   std::vector<int> levels{1};
   std::string base_name = "openpi:base", candidate_name = "openpi:candidate", base_sha;
-  ev->add_option("--base-port", base_port, "π₀'s server")->check(CLI::Range(1, 65535));
+  ev->add_option("--base-port", base_port, "π₀'s server")->check(cli::Range(1, 65535));
   ev->add_option("--candidate-port", candidate_port, "the candidate's server (the same port: the FailBank arms run π₀)")
-      ->check(CLI::Range(1, 65535));
+      ->check(cli::Range(1, 65535));
   ev->add_option("--out", out, "report directory (report.md, summary.json, cells/)")->required();
-  ev->add_option("--offsets", eval_offsets, "offsets per (task, level, condition)")->check(CLI::Range(1, arena::kOffsetsPerTask));
-  ev->add_option("--levels", levels, "arena levels")->check(CLI::Range(0, 2));
+  ev->add_option("--offsets", eval_offsets, "offsets per (task, level, condition)")->check(cli::Range(1, arena::kOffsetsPerTask));
+  ev->add_option("--levels", levels, "arena levels")->check(cli::Range(0, 2));
   ev->add_option("--base-name", base_name, "π₀'s name in the provenance");
   ev->add_option("--candidate-name", candidate_name, "the candidate's name in the provenance");
   ev->add_option("--base-sha256", base_sha, "π₀'s checkpoint hash for the provenance");
@@ -100,9 +101,9 @@ int main(int argc, char** argv) {
   ip->add_option("--export", export_dir, "a `failbank export` directory")->required();
   ip->add_option("--out", policy_out, "the policy file to write")->required();
   ip->add_option("--obs-key", obs_key, "the observation tensor the policy conditions on");
-  ip->add_option("--width", width, "hidden width")->check(CLI::PositiveNumber);
+  ip->add_option("--width", width, "hidden width")->check(cli::PositiveNumber);
   ip->add_option("--seed", seed, "weight init seed");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
 
   try {
     if (col->parsed()) {

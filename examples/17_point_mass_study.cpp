@@ -19,8 +19,6 @@
 // Writes <out>/pm_study.json (scripts/study_report.py turns it into a section of the study
 // report). A rerun with the same --out reads that file and stops (the whole study takes about a
 // minute); --force re-runs it.
-#include <CLI/CLI.hpp>
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -37,6 +35,7 @@
 #include <nlohmann/json.hpp>
 
 #include "failbank/loop/store_stages.hpp"  // first: its include-order note
+#include "cli.hpp"
 #include "failbank/admit/admit_store.hpp"
 #include "failbank/admit/calibrate.hpp"
 #include "failbank/admit/derive_store.hpp"
@@ -52,6 +51,8 @@
 #include "failbank/update/update.hpp"
 #include "point_mass.hpp"
 #include "study_stats.hpp"
+
+namespace cli = failbank::examples::cli;
 
 namespace fs = std::filesystem;
 using nlohmann::json;
@@ -165,7 +166,7 @@ std::vector<SweepConfig> pm_sweep(bool full) {
 
 int pm_main(int argc, char** argv) {
   std::setvbuf(stdout, nullptr, _IOLBF, 0);
-  CLI::App app{"17_point_mass_study: issue 18's chain (signal, time scale, learning, transfer) on the generic point mass"};
+  cli::App app{"17_point_mass_study: issue 18's chain (signal, time scale, learning, transfer) on the generic point mass"};
   PmConfig cfg;
   app.add_option("--out", cfg.out, "study directory (pm_study.json; a rerun reads it back)");
   app.add_flag("--full", cfg.full, "10 collection episodes and 25 evaluation seeds per offset, 9 recipes (default: 4, 10, 5)");
@@ -174,9 +175,9 @@ int pm_main(int argc, char** argv) {
   app.add_flag("--check", cfg.check,
                "exit 1 unless every re-run episode reproduces its recorded outcome, the bank has corrections, every "
                "triggered record was replayed and the SHAM's drift is within 1 % of the real adapter's");
-  app.add_option("--threads", cfg.threads, "worker threads")->check(CLI::PositiveNumber);
+  app.add_option("--threads", cfg.threads, "worker threads")->check(cli::PositiveNumber);
   app.add_option("--seed", cfg.seed, "seed of the base, the collection, the evaluation and the SHAM");
-  CLI11_PARSE(app, argc, argv);
+  FAILBANK_CLI_PARSE(app, argc, argv);
   if (cfg.full) {
     cfg.repeats = 10;
     cfg.eval_seeds = 25;

@@ -2,6 +2,15 @@
 # "demo", "loop", "ablation" or "rounds" need failbank::arena; "fcl" needs failbank::fcl; "mpi"
 # needs failbank::mpi (Open MPI); "openpi" needs failbank::openpi (Boost.Beast, msgpack-cxx).
 find_package(CLI11 CONFIG REQUIRED)
+# The examples' command line (cli.hpp: CLI11's names without <CLI/CLI.hpp>): CLI11's parser and
+# help formatter compiled once per build tree here, not again in every example's unit. No PCH: a
+# target that reuses the programs' PCH is built after it, and the README's demo command
+# (`--target 00_demo`) would then compile this unit in series; without, make (-j2) builds it
+# beside the PCH. Not in `all` by itself: built when an example in `all` needs it.
+add_library(failbank_examples_cli STATIC EXCLUDE_FROM_ALL cli.cpp)
+target_link_libraries(failbank_examples_cli PRIVATE CLI11::CLI11)
+target_compile_features(failbank_examples_cli PUBLIC cxx_std_20)
+failbank_own_target(failbank_examples_cli program HEADER_ONLY NO_PCH)
 option(FAILBANK_BUILD_ALL_EXAMPLES
        "Build every example with the default target (otherwise only those the tests run)" OFF)
 # The examples ctest runs (below): always built with the tests.
@@ -43,7 +52,7 @@ foreach(_src IN LISTS _examples)
   else()
     add_executable(${_name} EXCLUDE_FROM_ALL ${_src})
   endif()
-  target_link_libraries(${_name} PRIVATE ${_libs} CLI11::CLI11)
+  target_link_libraries(${_name} PRIVATE ${_libs} failbank_examples_cli)
   if(_name STREQUAL "00_demo")
     # The README's demo command builds it alone: one header-only unit, no shared unit before it.
     failbank_own_target(${_name} program HEADER_ONLY)
