@@ -82,6 +82,14 @@ if(FAILBANK_BUILD_TESTS AND TARGET 17_point_mass_study)
   add_test(NAME examples.17_point_mass_study
            COMMAND 17_point_mass_study --tiny --check --force --out ${CMAKE_CURRENT_BINARY_DIR}/pm_study_run)
 endif()
+# Issue 15: the examples reach CLI11 through examples/cli.hpp; a refused value, a missing required
+# option, excluded options and --help's defaults still come out as CLI11 prints them, with its codes.
+if(FAILBANK_BUILD_TESTS AND TARGET 11_point_mass AND TARGET 06_arena_collect)
+  add_test(NAME examples.cli
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/cli_test.sh $<TARGET_FILE:11_point_mass>
+                   $<TARGET_FILE:06_arena_collect>)
+  set_tests_properties(examples.cli PROPERTIES TIMEOUT 120)
+endif()
 # Issue 17: the Slurm recipe's slice / gather commands, without Slurm.
 if(FAILBANK_BUILD_TESTS AND TARGET 06_arena_collect)
   add_test(NAME examples.06_arena_collect.slices
