@@ -73,13 +73,10 @@ App::~App() = default;
 Option* App::add_option(std::string name, int& value, std::string description) {
   return impl_->wrap(impl_->app->add_option(std::move(name), value, std::move(description)));
 }
-Option* App::add_option(std::string name, unsigned& value, std::string description) {
+Option* App::add_option(std::string name, std::int64_t& value, std::string description) {
   return impl_->wrap(impl_->app->add_option(std::move(name), value, std::move(description)));
 }
-Option* App::add_option(std::string name, long& value, std::string description) {
-  return impl_->wrap(impl_->app->add_option(std::move(name), value, std::move(description)));
-}
-Option* App::add_option(std::string name, unsigned long& value, std::string description) {
+Option* App::add_option(std::string name, std::uint64_t& value, std::string description) {
   return impl_->wrap(impl_->app->add_option(std::move(name), value, std::move(description)));
 }
 Option* App::add_option(std::string name, double& value, std::string description) {

@@ -19,6 +19,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <filesystem>
 #include <functional>
 #include <initializer_list>
@@ -93,9 +94,8 @@ class App {
   App& operator=(const App&) = delete;
 
   Option* add_option(std::string name, int& value, std::string description = "");
-  Option* add_option(std::string name, unsigned& value, std::string description = "");
-  Option* add_option(std::string name, long& value, std::string description = "");           // std::int64_t
-  Option* add_option(std::string name, unsigned long& value, std::string description = "");  // std::uint64_t, size_t
+  Option* add_option(std::string name, std::int64_t& value, std::string description = "");
+  Option* add_option(std::string name, std::uint64_t& value, std::string description = "");  // and std::size_t
   Option* add_option(std::string name, double& value, std::string description = "");
   Option* add_option(std::string name, std::string& value, std::string description = "");
   Option* add_option(std::string name, std::filesystem::path& value, std::string description = "");
