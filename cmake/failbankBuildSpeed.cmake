@@ -6,10 +6,13 @@
 #   tree, so two clones of the project share cache entries; the sloppiness settings are the ones
 #   ccache's manual asks for with precompiled headers.
 # - Precompiled headers (FAILBANK_PCH): the standard library, Eigen, nlohmann/json and the kind's
-#   framework (Catch2 for tests, CLI11 for programs, Google Benchmark for benchmarks) are parsed
-#   once per build tree into one PCH per kind, which every target of that kind reuses
-#   (REUSE_FROM). Only third-party headers go in: a test that forgets to include a failbank header
-#   still fails to compile.
+#   framework (Catch2 for tests, Google Benchmark for benchmarks) are parsed once per build tree
+#   into one PCH per kind, which every target of that kind reuses (REUSE_FROM). Only third-party
+#   headers go in: a test that forgets to include a failbank header still fails to compile. The
+#   programs' PCH has no CLI11: the examples reach it through examples/cli.hpp (compiled once), and
+#   a unit that merely includes <CLI/CLI.hpp> still emits its namespace-scope validators (GCC 12
+#   -O2: 6.1 s for a unit of that header alone against 2.1 s to parse it), so the PCH would put
+#   CLI11's code back into every example; the tools, which use CLI11, include it themselves.
 # - Examples and tools are optimised at FAILBANK_PROGRAM_OPT (-O2 by default) in Release builds
 #   instead of CMake's -O3: GCC's back end is most of the time of the heavy translation units, and
 #   -O2 keeps the arena's numbers bit-identical (no fast-math, no FMA contraction at the baseline
@@ -65,9 +68,6 @@ function(_failbank_pch_target kind out)
     if(kind STREQUAL "test")
       target_link_libraries(${_t} PRIVATE Catch2::Catch2)
       list(APPEND _headers <catch2/catch.hpp>)
-    elseif(kind STREQUAL "program")
-      target_link_libraries(${_t} PRIVATE CLI11::CLI11)
-      list(APPEND _headers <CLI/CLI.hpp>)
     elseif(kind STREQUAL "benchmark")
       target_link_libraries(${_t} PRIVATE benchmark::benchmark)
       list(APPEND _headers <benchmark/benchmark.h>)
@@ -118,10 +118,8 @@ function(_failbank_src_target kind out)
       separate_arguments(_light_opt UNIX_COMMAND "${FAILBANK_SANITIZE_LIGHT_OPT}")
       target_compile_options(${_t} PRIVATE ${_light_opt})
     elseif(FAILBANK_PCH)
-      if(kind STREQUAL "program")
-        target_link_libraries(${_t} PRIVATE CLI11::CLI11)  # the PCH's headers
-      else()
-        target_link_libraries(${_t} PRIVATE Catch2::Catch2)
+      if(kind STREQUAL "test")
+        target_link_libraries(${_t} PRIVATE Catch2::Catch2)  # the PCH's headers
       endif()
       _failbank_pch_target(${kind} _pch)
       target_precompile_headers(${_t} REUSE_FROM ${_pch})
