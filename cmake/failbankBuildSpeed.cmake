@@ -6,10 +6,13 @@
 #   tree, so two clones of the project share cache entries; the sloppiness settings are the ones
 #   ccache's manual asks for with precompiled headers.
 # - Precompiled headers (FAILBANK_PCH): the standard library, Eigen, nlohmann/json and the kind's
-#   framework (Catch2 for tests, CLI11 for programs, Google Benchmark for benchmarks) are parsed
-#   once per build tree into one PCH per kind, which every target of that kind reuses
-#   (REUSE_FROM). Only third-party headers go in: a test that forgets to include a failbank header
-#   still fails to compile.
+#   framework (Catch2 for tests, Google Benchmark for benchmarks) are parsed once per build tree
+#   into one PCH per kind, which every target of that kind reuses (REUSE_FROM). Only third-party
+#   headers go in: a test that forgets to include a failbank header still fails to compile. The
+#   programs' PCH has no CLI11: the examples reach it through examples/cli.hpp (compiled once), and
+#   a unit that merely includes <CLI/CLI.hpp> still emits its namespace-scope validators (GCC 12
+#   -O2: 6.1 s for a unit of that header alone against 2.1 s to parse it), so the PCH would put
+#   CLI11's code back into every example; the tools, which use CLI11, include it themselves.
 # - Examples and tools are optimised at FAILBANK_PROGRAM_OPT (-O2 by default) in Release builds
 #   instead of CMake's -O3: GCC's back end is most of the time of the heavy translation units, and
 #   -O2 keeps the arena's numbers bit-identical (no fast-math, no FMA contraction at the baseline
@@ -65,9 +68,6 @@ function(_failbank_pch_target kind out)
     if(kind STREQUAL "test")
       target_link_libraries(${_t} PRIVATE Catch2::Catch2)
       list(APPEND _headers <catch2/catch.hpp>)
-    elseif(kind STREQUAL "program")
-      target_link_libraries(${_t} PRIVATE CLI11::CLI11)
-      list(APPEND _headers <CLI/CLI.hpp>)
     elseif(kind STREQUAL "benchmark")
       target_link_libraries(${_t} PRIVATE benchmark::benchmark)
       list(APPEND _headers <benchmark/benchmark.h>)
@@ -118,10 +118,8 @@ function(_failbank_src_target kind out)
       separate_arguments(_light_opt UNIX_COMMAND "${FAILBANK_SANITIZE_LIGHT_OPT}")
       target_compile_options(${_t} PRIVATE ${_light_opt})
     elseif(FAILBANK_PCH)
-      if(kind STREQUAL "program")
-        target_link_libraries(${_t} PRIVATE CLI11::CLI11)  # the PCH's headers
-      else()
-        target_link_libraries(${_t} PRIVATE Catch2::Catch2)
+      if(kind STREQUAL "test")
+        target_link_libraries(${_t} PRIVATE Catch2::Catch2)  # the PCH's headers
       endif()
       _failbank_pch_target(${kind} _pch)
       target_precompile_headers(${_t} REUSE_FROM ${_pch})
@@ -130,14 +128,17 @@ function(_failbank_src_target kind out)
   set(${out} ${_t} PARENT_SCOPE)
 endfunction()
 
-# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE] [HEADER_ONLY]):
+# failbank_own_target(<target> test|program|benchmark [SANITIZE_LIGHT] [SEPARATE] [HEADER_ONLY]
+#                     [NO_PCH]):
 # warnings, optimisation level and the kind's precompiled header for one of our own targets;
 # programs (unless HEADER_ONLY), and tests marked SEPARATE, are compiled with
 # FAILBANK_SEPARATE_COMPILATION against their kind's unit. HEADER_ONLY is for a program that is
 # built alone (the README's demo command): make builds a target's dependencies before it, so the
-# shared unit would be compiled first, in series, instead of beside the rest of the build.
+# shared unit would be compiled first, in series, instead of beside the rest of the build. NO_PCH
+# is for a support library such a program links (examples/cli.cpp): reusing the PCH would order
+# it after the PCH, so it could not be compiled beside it.
 function(failbank_own_target target kind)
-  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE;HEADER_ONLY" "" "" ${ARGN})
+  cmake_parse_arguments(ARG "SANITIZE_LIGHT;SEPARATE;HEADER_ONLY;NO_PCH" "" "" ${ARGN})
   _failbank_apply_flags(${target} ${kind})
   if(FAILBANK_SEPARATE_OWN AND NOT ARG_HEADER_ONLY AND (kind STREQUAL "program" OR ARG_SEPARATE))
     _failbank_src_target(${kind} _src)
@@ -152,7 +153,7 @@ function(failbank_own_target target kind)
   get_target_property(_opts ${target} COMPILE_OPTIONS)
   # A target with its own -m flags (e.g. -march=native) cannot use the shared PCH, nor one with
   # another optimisation level than the PCH's (GCC refuses a PCH whose __OPTIMIZE__ differs).
-  if(FAILBANK_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=" AND NOT _light_opt)
+  if(FAILBANK_PCH AND NOT ARG_NO_PCH AND NOT "${_opts}" MATCHES "-march=|-mtune=" AND NOT _light_opt)
     _failbank_pch_target(${kind} _pch)
     target_precompile_headers(${target} REUSE_FROM ${_pch})
   endif()
