@@ -103,6 +103,24 @@ class PositiveAnchoredSampler {
 };
 
 #if FAILBANK_DEFINITIONS
+FAILBANK_DECL PositiveAnchoredSampler::PositiveAnchoredSampler(std::span<const double> weights, std::size_t batch_size,
+                                                               SamplerOptions options)
+    : n_(weights.size()), batch_size_(batch_size), options_(options) {
+  if (batch_size_ == 0) throw invalid_argument(ErrorSite{"", "", "batch_size"}, "PositiveAnchoredSampler: batch size must be >= 1");
+  if (n_ == 0) throw invalid_argument(ErrorSite{"", "", "weights"}, "PositiveAnchoredSampler: the bank is empty");
+  for (std::size_t i = 0; i < n_; ++i) {
+    const double w = weights[i];
+    if (!std::isfinite(w) || w < 0.0)
+      throw invalid_argument(ErrorSite{"", std::to_string(i), "weight"},
+                             "PositiveAnchoredSampler: weight must be finite and >= 0, got " + std::to_string(w));
+    if (w > 0.0) positives_.push_back(i);
+  }
+  if (positives_.empty())
+    throw invalid_argument(ErrorSite{"", "", "weights"},
+                           "PositiveAnchoredSampler: the bank has zero positive weight (no record with w > 0, " +
+                               std::to_string(n_) + " records); a positive-anchored batch cannot be formed");
+}
+
 FAILBANK_DECL void PositiveAnchoredSampler::next(Rng& rng, std::span<std::size_t> out) {
   if (out.size() != batch_size_)
     throw dimension_error(ErrorSite{"", "", "out"}, "PositiveAnchoredSampler::next: out has " + std::to_string(out.size()) +
@@ -121,26 +139,6 @@ FAILBANK_DECL void PositiveAnchoredSampler::next(Rng& rng, std::span<std::size_t
     batch_ = 0;
     ++epoch_;
   }
-}
-#endif
-
-#if FAILBANK_DEFINITIONS
-FAILBANK_DECL PositiveAnchoredSampler::PositiveAnchoredSampler(std::span<const double> weights, std::size_t batch_size,
-                                                               SamplerOptions options)
-    : n_(weights.size()), batch_size_(batch_size), options_(options) {
-  if (batch_size_ == 0) throw invalid_argument(ErrorSite{"", "", "batch_size"}, "PositiveAnchoredSampler: batch size must be >= 1");
-  if (n_ == 0) throw invalid_argument(ErrorSite{"", "", "weights"}, "PositiveAnchoredSampler: the bank is empty");
-  for (std::size_t i = 0; i < n_; ++i) {
-    const double w = weights[i];
-    if (!std::isfinite(w) || w < 0.0)
-      throw invalid_argument(ErrorSite{"", std::to_string(i), "weight"},
-                             "PositiveAnchoredSampler: weight must be finite and >= 0, got " + std::to_string(w));
-    if (w > 0.0) positives_.push_back(i);
-  }
-  if (positives_.empty())
-    throw invalid_argument(ErrorSite{"", "", "weights"},
-                           "PositiveAnchoredSampler: the bank has zero positive weight (no record with w > 0, " +
-                               std::to_string(n_) + " records); a positive-anchored batch cannot be formed");
 }
 #endif
 

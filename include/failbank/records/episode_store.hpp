@@ -225,9 +225,7 @@ FAILBANK_DECL void EpisodeWriter::append(const RawStep& step) {
   ++steps_;
   if (buffer_.size() >= kFlushBytes) flush();
 }
-#endif
 
-#if FAILBANK_DEFINITIONS
 FAILBANK_DECL std::filesystem::path EpisodeWriter::commit(std::optional<Json> inline_result) {
   if (committed_) throw invalid_argument("EpisodeWriter::commit called twice");
   flush();
